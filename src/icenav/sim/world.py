@@ -27,6 +27,28 @@ LEVELS = (0.01, 0.04, 0.16)
 TILE_CELLS = 256
 
 
+def sample(src: np.ndarray, rows: np.ndarray, cols: np.ndarray, nearest: bool = False) -> np.ndarray:
+    """Values of a raster at fractional (row, col) points (any shape), bilinear or nearest.
+
+    ``cv2.remap`` wants 2-D maps under 32767 on a side, so the points are laid out in rows of 1024.
+    """
+    shape = np.shape(rows)
+    r = np.asarray(rows, np.float32).reshape(-1)
+    c = np.asarray(cols, np.float32).reshape(-1)
+    n = r.size
+    w = 1024
+    pad = (-n) % w
+    if pad:
+        r = np.concatenate([r, np.zeros(pad, np.float32)])
+        c = np.concatenate([c, np.zeros(pad, np.float32)])
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    if nearest:
+        r, c = np.round(r), np.round(c)
+    out = cv2.remap(src, c.reshape(-1, w), r.reshape(-1, w), interp, borderMode=cv2.BORDER_REPLICATE)
+    extra = src.shape[2:] if src.ndim == 3 else ()
+    return out.reshape((-1,) + extra)[:n].reshape(shape + extra)
+
+
 @dataclass
 class Patch:
     """A rectangular raster of the world at one level; see the module doc for indexing."""
@@ -264,5 +286,4 @@ class IceWorld:
         x, y = np.asarray(x, float), np.asarray(y, float)
         p = self.patch(level, x.min(), x.max(), y.min(), y.max(), layers=("geom",))
         r, cidx = p.to_index(x, y)
-        return cv2.remap(p.geom[..., 0], cidx.astype(np.float32).reshape(-1, 1), r.astype(np.float32).reshape(-1, 1),
-                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(x.shape)
+        return sample(np.ascontiguousarray(p.geom[..., 0]), r, cidx)
