@@ -21,7 +21,7 @@ import numpy as np
 
 from .anomalies import Anomaly
 from .ice import BASE_ALBEDO, ICE_PROPS, ICE_TYPES, ice_fields
-from .noise import fractal_noise_grid, noise_at_points, salt_of
+from .noise import fractal_noise_grid, hash_uniform, noise_at_points, salt_of
 
 LEVELS = (0.01, 0.04, 0.16)
 TILE_CELLS = 256
@@ -154,14 +154,15 @@ class IceWorld:
         if hit is not None:
             self._cache.move_to_end(key)
             return hit
-        t = self._make_tile(level, ti, tj)
-        nbytes = sum(a.nbytes for a in t.values())
-        self._cache[key] = t
-        self._cache_bytes += nbytes
+        return self._cache_put(key, self._make_tile(level, ti, tj))
+
+    def _cache_put(self, key, tile: dict) -> dict:
+        self._cache[key] = tile
+        self._cache_bytes += sum(a.nbytes for a in tile.values())
         while self._cache_bytes > self._cache_limit and len(self._cache) > 1:
             _, old = self._cache.popitem(last=False)
             self._cache_bytes -= sum(a.nbytes for a in old.values())
-        return t
+        return tile
 
     def _make_tile(self, level: int, ti: int, tj: int) -> dict:
         self.tiles_made += 1
@@ -279,6 +280,34 @@ class IceWorld:
                     out[k][r0 - i0:r1 - i0, c0 - j0:c1 - j0] = t[k][r0 - ti * N:r1 - ti * N, c0 - tj * N:c1 - tj * N]
         empty = {k: np.zeros((0,)) for k in shapes if k not in layers}
         return Patch(x0=i0 * c, y0=j0 * c, cell=c, **out, **empty)
+
+    def scatter_patch(self, xmin: float, xmax: float, ymin: float, ymax: float) -> tuple[np.ndarray, float, float]:
+        """Acoustic scatterers fixed to the ice: a complex Gaussian field (re, im) on the 1 cm grid,
+        (n, m, 2) float32, with its origin (x0, y0).  It is what makes sonar speckle frozen while
+        the vehicle is still and decorrelate as it moves."""
+        c = LEVELS[0]
+        N = TILE_CELLS
+        i0, i1 = int(np.floor(xmin / c)) - 1, int(np.ceil(xmax / c)) + 1
+        j0, j1 = int(np.floor(ymin / c)) - 1, int(np.ceil(ymax / c)) + 1
+        out = np.zeros((i1 - i0, j1 - j0, 2), np.float32)
+        for ti in range(i0 // N, (i1 - 1) // N + 1):
+            for tj in range(j0 // N, (j1 - 1) // N + 1):
+                key = ("scatter", ti, tj)
+                t = self._cache.get(key)
+                if t is None:
+                    ii = (ti * N + np.arange(N))[:, None]
+                    jj = (tj * N + np.arange(N))[None, :]
+                    u1 = np.maximum(hash_uniform(ii, jj, salt_of(self.seed, "scatter-r")), 1e-12)
+                    u2 = hash_uniform(ii, jj, salt_of(self.seed, "scatter-a"))
+                    rad = np.sqrt(-np.log(u1))  # unit mean power: E|z|^2 = 1
+                    z = np.stack([rad * np.cos(2 * np.pi * u2), rad * np.sin(2 * np.pi * u2)], axis=-1)
+                    t = self._cache_put(key, {"z": z.astype(np.float32)})
+                else:
+                    self._cache.move_to_end(key)
+                r0, r1 = max(i0, ti * N), min(i1, (ti + 1) * N)
+                c0, c1 = max(j0, tj * N), min(j1, (tj + 1) * N)
+                out[r0 - i0:r1 - i0, c0 - j0:c1 - j0] = t["z"][r0 - ti * N:r1 - ti * N, c0 - tj * N:c1 - tj * N]
+        return out, i0 * c, j0 * c
 
     # --- point queries --------------------------------------------------------------------------
     def relief_at(self, x, y, level: int = 1) -> np.ndarray:

@@ -1,0 +1,208 @@
+"""Forward-looking imaging sonar image formation from the ice geometry.
+
+For every beam (at its bearing from the sonar's own, non-uniform bearing table) and every slant range
+(two samples per range bin), the point of the ice at that range inside the beam's vertical fan is found
+by Newton's method on the elevation angle.  Its return is
+
+    A = sqrt(sigma(theta) * dA * P(elev) * r^(tvg - 40)/10) * z(x, y) * exp(2 i k r)
+
+with ``sigma = refl * (rough cos^2 theta + (1 - rough) cos^8 theta)`` (a Lambert term for rough ice and
+a near-specular one for smooth ice), ``dA = r dphi dr / sin theta`` the ensonified area,
+``P`` the two-way elevation beam pattern (-3 dB at the aperture's edges), spreading compensated by a
+time-varied gain of ``tvg`` dB per decade, and ``z`` complex Gaussian scatterers fixed to the ice.
+A point is in acoustic shadow when a nearer point of the same beam is seen at a lower elevation.
+The coherent sum over each bin is spread across neighbouring beams by the horizontal beam pattern;
+then come the noise floor, near-field ringing and the linear-amplitude 8-bit output.
+
+Because the scatterers are fixed to the ice and the phase follows the two-way path, speckle is frozen
+while the vehicle is still and decorrelates as it moves, as real sensors behave.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..sonar.geometry import SonarGeometry
+from .noise import salt_of
+from .world import LEVELS, IceWorld, sample
+
+
+@dataclass
+class SonarSpec:
+    id: str = "fls"
+    geometry: SonarGeometry = field(default_factory=SonarGeometry.blueview_p900_45)
+    tvg_db_per_decade: float = 30.0
+    gain: float = 480.0  # amplitude to 8-bit counts
+    noise_floor: float = 0.5  # rms of the complex noise, counts
+    ringing: float = 60.0  # near-field ringing amplitude, counts
+    ringing_length: float = 0.35  # m beyond the first bin
+    elevation_support: float = 0.75  # sample elevations within +/- this many apertures (pattern down 7 dB there)
+
+
+class SonarRenderer:
+    NEWTON_STEPS = 3
+
+    def __init__(self, world: IceWorld, spec: SonarSpec, seed: int = 0):
+        self.world, self.spec, self.seed = world, spec, int(seed)
+        g = spec.geometry
+        self.k2 = 4 * np.pi * g.frequency / g.sound_speed  # two-way wavenumber, rad/m
+        dr = g.range_resolution
+        # two samples per bin, at +-dr/4 around the bin centre
+        self.r_samples = (g.ranges[:, None] + np.array([-0.25, 0.25])[None, :] * dr).reshape(-1)
+        self.phase0 = np.mod(self.k2 * self.r_samples, 2 * np.pi).astype(np.float32)
+        lut = np.arange(4096) * (2 * np.pi / 4096)
+        self.cos_lut, self.sin_lut = np.cos(lut).astype(np.float32), np.sin(lut).astype(np.float32)
+        # horizontal beam pattern as a coherent kernel across beams (beams overlap: ~1 deg wide, 0.18 deg apart)
+        spacing = np.median(np.diff(g.bearings)) if g.n_beams > 1 else g.beam_width
+        sig = g.beam_width / (2 * np.sqrt(2 * np.log(2))) / spacing
+        half = max(1, int(np.ceil(2.5 * sig)))
+        k = np.exp(-0.5 * (np.arange(-half, half + 1) / sig) ** 2)
+        self.kernel = (k / np.sqrt((k * k).sum())).astype(np.float32)
+        dphi = np.gradient(g.bearings) if g.n_beams > 1 else np.array([g.beam_width])
+        self.dphi_rel = (dphi / np.median(dphi)).astype(np.float32)
+        rr = g.ranges - g.ranges[0]
+        self.ring_profile = (spec.ringing * np.exp(-rr / (spec.ringing_length / 3)) * (0.75 + 0.25 * np.cos(2 * np.pi * rr / 0.06))).astype(np.float32)
+
+    def render(self, T_world_body: np.ndarray, index: int = 0, no_returns: bool = False) -> tuple[np.ndarray, dict]:
+        """(polar uint8 image (n_bins, n_beams), info) for one body pose."""
+        spec, g = self.spec, self.spec.geometry
+        rng = np.random.default_rng(salt_of(self.seed, "sonar", spec.id, index) & 0xFFFFFFFF)
+        nb, nm = g.n_bins, g.n_beams
+        field_ = np.zeros((nb, nm), np.complex64)
+        info = {"returns": 0.0}
+        if not no_returns:
+            self._ice_returns(T_world_body, field_, info)
+        # horizontal beam pattern: neighbouring beams see overlapping sectors
+        if len(self.kernel) > 1:
+            pad = len(self.kernel) // 2
+            fp = np.pad(field_, ((0, 0), (pad, pad)), mode="edge")
+            acc = np.zeros_like(field_)
+            for i, kv in enumerate(self.kernel):
+                acc += kv * fp[:, i:i + nm]
+            field_ = acc
+        noise = rng.standard_normal((nb, nm, 2), dtype=np.float32) * np.float32(spec.noise_floor / np.sqrt(2))
+        amp = np.abs(field_ * np.float32(spec.gain) + (noise[..., 0] + 1j * noise[..., 1]))
+        amp += self.ring_profile[:, None] * (1 + 0.2 * rng.standard_normal(nm, dtype=np.float32))[None, :]
+        return np.clip(amp + 0.5, 0, 255).astype(np.uint8), info
+
+    def _ice_returns(self, T_wb: np.ndarray, out: np.ndarray, info: dict) -> None:
+        spec, g, world = self.spec, self.spec.geometry, self.world
+        T_ws = T_wb @ g.T_body_sensor
+        R, o = T_ws[:3, :3], T_ws[:3, 3]
+        up = -R[:, 2]  # sonar "up" (elevation +) in world
+        phi = g.bearings
+        a = np.outer(R[:, 0], np.cos(phi)) + np.outer(R[:, 1], np.sin(phi))  # (3, nm) elevation-0 beam axes
+        height = world.ice_draft - o[2]  # < 0
+        if height >= 0:
+            return
+        rmin, rmax = world.relief_bounds
+        E = spec.elevation_support * g.elevation_aperture
+        # which slant ranges can hold ice: between the nearest relief at the highest elevation and the
+        # farthest at the lowest, for the steepest and shallowest beam axes of this attitude
+        up_sin = np.sqrt(np.maximum(0.0, 1 - a[2] ** 2))
+        alpha_axis = np.arcsin(np.clip(-a[2], -1, 1))
+        alpha_hi = np.clip(alpha_axis.max() + E, 1e-3, np.pi / 2)
+        alpha_lo = alpha_axis.min() - E
+        r_near = (-height - rmax) / np.sin(alpha_hi)
+        r_far = (-height - rmin) / np.sin(alpha_lo) if alpha_lo > 0.01 else np.inf
+        rs = self.r_samples
+        j0, j1 = np.searchsorted(rs, r_near), np.searchsorted(rs, r_far)
+        if j1 <= j0:
+            return
+        rf = rs[j0:j1].astype(np.float32)[:, None]  # (J, 1)
+        # solve A cos e + B sin e = C for the elevation e reaching flat ice at range r: per beam,
+        # A cos e + B sin e = Rm cos(e - base)
+        Acoef, Bcoef = a[2], up[2]
+        Rm = np.sqrt(Acoef**2 + Bcoef**2)
+        base = np.arctan2(Bcoef, Acoef).astype(np.float32)[None, :]
+        ratio = np.float32(height) / rf / Rm.astype(np.float32)[None, :]
+        ok = np.abs(ratio) < 1
+        acs = np.arccos(np.clip(ratio, -1, 1))
+        two_pi, pi = np.float32(2 * np.pi), np.float32(np.pi)
+        e1 = (base + acs + pi) % two_pi - pi
+        e2 = (base - acs + pi) % two_pi - pi
+        e = np.where(np.abs(e1) <= np.abs(e2), e1, e2)  # the root nearest the boresight
+        ok &= np.abs(e) < E
+        if not ok.any():
+            return
+        # patch of the world covering every candidate hit (the beam-fan corners bound them)
+        corners = []
+        for rr in (rf[0, 0], rf[-1, 0]):
+            for ee in (-E, E):
+                for k in (0, -1):
+                    corners.append(o[:2] + rr * (np.cos(ee) * a[:2, k] + np.sin(ee) * up[:2]))
+        corners = np.array(corners)
+        margin = (rmax - rmin) / max(np.tan(max(alpha_lo, 0.05)), 0.05)
+        patch = world.patch(1, corners[:, 0].min() - margin, corners[:, 0].max() + margin,
+                            corners[:, 1].min() - margin, corners[:, 1].max() + margin, layers=("geom", "acoustic"))
+        cell = np.float32(LEVELS[1])
+        ax, ay, az = (a[k].astype(np.float32)[None, :] for k in range(3))
+        ux, uy, uz = (np.float32(v) for v in up)
+        ox, oy = np.float32((o[0] - patch.x0) / cell - 0.5), np.float32((o[1] - patch.y0) / cell - 0.5)
+        hz = np.float32(height)
+        E = np.float32(E)
+        for _ in range(self.NEWTON_STEPS):
+            ce, se = np.cos(e), np.sin(e)
+            dx, dy, dz = ce * ax + se * ux, ce * ay + se * uy, ce * az + se * uz
+            gg = sample(patch.geom, ox + rf * dx / cell, oy + rf * dy / cell)
+            f = rf * dz - hz - gg[..., 0]
+            # derivative of the direction w.r.t. the elevation
+            ddx, ddy, ddz = -se * ax + ce * ux, -se * ay + ce * uy, -se * az + ce * uz
+            fp = rf * (ddz - gg[..., 1] * ddx - gg[..., 2] * ddy)
+            fp = np.where(np.abs(fp) < 1e-3, np.float32(-1e-3), fp)
+            e = np.clip(e - f / fp, -E, E)
+        ce, se = np.cos(e), np.sin(e)
+        dx, dy, dz = ce * ax + se * ux, ce * ay + se * uy, ce * az + se * uz
+        mi, mj = ox + rf * dx / cell, oy + rf * dy / cell
+        gg = sample(patch.geom, mi, mj)
+        ac = sample(patch.acoustic, mi, mj)
+        residual = np.abs(rf * dz - hz - gg[..., 0])
+        ok &= residual < 0.05
+        # acoustic shadow: visible only if no nearer sample of the beam is seen lower (world elevation)
+        alpha = -dz  # sin of the world elevation of the ray
+        seen_min = np.minimum.accumulate(np.where(ok, alpha, np.inf), axis=0)
+        ok &= alpha <= seen_min + 1e-4
+        # incidence on the relief: normal (-gx, -gy, 1)/|.| against -d
+        nrm = np.sqrt(1 + gg[..., 1] ** 2 + gg[..., 2] ** 2)
+        cos_t = np.clip((gg[..., 1] * dx + gg[..., 2] * dy - dz) / nrm, 0.0, 1.0)
+        sin_t = np.sqrt(np.maximum(1 - cos_t * cos_t, 0.01))
+        refl, rough = ac[..., 0], ac[..., 1]
+        c2 = cos_t * cos_t
+        sigma = refl * (rough * c2 + (1 - rough) * c2 * c2 * c2 * c2)
+        pattern = np.exp(np.float32(-4 * np.log(2)) * (e / np.float32(g.elevation_aperture)) ** 2)
+        # ensonified area relative to a 5 m sample of a median-width beam
+        area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t
+        power = sigma * area * pattern * rf ** np.float32((spec.tvg_db_per_decade - 40) / 10)
+        power = np.where(ok, power, 0.0).astype(np.float32)
+        # scatterers fixed to the ice, one per 1 cm cell: each sample takes the nearest scatterer, with
+        # the two-way phase of that scatterer's own range (the sample's range plus the offset along the ray)
+        wx, wy = o[0] + rf * dx, o[1] + rf * dy
+        if ok.any():
+            zf, zx0, zy0 = world.scatter_patch(float(wx[ok].min()), float(wx[ok].max()), float(wy[ok].min()), float(wy[ok].max()))
+        else:
+            return
+        c0 = LEVELS[0]
+        fi, fj = (wx - zx0) / c0 - 0.5, (wy - zy0) / c0 - 0.5
+        ni, nj = np.round(fi), np.round(fj)
+        z = sample(zf, ni, nj, nearest=True)
+        k2 = np.float32(self.k2)
+        ph = self.phase0[j0:j1, None] + k2 * c0 * ((ni - fi) * dx + (nj - fj) * dy)
+        amp = np.sqrt(power)
+        q = (ph * np.float32(len(self.cos_lut) / (2 * np.pi))).astype(np.int32) & (len(self.cos_lut) - 1)
+        cr, sr = self.cos_lut[q], self.sin_lut[q]
+        re = amp * (z[..., 0] * cr - z[..., 1] * sr)
+        im = amp * (z[..., 0] * sr + z[..., 1] * cr)
+        J = re.shape[0]
+        # two samples per bin -> bins
+        b0 = j0 // 2
+        if j0 % 2:
+            re = np.vstack([np.zeros((1, re.shape[1]), np.float32), re])
+            im = np.vstack([np.zeros((1, im.shape[1]), np.float32), im])
+        if re.shape[0] % 2:
+            re = np.vstack([re, np.zeros((1, re.shape[1]), np.float32)])
+            im = np.vstack([im, np.zeros((1, im.shape[1]), np.float32)])
+        nbins = re.shape[0] // 2
+        out[b0:b0 + nbins] += (re.reshape(nbins, 2, -1).sum(1) + 1j * im.reshape(nbins, 2, -1).sum(1)).astype(np.complex64)
+        info["returns"] = float(ok.mean()) * J / max(len(self.r_samples), 1)

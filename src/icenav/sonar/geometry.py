@@ -1,0 +1,151 @@
+"""Forward-looking sonar geometry: explicit range and bearing tables, polar <-> Cartesian.
+
+Polar images: rows = range bins (row 0 nearest), columns = beams (column 0 port-most).  Ranges and
+bearings are explicit arrays because real sensors have non-uniform bearing tables; Cartesian fans
+are made by backward mapping only (each output pixel looks up its range and bearing).
+
+Sonar frame: x along the boresight, y to starboard; bearing is positive to starboard, elevation
+positive up toward the ice (the boresight is tilted up by ``tilt`` from the body x axis).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..core.geometry import pose_body_sensor, rotation_body_sonar
+
+
+def sine_spaced_bearings(n_beams: int, fov: float) -> np.ndarray:
+    """Bearings equally spaced in sin(bearing), as a linear array's beamformer steers them
+    (denser toward the edges in angle): a realistic non-uniform table."""
+    s = np.linspace(-np.sin(fov / 2), np.sin(fov / 2), n_beams)
+    return np.arcsin(s)
+
+
+@dataclass
+class SonarGeometry:
+    ranges: np.ndarray  # (n_bins,) slant range of each bin centre, m, increasing
+    bearings: np.ndarray  # (n_beams,) rad, increasing (port negative)
+    elevation_aperture: float = np.radians(20.0)  # full vertical beam width, rad
+    tilt: float = np.radians(30.0)  # boresight above the body x axis, rad
+    position: tuple[float, float, float] = (0.6, 0.0, -0.15)  # lever arm in the body frame, m
+    sound_speed: float = 1440.0
+    frequency: float = 900e3
+    beam_width: float = np.radians(1.0)  # horizontal one-way -3 dB width, rad
+    extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.ranges = np.asarray(self.ranges, dtype=np.float64).reshape(-1)
+        self.bearings = np.asarray(self.bearings, dtype=np.float64).reshape(-1)
+
+    @classmethod
+    def blueview_p900_45(cls, **kw) -> "SonarGeometry":
+        """BlueView P900-45-like defaults: 45 deg, 256 beams, 20 deg elevation, 2.54 cm bins, 1-20 m."""
+        n_beams = kw.pop("n_beams", 256)
+        fov = kw.pop("fov", np.radians(45.0))
+        r_min, r_max, dr = kw.pop("range_min", 1.0), kw.pop("range_max", 20.0), kw.pop("range_resolution", 0.0254)
+        n_bins = int(round((r_max - r_min) / dr))
+        ranges = r_min + (np.arange(n_bins) + 0.5) * dr
+        return cls(ranges=ranges, bearings=sine_spaced_bearings(n_beams, fov), **kw)
+
+    @property
+    def n_bins(self) -> int:
+        return len(self.ranges)
+
+    @property
+    def n_beams(self) -> int:
+        return len(self.bearings)
+
+    @property
+    def range_resolution(self) -> float:
+        return float(np.median(np.diff(self.ranges))) if self.n_bins > 1 else 0.0
+
+    @property
+    def fov(self) -> float:
+        return float(self.bearings[-1] - self.bearings[0])
+
+    @property
+    def R_body_sonar(self) -> np.ndarray:
+        return rotation_body_sonar(self.tilt)
+
+    @property
+    def T_body_sensor(self) -> np.ndarray:
+        return pose_body_sensor(self.R_body_sonar, self.position)
+
+    # --- table lookups --------------------------------------------------------------------------
+    def bin_of_range(self, r) -> np.ndarray:
+        """Fractional row index of slant range(s) (interpolated in the range table)."""
+        return np.interp(r, self.ranges, np.arange(self.n_bins), left=-1.0, right=-1.0)
+
+    def beam_of_bearing(self, b) -> np.ndarray:
+        """Fractional column index of bearing(s) (interpolated in the non-uniform bearing table)."""
+        return np.interp(b, self.bearings, np.arange(self.n_beams), left=-1.0, right=-1.0)
+
+    # --- Cartesian fan ----------------------------------------------------------------------------
+    def fan_maps(self, resolution: float | None = None, width: int | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+        """Backward maps (map_col, map_row) from a Cartesian fan image to the polar image, and the
+        fan's pixel size (m).  Fan image: apex at the bottom centre, boresight up, starboard right."""
+        r_max = float(self.ranges[-1])
+        half = max(abs(self.bearings[0]), abs(self.bearings[-1]))
+        if resolution is None:
+            width = width or 2 * int(np.ceil(r_max * np.sin(half) / max(self.range_resolution, 1e-3)))
+            resolution = 2 * r_max * np.sin(half) / width
+        W = int(np.ceil(2 * r_max * np.sin(half) / resolution))
+        H = int(np.ceil(r_max / resolution))
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        y = (u + 0.5 - W / 2) * resolution  # starboard
+        x = (H - v - 0.5) * resolution  # forward along the boresight
+        r = np.hypot(x, y)
+        b = np.arctan2(y, x)
+        rows = self.bin_of_range(r).astype(np.float32)
+        cols = self.beam_of_bearing(b).astype(np.float32)
+        return cols, rows, float(resolution)
+
+    def to_fan(self, polar: np.ndarray, resolution: float | None = None, maps=None) -> np.ndarray:
+        """Cartesian fan view of a polar image (outside the fan: 0)."""
+        cols, rows, _ = maps if maps is not None else self.fan_maps(resolution)
+        return cv2.remap(polar, cols, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    # --- sonar.yaml -----------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "n_bins": self.n_bins,
+            "n_beams": self.n_beams,
+            "ranges": [round(float(r), 6) for r in self.ranges],
+            "bearings": [round(float(b), 9) for b in self.bearings],
+            "range_resolution": round(self.range_resolution, 6),
+            "elevation_aperture": float(self.elevation_aperture),
+            "beam_width": float(self.beam_width),
+            "tilt": float(self.tilt),
+            "T_body_sensor": [[float(v) for v in row] for row in self.T_body_sensor],
+            "sound_speed": float(self.sound_speed),
+            "frequency": float(self.frequency),
+            **self.extra,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SonarGeometry":
+        T = np.asarray(d.get("T_body_sensor", np.eye(4)), dtype=float).reshape(4, 4)
+        known = {"n_bins", "n_beams", "ranges", "bearings", "range_resolution", "elevation_aperture", "beam_width",
+                 "tilt", "T_body_sensor", "sound_speed", "frequency"}
+        return cls(
+            ranges=np.asarray(d["ranges"], float),
+            bearings=np.asarray(d["bearings"], float),
+            elevation_aperture=float(d.get("elevation_aperture", np.radians(20))),
+            tilt=float(d.get("tilt", 0.0)),
+            position=tuple(T[:3, 3]),
+            sound_speed=float(d.get("sound_speed", 1440.0)),
+            frequency=float(d.get("frequency", 900e3)),
+            beam_width=float(d.get("beam_width", np.radians(1.0))),
+            extra={k: v for k, v in d.items() if k not in known},
+        )
+
+
+def horizontal_range(slant_range, altitude: float):
+    """Horizontal distance on the ice plane of a return at ``slant_range``, for a sonar ``altitude``
+    metres below flat ice (the elevation of the return is fixed by the geometry, not by the tilt)."""
+    r = np.asarray(slant_range, dtype=float)
+    return np.sqrt(np.maximum(r * r - altitude * altitude, 0.0))
