@@ -1,0 +1,237 @@
+"""The ``icenav`` command line: thin, imports lazily, turns known errors into one line and status 2."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="Navigation and mapping beneath sea ice from an underwater vehicle's sonar and camera.")
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"icenav: error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _progress(label: str):
+    """A rich progress bar on stderr (frames done, frames/s, time left) as a callback(done, total)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
+
+    prog = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
+                    TextColumn("{task.fields[fps]} frames/s"), TimeRemainingColumn(), console=Console(stderr=True))
+    task = prog.add_task(label, total=None, fps="-")
+
+    def cb(done: int, total: int) -> None:
+        if not prog.live.is_started:
+            prog.start()
+        speed = prog.tasks[0].speed
+        prog.update(task, completed=done, total=total, fps=f"{speed:.1f}" if speed else "-")
+        if done >= total:
+            prog.stop()
+
+    return prog, cb
+
+
+@app.command()
+def simulate(
+    scenario: Optional[str] = typer.Argument(None, help="{trajectory}-{ice}-{camera}, e.g. surge-all-up; or 'calibration'"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="dataset folder to write"),
+    list_: bool = typer.Option(False, "--list", help="list the named scenarios and exit"),
+    distance: Optional[float] = typer.Option(None, help="m, translation trajectories"),
+    angle: Optional[float] = typer.Option(None, help="deg, yaw-only"),
+    speed: Optional[float] = typer.Option(None, help="m/s"),
+    altitude: Optional[float] = typer.Option(None, help="m below the ice"),
+    seed: Optional[int] = typer.Option(None, help="random seed (same seed, same bytes)"),
+    camera_rate: Optional[float] = typer.Option(None, help="Hz"),
+    sonar_rate: Optional[float] = typer.Option(None, help="Hz"),
+    no_sonar: bool = typer.Option(False, "--no-sonar", help="cameras only"),
+    event: list[str] = typer.Option([], help="KIND:START:DURATION[:MODE], e.g. ice-out-of-view:20:30:descend (s)"),
+    config: Optional[Path] = typer.Option(None, help="YAML file of SimulationConfig fields, merged over the scenario"),
+    views: int = typer.Option(20, help="calibration: number of chessboard views"),
+    camera: str = typer.Option("up", help="calibration: up | fwd"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+    dump_config: bool = typer.Option(False, "--dump-config", help="print the resolved configuration and exit"),
+) -> None:
+    """Simulate an under-ice mission (camera + forward-looking sonar + nav, with exact truth)."""
+    from .core.errors import IcenavError
+
+    try:
+        from .sim import scenarios
+
+        if list_:
+            ref = set(scenarios.REFERENCE)
+            for name in scenarios.all_names():
+                typer.echo(f"{name}{'  (reference)' if name in ref else ''}")
+            return
+        if scenario is None:
+            _fail("give a scenario name (icenav simulate --list) or 'calibration'")
+        if scenario == "calibration":
+            return _simulate_calibration(out, views, camera, seed or 0, force)
+        cfg = scenarios.scenario(scenario)
+        if config is not None:
+            from .config import SimulationConfig, load_yaml_config
+
+            cfg = load_yaml_config(config, SimulationConfig, cfg.model_dump())
+        _apply_overrides(cfg, distance, angle, speed, altitude, seed, camera_rate, sonar_rate, no_sonar, event)
+        if dump_config:
+            import yaml
+
+            typer.echo(yaml.safe_dump(cfg.model_dump(mode="json"), sort_keys=False))
+            return
+        if out is None:
+            _fail("give --out DATASET_FOLDER")
+        from .sim.mission import simulate as run
+
+        prog, cb = _progress(f"simulating {cfg.name}")
+        try:
+            path = run(cfg, out, overwrite=force, progress=cb)
+        finally:
+            if prog.live.is_started:
+                prog.stop()
+        typer.echo(f"wrote {path}")
+    except IcenavError as e:
+        _fail(str(e))
+
+
+def _apply_overrides(cfg, distance, angle, speed, altitude, seed, camera_rate, sonar_rate, no_sonar, events) -> None:
+    from pydantic import ValidationError
+
+    from .config import EventConfig, format_validation_error
+    from .core.errors import ConfigError
+
+    try:
+        if distance is not None:
+            cfg.trajectory.distance = distance
+        if angle is not None:
+            cfg.trajectory.angle_deg = angle
+        if speed is not None:
+            cfg.trajectory.speed = speed
+        if altitude is not None:
+            cfg.trajectory.altitude = altitude
+        if seed is not None:
+            cfg.seed = seed
+        if camera_rate is not None:
+            for c in cfg.cameras:
+                c.rate = camera_rate
+        if sonar_rate is not None:
+            cfg.sonar.rate = sonar_rate
+        if no_sonar:
+            cfg.sonar.enabled = False
+        for spec in events:
+            parts = spec.split(":")
+            if len(parts) not in (3, 4):
+                raise ConfigError(f"--event {spec!r}: expected KIND:START:DURATION[:MODE]")
+            try:
+                start, dur = float(parts[1]), float(parts[2])
+            except ValueError:
+                raise ConfigError(f"--event {spec!r}: START and DURATION must be numbers (s)") from None
+            ev = EventConfig(kind=parts[0], start=start, duration=dur, mode=parts[3] if len(parts) == 4 else "descend")
+            cfg.trajectory.events = [*cfg.trajectory.events, ev]
+    except ValidationError as e:
+        raise ConfigError(format_validation_error("argument", e)) from None
+    # semantic checks that pydantic cannot do field by field
+    from .sim.trajectories import EVENT_KINDS
+
+    for e in cfg.trajectory.events:
+        if e.kind not in EVENT_KINDS:
+            raise ConfigError(f"event kind {e.kind!r}: expected one of {', '.join(EVENT_KINDS)}")
+
+
+def _simulate_calibration(out: Optional[Path], views: int, camera: str, seed: int, force: bool) -> None:
+    from .sim.calibration import write_calibration_set
+
+    if out is None:
+        _fail("give --out FOLDER for the chessboard views")
+    path = write_calibration_set(out, camera=camera, views=views, seed=seed, overwrite=force)
+    typer.echo(f"wrote {path}")
+
+
+@app.command()
+def info(dataset: Path = typer.Argument(..., help="dataset folder")) -> None:
+    """Print what a dataset holds: sensors, frame counts, rates, duration, truth."""
+    from .core.errors import IcenavError
+
+    try:
+        from .io.dataset import Dataset
+
+        s = Dataset(dataset).summary()
+    except IcenavError as e:
+        _fail(str(e))
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(f"[bold]{s['name']}[/bold]  {s['path']}  duration {s['duration']:.2f} s")
+    t = Table("sensor", "type", "frames", "rate (Hz)", "size", "start (s)", "duration (s)")
+    for x in s["sensors"]:
+        t.add_row(x["id"], x["type"], str(x["frames"]), f"{x['rate_hz']:.3f}", x["size"],
+                  f"{x['start']:.3f}" if x["start"] is not None else "-", f"{x['duration']:.2f}")
+    con.print(t)
+    if s["nav"]:
+        con.print("nav: " + ", ".join(f"{k} ({v['samples']} samples, {v['rate_hz']} Hz)" for k, v in s["nav"].items()))
+    else:
+        con.print("nav: none")
+    if s["truth"]:
+        con.print("truth: " + ", ".join(f"{k} {v}" for k, v in s["truth"].items()))
+    else:
+        con.print("truth: none")
+
+
+@app.command()
+def preview(
+    dataset: Path = typer.Argument(..., help="dataset folder"),
+    out: Optional[Path] = typer.Option(None, "--out", "-o", help="PNG to write (default DATASET/preview.png)"),
+    frames: int = typer.Option(5, help="frames per sensor in the strip"),
+) -> None:
+    """One PNG: the truth map (ice regions, anomalies, trajectory) and a strip of camera and sonar frames."""
+    from .core.errors import IcenavError
+
+    try:
+        from .preview import write_preview
+
+        path = write_preview(dataset, out, frames)
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"wrote {path}")
+
+
+@app.command()
+def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="folder for the demo's dataset and preview"),
+         distance: float = typer.Option(30.0, help="m of the all-ice s-curve to simulate")) -> None:
+    """Simulate a short all-ice s-curve mission (both cameras + sonar) and write its preview."""
+    import time
+
+    from .core.errors import IcenavError
+    from .preview import write_preview
+    from .sim.mission import simulate as run
+    from .sim.scenarios import scenario as get
+
+    try:
+        cfg = get("scurve-all-both")
+        cfg.trajectory.distance = distance
+        out.mkdir(parents=True, exist_ok=True)
+        t0 = time.time()
+        prog, cb = _progress("simulating scurve-all-both")
+        try:
+            ds = run(cfg, out / "dataset", overwrite=True, progress=cb)
+        finally:
+            if prog.live.is_started:
+                prog.stop()
+        png = write_preview(ds, out / "preview.png")
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"dataset: {ds}  ({time.time() - t0:.0f} s)")
+    typer.echo(f"preview: {png}")
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

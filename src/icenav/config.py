@@ -1,0 +1,163 @@
+"""Configuration models (pydantic).  Every result folder gets the resolved config written beside it.
+
+Units are SI inside; angles in configuration files and on the command line are degrees (the models
+say so in their field names: ``*_deg``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from .core.errors import ConfigError
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class EventConfig(_Model):
+    kind: str = Field(description="ice-out-of-view | camera-dropout | sonar-no-returns")
+    start: float = Field(ge=0, description="s from the start of the mission")
+    duration: float = Field(gt=0, description="s")
+    mode: str = Field("descend", description="ice-out-of-view: descend | pitch")
+    depth: float = Field(16.0, gt=0, description="m added to the depth when descending")
+    pitch_deg: float = Field(-35.0, description="pitch added when pitching away")
+    ramp: float = Field(8.0, ge=0, description="s to ramp in and out")
+
+
+class TrajectoryConfig(_Model):
+    kind: str = "surge"
+    distance: float = Field(600.0, gt=0, description="m, translation trajectories")
+    angle_deg: float = Field(360.0, gt=0, description="yaw-only rotation")
+    speed: float = Field(0.5, gt=0, description="m/s")
+    yaw_rate_deg: float = Field(5.0, gt=0, description="deg/s, yaw-only")
+    altitude: float = Field(2.5, gt=0, description="m below the ice")
+    radius: float = Field(30.0, gt=0, description="m, s-curve semicircles")
+    leg: float = Field(50.0, gt=0, description="m, lawnmower")
+    spacing: float = Field(4.0, gt=0, description="m, lawnmower line spacing")
+    roll_pitch_amplitude_deg: float = Field(0.0, ge=0, le=20)
+    roll_pitch_period: float = Field(9.0, gt=0)
+    current: tuple[float, float] = Field((0.0, 0.0), description="m/s drift (north, east)")
+    heading_deg: float = 0.0
+    events: list[EventConfig] = Field(default_factory=list)
+
+    @field_validator("kind")
+    @classmethod
+    def _kind(cls, v):
+        from .sim.trajectories import KINDS
+
+        if v not in KINDS:
+            raise ValueError(f"expected one of {', '.join(KINDS)}")
+        return v
+
+
+class CameraConfig(_Model):
+    id: str
+    tilt_deg: float = Field(90.0, ge=-90, le=90, description="90 = up-looking, 0 = forward")
+    width: int = Field(640, ge=32, le=8192)
+    height: int = Field(480, ge=32, le=8192)
+    hfov_deg: float = Field(70.0, gt=5, lt=175)
+    distortion_model: str = "radtan"
+    distortion: list[float] = Field(default_factory=lambda: [-0.15, 0.05, 0.001, -0.0008, 0.0])
+    position: tuple[float, float, float] = (0.4, 0.0, -0.1)
+    rate: float = Field(10.0, gt=0, description="Hz")
+    offset: float = Field(0.013, ge=0, description="s, first frame after the mission start")
+    jitter: float = Field(0.002, ge=0, description="s, timestamp jitter (std)")
+    structure: str = Field("none", description="none | frame | tether: the vehicle's own structure in view")
+    lamp_power: float = Field(9.0, gt=0)
+    exposure: float = Field(1.6, gt=0)
+
+
+class SonarConfig(_Model):
+    id: str = "fls"
+    enabled: bool = True
+    n_beams: int = Field(256, ge=8, le=2048)
+    fov_deg: float = Field(45.0, gt=1, lt=180)
+    range_min: float = Field(1.0, gt=0)
+    range_max: float = Field(20.0, gt=0)
+    range_resolution: float = Field(0.0254, gt=0)
+    elevation_aperture_deg: float = Field(20.0, gt=0, lt=90)
+    tilt_deg: float = Field(30.0, ge=-90, le=90)
+    position: tuple[float, float, float] = (0.6, 0.0, -0.15)
+    rate: float = Field(2.0, gt=0, description="Hz")
+    offset: float = Field(0.041, ge=0)
+    jitter: float = Field(0.004, ge=0)
+    gain: float = Field(480.0, gt=0)
+    noise_floor: float = Field(0.5, ge=0)
+
+
+class NavConfig(_Model):
+    enabled: bool = True
+    rate: float = Field(5.0, gt=0)
+    depth_noise: float = Field(0.02, ge=0, description="m")
+    altitude_noise: float = Field(0.03, ge=0, description="m")
+    altitude_max: float = Field(30.0, gt=0, description="m; no altitude beyond")
+    heading_bias_deg: float = 12.0
+    heading_noise_deg: float = Field(3.0, ge=0)
+    heading_walk_deg: float = Field(0.4, ge=0, description="deg per sqrt(s) random walk")
+
+
+class WorldConfig(_Model):
+    ice: str = "all"
+    ice_draft: float = Field(3.0, gt=0, description="m, depth of the ice underside")
+    relief_scale: float = Field(1.0, ge=0)
+    texture_scale: float = Field(1.0, ge=0)
+    block: float = Field(40.0, gt=2, description="m, region size of the all-ice layout")
+    anomaly_spacing: float = Field(12.0, gt=0, description="m along the camera's view path")
+    min_anomalies: int = Field(24, ge=0)
+    origin_lat: float | None = -77.85
+    origin_lon: float | None = 166.67
+
+    @field_validator("ice")
+    @classmethod
+    def _ice(cls, v):
+        from .sim.ice import ICE_TYPES
+
+        if v != "all" and v not in ICE_TYPES:
+            raise ValueError(f"expected all or one of {', '.join(ICE_TYPES)}")
+        return v
+
+
+class SimulationConfig(_Model):
+    name: str = "custom"
+    seed: int = 0
+    trajectory: TrajectoryConfig = Field(default_factory=TrajectoryConfig)
+    world: WorldConfig = Field(default_factory=WorldConfig)
+    cameras: list[CameraConfig] = Field(default_factory=lambda: [CameraConfig(id="cam_up")])
+    sonar: SonarConfig = Field(default_factory=SonarConfig)
+    nav: NavConfig = Field(default_factory=NavConfig)
+
+
+def format_validation_error(source: str, err: ValidationError) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"]) or "(root)"
+    extra = f" (and {len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"{source}: {loc}: {e['msg']}{extra}"
+
+
+def load_yaml_config(path: str | Path, model: type[_Model], base: dict | None = None) -> _Model:
+    """Validate a YAML file against ``model`` (merged over ``base``); errors name the file and field."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level")
+    merged = deep_merge(base or {}, data)
+    try:
+        return model.model_validate(merged)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(str(path), e)) from None
+
+
+def deep_merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out

@@ -1,0 +1,1 @@
+"""Under-ice simulator: ice world, anomalies, trajectories, camera and FLS image formation."""

@@ -1,0 +1,1 @@
+"""Forward-looking sonar: geometry (polar <-> Cartesian) and, later, odometry estimators."""
