@@ -68,7 +68,7 @@ class CameraConfig(_Model):
     jitter: float = Field(0.002, ge=0, description="s, timestamp jitter (std)")
     structure: str = Field("none", description="none | frame | tether: the vehicle's own structure in view")
     lamp_power: float = Field(9.0, gt=0)
-    exposure: float = Field(1.6, gt=0)
+    exposure: float | None = Field(None, gt=0, description="default: 1.6 up-looking, 3.2 forward (more distant ice)")
 
 
 class SonarConfig(_Model):

@@ -45,7 +45,8 @@ class Mission:
 
 def camera_spec(c) -> CameraSpec:
     K = CameraIntrinsics.from_fov(c.width, c.height, c.hfov_deg, c.distortion_model, c.distortion)
-    optics = Optics(lamp_power=c.lamp_power, exposure=c.exposure)
+    exposure = c.exposure if c.exposure is not None else (1.6 if c.tilt_deg > 45 else 3.2)
+    optics = Optics(lamp_power=c.lamp_power, exposure=exposure)
     return CameraSpec(c.id, K, np.radians(c.tilt_deg), tuple(c.position), c.structure, optics)
 
 

@@ -51,9 +51,8 @@ class SonarRenderer:
         dr = g.range_resolution
         # two samples per bin, at +-dr/4 around the bin centre
         self.r_samples = (g.ranges[:, None] + np.array([-0.25, 0.25])[None, :] * dr).reshape(-1)
-        self.phase0 = np.mod(self.k2 * self.r_samples, 2 * np.pi).astype(np.float32)
-        lut = np.arange(4096) * (2 * np.pi / 4096)
-        self.cos_lut, self.sin_lut = np.cos(lut).astype(np.float32), np.sin(lut).astype(np.float32)
+        phase0 = np.mod(self.k2 * self.r_samples, 2 * np.pi)
+        self.cos_phase0, self.sin_phase0 = np.cos(phase0).astype(np.float32), np.sin(phase0).astype(np.float32)
         # horizontal beam pattern as a coherent kernel across beams (beams overlap: ~1 deg wide, 0.18 deg apart)
         spacing = np.median(np.diff(g.bearings)) if g.n_beams > 1 else g.beam_width
         sig = g.beam_width / (2 * np.sqrt(2 * np.log(2))) / spacing
@@ -63,6 +62,8 @@ class SonarRenderer:
         dphi = np.gradient(g.bearings) if g.n_beams > 1 else np.array([g.beam_width])
         self.dphi_rel = (dphi / np.median(dphi)).astype(np.float32)
         rr = g.ranges - g.ranges[0]
+        # near-field ringing: a fixed pattern across beams (it belongs to the transducer), barely varying
+        self.ring_beams = (1 + 0.2 * np.random.default_rng(salt_of(seed, "ring") & 0xFFFFFFFF).standard_normal(g.n_beams)).astype(np.float32)
         self.ring_profile = (spec.ringing * np.exp(-rr / (spec.ringing_length / 3)) * (0.75 + 0.25 * np.cos(2 * np.pi * rr / 0.06))).astype(np.float32)
 
     def render(self, T_world_body: np.ndarray, index: int = 0, no_returns: bool = False) -> tuple[np.ndarray, dict]:
@@ -74,6 +75,7 @@ class SonarRenderer:
         info = {"returns": 0.0}
         if not no_returns:
             self._ice_returns(T_world_body, field_, info)
+            self._point_returns(T_world_body, field_)
         # horizontal beam pattern: neighbouring beams see overlapping sectors
         if len(self.kernel) > 1:
             pad = len(self.kernel) // 2
@@ -84,8 +86,35 @@ class SonarRenderer:
             field_ = acc
         noise = rng.standard_normal((nb, nm, 2), dtype=np.float32) * np.float32(spec.noise_floor / np.sqrt(2))
         amp = np.abs(field_ * np.float32(spec.gain) + (noise[..., 0] + 1j * noise[..., 1]))
-        amp += self.ring_profile[:, None] * (1 + 0.2 * rng.standard_normal(nm, dtype=np.float32))[None, :]
+        amp += self.ring_profile[:, None] * (self.ring_beams + 0.02 * rng.standard_normal(nm, dtype=np.float32))[None, :]
         return np.clip(amp + 0.5, 0, 255).astype(np.uint8), info
+
+    def _point_returns(self, T_wb: np.ndarray, out: np.ndarray) -> None:
+        """Discrete strong scatterers (the world's ``point_targets``: corner reflectors, moorings, a
+        weight on a line): each adds one coherent echo at its slant range and bearing, weighted by the
+        elevation beam pattern, split between the two beams that straddle its bearing."""
+        targets = getattr(self.world, "point_targets", None)
+        if not targets:
+            return
+        g = self.spec.geometry
+        T_ws = T_wb @ g.T_body_sensor
+        for x, y, z, strength in targets:
+            q = (np.array([x, y, z]) - T_ws[:3, 3]) @ T_ws[:3, :3]
+            r = float(np.linalg.norm(q))
+            if r <= 0:
+                continue
+            elev = float(np.arcsin(-q[2] / r))
+            row = float(g.bin_of_range(r))
+            col = float(g.beam_of_bearing(np.arctan2(q[1], q[0])))
+            if row < 0 or col < 0 or abs(elev) > self.spec.elevation_support * g.elevation_aperture:
+                continue
+            amp = np.sqrt(strength * np.exp(-4 * np.log(2) * (elev / g.elevation_aperture) ** 2))
+            phase = np.exp(1j * np.mod(self.k2 * r, 2 * np.pi))
+            i, c0 = int(round(row)), int(np.floor(col))
+            f = col - c0
+            out[i, c0] += np.complex64(amp * (1 - f) * phase)
+            if c0 + 1 < g.n_beams:
+                out[i, c0 + 1] += np.complex64(amp * f * phase)
 
     def _ice_returns(self, T_wb: np.ndarray, out: np.ndarray, info: dict) -> None:
         spec, g, world = self.spec, self.spec.geometry, self.world
@@ -176,22 +205,22 @@ class SonarRenderer:
         area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t
         power = sigma * area * pattern * rf ** np.float32((spec.tvg_db_per_decade - 40) / 10)
         power = np.where(ok, power, 0.0).astype(np.float32)
-        # scatterers fixed to the ice, one per 1 cm cell: each sample takes the nearest scatterer, with
-        # the two-way phase of that scatterer's own range (the sample's range plus the offset along the ray)
+        # scatterers fixed to the ice: a complex Gaussian field on the 1 cm grid, interpolated at the
+        # sample's point of the ice (and renormalised to unit power), with the two-way phase of the
+        # sample's range.  A point of the ice keeps its scatterer from frame to frame; only the phase
+        # differences inside a cell change as the geometry changes, so speckle is frozen while the
+        # vehicle is still and decorrelates as it moves.
         wx, wy = o[0] + rf * dx, o[1] + rf * dy
-        if ok.any():
-            zf, zx0, zy0 = world.scatter_patch(float(wx[ok].min()), float(wx[ok].max()), float(wy[ok].min()), float(wy[ok].max()))
-        else:
+        if not ok.any():
             return
+        zf, zx0, zy0 = world.scatter_patch(float(wx[ok].min()), float(wx[ok].max()), float(wy[ok].min()), float(wy[ok].max()))
         c0 = LEVELS[0]
         fi, fj = (wx - zx0) / c0 - 0.5, (wy - zy0) / c0 - 0.5
-        ni, nj = np.round(fi), np.round(fj)
-        z = sample(zf, ni, nj, nearest=True)
-        k2 = np.float32(self.k2)
-        ph = self.phase0[j0:j1, None] + k2 * c0 * ((ni - fi) * dx + (nj - fj) * dy)
-        amp = np.sqrt(power)
-        q = (ph * np.float32(len(self.cos_lut) / (2 * np.pi))).astype(np.int32) & (len(self.cos_lut) - 1)
-        cr, sr = self.cos_lut[q], self.sin_lut[q]
+        z = sample(zf, fi, fj)
+        u, v = fi - np.floor(fi), fj - np.floor(fj)
+        var = ((1 - u) ** 2 + u * u) * ((1 - v) ** 2 + v * v)
+        amp = np.sqrt(power / var)
+        cr, sr = self.cos_phase0[j0:j1, None], self.sin_phase0[j0:j1, None]
         re = amp * (z[..., 0] * cr - z[..., 1] * sr)
         im = amp * (z[..., 0] * sr + z[..., 1] * cr)
         J = re.shape[0]

@@ -127,6 +127,8 @@ class IceWorld:
         self.seed = int(seed)
         self.layout = Layout(ice, self.seed, block=block)
         self.anomalies = list(anomalies or [])
+        #: discrete strong acoustic scatterers (x, y, z, strength): corner reflectors, moorings
+        self.point_targets: list[tuple[float, float, float, float]] = []
         self.ice_draft = float(ice_draft)
         self.relief_scale = float(relief_scale)
         self.texture_scale = float(texture_scale)
@@ -190,7 +192,7 @@ class IceWorld:
             refl += w * p.reflectivity
             rough += w * p.roughness
             transm += w * p.transmission
-        refl *= 1.0 + 0.3 * fractal_noise_grid(xs, ys, 0.3, salt_of(self.seed, "refl"), octaves=3, min_wavelength=2 * c)
+        refl *= 1.0 + 0.3 * self.texture_scale * fractal_noise_grid(xs, ys, 0.3, salt_of(self.seed, "refl"), octaves=3, min_wavelength=2 * c)
         ambient = transm * (0.6 + 0.4 * fractal_noise_grid(xs, ys, 18.0, salt_of(self.seed, "ambient"), octaves=3))
         albedo = BASE_ALBEDO[None, None, :] * (1.0 + albmod)[..., None]
         anom = np.zeros(X.shape, np.int16)

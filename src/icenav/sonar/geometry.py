@@ -144,6 +144,40 @@ class SonarGeometry:
         )
 
 
+def flat_ice_points(g: SonarGeometry, T_world_sonar: np.ndarray, ice_z: float) -> np.ndarray:
+    """World points (n_bins, n_beams, 3) of flat ice at depth ``ice_z`` seen in each polar cell
+    (NaN where the cell's range does not reach the ice inside the elevation aperture).
+
+    The elevation e of a cell follows from ``o_z + r d_z(e) = ice_z`` with
+    ``d(e) = cos e (cos b x_s + sin b y_s) + sin e up_s``.
+    """
+    R, o = T_world_sonar[:3, :3], T_world_sonar[:3, 3]
+    up = -R[:, 2]
+    a = np.einsum("k,j->kj", R[:, 0], np.cos(g.bearings)) + np.einsum("k,j->kj", R[:, 1], np.sin(g.bearings))
+    r = g.ranges[:, None]
+    Rm = np.hypot(a[2], up[2])[None, :]
+    base = np.arctan2(up[2], a[2])[None, :]
+    ratio = (ice_z - o[2]) / r / Rm
+    acs = np.arccos(np.clip(ratio, -1, 1))
+    e1 = (base + acs + np.pi) % (2 * np.pi) - np.pi
+    e2 = (base - acs + np.pi) % (2 * np.pi) - np.pi
+    e = np.where(np.abs(e1) <= np.abs(e2), e1, e2)
+    ok = (np.abs(ratio) < 1) & (np.abs(e) <= g.elevation_aperture / 2)
+    d = np.cos(e)[..., None] * a.T[None, :, :] + np.sin(e)[..., None] * up[None, None, :]
+    P = o[None, None, :] + r[..., None] * d
+    P[~ok] = np.nan
+    return P
+
+
+def project_to_polar(g: SonarGeometry, T_world_sonar: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional (row, col) of world points in the polar image (-1 outside the tables); the
+    bearing of a point is ``atan2(y_s, x_s)``, its row follows its slant range."""
+    q = (np.asarray(P) - T_world_sonar[:3, 3]) @ T_world_sonar[:3, :3]
+    r = np.linalg.norm(q, axis=-1)
+    b = np.arctan2(q[..., 1], q[..., 0])
+    return g.bin_of_range(r), g.beam_of_bearing(b)
+
+
 def horizontal_range(slant_range, altitude: float):
     """Horizontal distance on the ice plane of a return at ``slant_range``, for a sonar ``altitude``
     metres below flat ice (the elevation of the return is fixed by the geometry, not by the tilt)."""

@@ -1,0 +1,168 @@
+"""Rendering checks with known answers (camera and forward-looking sonar)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from icenav.core.geometry import euler_zyx_to_matrix, se3, se3_inverse
+from icenav.core.lens import CameraIntrinsics
+from icenav.sim.anomalies import Anomaly
+from icenav.sim.camera import CameraRenderer, CameraSpec
+from icenav.sim.sonar import SonarRenderer, SonarSpec
+from icenav.sim.world import IceWorld
+from icenav.sonar.geometry import flat_ice_points, project_to_polar
+
+
+def _square(aid, cx, cy, half, albedo=(1.0, 1.0, 1.0), reflectivity=1.0):
+    poly = np.array([[cx - half, cy - half], [cx + half, cy - half], [cx + half, cy + half], [cx - half, cy + half]])
+    return Anomaly(aid, "sea-star", (cx, cy), [poly], albedo, 0.0, "flat", reflectivity)
+
+
+@pytest.mark.parametrize("tilt_deg,target,pose", [
+    (90.0, (0.55, -0.35), (0.0, 0.0, 0.3)),     # up-looking, off-centre (distortion matters), yawed
+    (90.0, (-0.1, 0.5), (0.2, 0.1, -1.0)),
+    (35.0, (4.2, 0.6), (0.0, 0.0, 0.0)),        # tilted forward camera: oblique view
+])
+def test_bright_patch_projects_where_the_lens_says(tilt_deg, target, pose):
+    dark_ice = IceWorld("first-year", 0, [_square(1, target[0], target[1], 0.03)], relief_scale=0.0, texture_scale=0.0)
+    K = CameraIntrinsics.from_fov(640, 480, 70, dist=(-0.15, 0.05, 0.001, -0.0008, 0.0))
+    spec = CameraSpec("cam", K, np.radians(tilt_deg))
+    r = CameraRenderer(dark_ice, spec, seed=0)
+    T = se3(euler_zyx_to_matrix(pose[2], 0.0, 0.0), [pose[0], pose[1], dark_ice.ice_draft + 2.5])
+    with_patch, _ = r.render(T)
+    plain, _ = CameraRenderer(IceWorld("first-year", 0, [], relief_scale=0.0, texture_scale=0.0), spec, seed=0).render(T)
+    diff = with_patch.astype(float).sum(axis=2) - plain.astype(float).sum(axis=2)
+    mask = diff > 0.5 * diff.max()
+    v, u = np.nonzero(mask)
+    w = diff[mask]
+    centroid = np.array([np.sum(u * w), np.sum(v * w)]) / w.sum()
+    T_wc = T @ spec.T_body_sensor
+    p_cam = (se3_inverse(T_wc) @ np.array([target[0], target[1], dark_ice.ice_draft, 1.0]))[:3]
+    expected = K.project(p_cam[None])[0]
+    assert 20 < expected[0] < 620 and 20 < expected[1] < 460  # the target is in view
+    assert np.linalg.norm(centroid - expected) < 2.0, (centroid, expected)
+
+
+def test_relief_gives_parallax():
+    """A protrusion hanging 0.3 m lower is imaged where its (nearer) surface is, not where flat ice would be."""
+    an = [Anomaly(1, "ice-deformation", (0.9, 0.0), [np.array([[0.8, -0.1], [1.0, -0.1], [1.0, 0.1], [0.8, 0.1]])],
+                  (1.0, 1.0, 1.0), 0.3, "flat", 1.0)]
+    w = IceWorld("first-year", 0, an, relief_scale=0.0, texture_scale=0.0)
+    K = CameraIntrinsics.from_fov(640, 480, 70)
+    spec = CameraSpec("cam", K, np.pi / 2)
+    T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
+    img, _ = CameraRenderer(w, spec).render(T)
+    plain, _ = CameraRenderer(IceWorld("first-year", 0, [], relief_scale=0.0, texture_scale=0.0), spec).render(T)
+    g = img.astype(float).sum(axis=2) - plain.astype(float).sum(axis=2)
+    v, u = np.nonzero(g > 0.5 * g.max())
+    T_wc = T @ spec.T_body_sensor
+    lower = K.project((se3_inverse(T_wc) @ np.array([0.9, 0.0, w.ice_draft + 0.3, 1.0]))[:3][None])[0]
+    flat = K.project((se3_inverse(T_wc) @ np.array([0.9, 0.0, w.ice_draft, 1.0]))[:3][None])[0]
+    assert np.linalg.norm(lower - flat) > 10  # the test can tell the two apart
+    # within 5 px of the lowered surface (the box walls blur its outline), 13 px from flat ice
+    assert np.linalg.norm([v.mean() - lower[1], u.mean() - lower[0]]) < 5
+
+
+def test_camera_truth_and_dropout():
+    w = IceWorld("frazil", 0, [_square(7, 0.0, 0.0, 0.1)])
+    r = CameraRenderer(w, CameraSpec("cam", CameraIntrinsics.from_fov(320, 240, 70), np.pi / 2))
+    T = se3(np.eye(3), [-0.4, 0.0, w.ice_draft + 2.5])
+    img, info = r.render(T)
+    assert img.shape == (240, 320, 3) and info["ice_type"] == "frazil" and info["anomaly_ids"] == [7]
+    black, _ = r.render(T, black=True)
+    assert black.mean() < 3
+    # red is lost first under water: the blue-green channels dominate (BGR order)
+    assert img[..., 0].mean() > img[..., 2].mean() and img[..., 1].mean() > img[..., 2].mean()
+
+
+def _sonar(world, **kw):
+    return SonarRenderer(world, SonarSpec(**kw), seed=0)
+
+
+def test_point_target_lands_in_its_bin_and_beam():
+    g = SonarSpec().geometry
+    T = se3(np.eye(3), [0.0, 0.0, 3.0 + 2.5])
+    T_ws = T @ g.T_body_sensor
+    for bearing_deg, ground in ((-12.0, 4.6), (3.0, 5.5), (17.0, 4.0)):
+        # a point reflector on the ice at a known bearing and horizontal distance
+        b = np.radians(bearing_deg)
+        o = T_ws[:3, 3]
+        target = o[:2] + ground * np.array([np.cos(b), np.sin(b)])
+        # exact bearing and range of the target in the sonar frame
+        P = np.array([target[0], target[1], 3.0])
+        q = (P - o) @ T_ws[:3, :3]
+        w = IceWorld("first-year", 0, [], relief_scale=0.0, texture_scale=0.0)
+        w.point_targets.append((target[0], target[1], 3.0, 50.0))
+        img, _ = _sonar(w, noise_floor=0.0, ringing=0.0, gain=20.0).render(T)
+        assert img.max() < 255
+        row, col = np.unravel_index(np.argmax(img.astype(float)), img.shape)
+        er = g.bin_of_range(np.linalg.norm(q))
+        eb = g.beam_of_bearing(np.arctan2(q[1], q[0]))
+        assert abs(row - er) <= 1 and abs(col - eb) <= 1, (bearing_deg, row, er, col, eb)
+
+
+def test_uniform_ice_amplitude_is_rayleigh():
+    w = IceWorld("first-year", 0, [], relief_scale=0.0, texture_scale=0.0)
+    r = _sonar(w)
+    g = r.spec.geometry
+    T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
+    ratios = []
+    for i in range(3):
+        img, _ = r.render(se3(np.eye(3), [3.0 * i, 0.0, w.ice_draft + 2.5]), index=i)
+        rows = (g.ranges > 4.5) & (g.ranges < 5.2)
+        roi = img[rows][:, 100:156].astype(float)
+        ratios.append(roi.std() / roi.mean())
+    assert abs(np.mean(ratios) - 0.523) < 0.1, ratios
+
+
+def _corr(a, b, ok):
+    return float(np.corrcoef(a[ok].astype(float), b[ok].astype(float))[0, 1])
+
+
+def test_speckle_frozen_when_still_and_decorrelates_with_motion():
+    w = IceWorld("platelet", 3, [])
+    r = _sonar(w)
+    g = r.spec.geometry
+    T1 = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
+    T2 = se3(np.eye(3), [0.5, 0.0, w.ice_draft + 2.5])
+    a, _ = r.render(T1, index=0)
+    a2, _ = r.render(T1, index=1)  # same pose, next ping: only the noise differs
+    b, _ = r.render(T2, index=2)
+    P = flat_ice_points(g, T1 @ g.T_body_sensor, w.ice_draft)
+    rows, cols = project_to_polar(g, T2 @ g.T_body_sensor, P)
+    ok = np.isfinite(P[..., 0]) & (rows >= 0) & (cols >= 0)
+    warped = cv2.remap(b, np.nan_to_num(cols, nan=-1).astype(np.float32), np.nan_to_num(rows, nan=-1).astype(np.float32), cv2.INTER_LINEAR)
+    same, raw, comp = _corr(a, a2, ok), _corr(a, b, ok), _corr(a, warped, ok)
+    assert same > 0.95
+    assert raw < 0.3 and comp > raw + 0.3, (same, raw, comp)
+
+
+def test_no_returns_and_out_of_view():
+    w = IceWorld("frazil", 0)
+    r = _sonar(w)
+    T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
+    img, _ = r.render(T)
+    silent, _ = r.render(T, no_returns=True)
+    deep, _ = r.render(se3(np.eye(3), [0.0, 0.0, w.ice_draft + 25.0]))  # ice beyond the 20 m window
+    g = r.spec.geometry
+    far = g.ranges > 2.0
+    assert img[far].mean() > 10 * max(silent[far].mean(), 0.1) and deep[far].mean() < 2
+
+
+def test_deformation_gives_strong_return_and_shadow():
+    d = Anomaly(1, "ice-deformation", (6.0, 0.0), [np.column_stack([6 + 0.8 * np.cos(np.linspace(0, 6.28, 30)), 0.8 * np.sin(np.linspace(0, 6.28, 30))])],
+                None, 0.6, "dome", 3.0)
+    w = IceWorld("first-year", 0, [d], texture_scale=0.0)
+    flat = IceWorld("first-year", 0, [], texture_scale=0.0)
+    T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
+    a, _ = _sonar(w).render(T)
+    b, _ = _sonar(flat).render(T)
+    g = SonarSpec().geometry
+    cols = slice(110, 146)
+    prof_a = a[:, cols].astype(float).mean(axis=1)
+    prof_b = b[:, cols].astype(float).mean(axis=1)
+    assert prof_a.max() > 2 * prof_b.max()  # strong return from the slope facing the sonar
+    # behind the dome (farther along the beam) some bins are darker than flat ice: acoustic shadow
+    peak = int(np.argmax(prof_a))
+    behind = slice(peak + 5, peak + 60)
+    assert (prof_a[behind] < 0.5 * prof_b[behind]).sum() >= 5
