@@ -32,8 +32,8 @@ class Optics:
     """Water, lamp and sensor parameters (per channel arrays are R, G, B)."""
 
     attenuation: tuple[float, float, float] = (0.42, 0.075, 0.055)  # 1/m, clear polar water
-    water_colour: tuple[float, float, float] = (0.002, 0.012, 0.016)  # radiance of the water column
-    backscatter: tuple[float, float, float] = (0.004, 0.016, 0.02)  # saturated lamp backscatter
+    water_colour: tuple[float, float, float] = (0.0008, 0.005, 0.007)  # radiance of the water column
+    backscatter: tuple[float, float, float] = (0.002, 0.008, 0.01)  # saturated lamp backscatter
     backscatter_rate: float = 0.35  # 1/m
     lamp_power: float = 9.0  # irradiance at 1 m on axis
     lamp_exponent: float = 2.0  # beam pattern cos^n
@@ -44,7 +44,7 @@ class Optics:
     gamma: float = 1 / 2.2
     read_noise: float = 0.004  # linear units (1 = full scale)
     photon_gain: float = 0.0006  # variance per unit signal
-    max_range: float = 60.0
+    max_range: float = 35.0  # m; beyond, the water's own colour has swallowed the ice
 
 
 @dataclass
@@ -95,8 +95,9 @@ _NO_TRUTH = {"ice_type": "", "anomaly_ids": [], "ice_fraction": 0.0, "anomaly_pi
 class CameraRenderer:
     """Renders BGR uint8 images of the world from body poses, with per-frame truth."""
 
-    NEAR_LEVEL_RANGE = 8.0  # m; hits beyond use the 4 cm level
-    NEWTON_STEPS = (3, 5)  # per level: near-vertical rays converge fast, grazing ones need more
+    #: hits nearer than 6 m use the 1 cm level, then 4 cm to 20 m, then 16 cm (a pixel covers ~2 cm at 6 m)
+    LEVEL_RANGES = (6.0, 20.0)
+    NEWTON_STEPS = (3, 5, 5)  # per level: near-vertical rays converge fast, grazing ones need more
 
     def __init__(self, world: IceWorld, spec: CameraSpec, seed: int = 0):
         self.world, self.spec, self.seed = world, spec, int(seed)
@@ -145,8 +146,8 @@ class CameraRenderer:
         optic = np.zeros((P, 4), np.float32)
         ice = np.zeros(P, np.uint8)
         anom = np.zeros(P, np.int16)
-        near = t0 < self.NEAR_LEVEL_RANGE
-        for level, sel in ((0, up & near), (1, up & ~near)):
+        near, mid = t0 < self.LEVEL_RANGES[0], t0 < self.LEVEL_RANGES[1]
+        for level, sel in ((0, up & near), (1, up & mid & ~near), (2, up & ~mid)):
             n_sel = int(np.count_nonzero(sel))
             if n_sel == 0:
                 continue
@@ -223,7 +224,7 @@ class CameraRenderer:
         # the hits lie between the nearest and farthest possible relief; the border pixels bound them
         b = self.border if isinstance(idx, slice) else slice(None)
         t_lo = np.maximum((height + rmax) / rz, 0.05)
-        t_hi = (height + rmin) / rz
+        t_hi = np.minimum((height + rmin) / rz, self.spec.optics.max_range * 1.2)
         ext = [org[k] + rays[k, b] * tt[b] for k in (0, 1) for tt in (t_lo, t_hi)]
         xs, ys = np.concatenate(ext[:2]), np.concatenate(ext[2:])
         patch = self.world.patch(level, xs.min(), xs.max(), ys.min(), ys.max(), layers=("geom", "optic", "ice", "anom"))
