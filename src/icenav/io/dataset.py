@@ -151,25 +151,21 @@ class Dataset:
             raise FileFormatError(d / "timestamps.csv", "index column must count 0, 1, 2, ...")
         calib = geom = None
         mask = None
+        mf = d / ("calibration.yaml" if kind == "camera" else "sonar.yaml")
+        m = read_yaml(mf)
+        try:
+            parsed = (CameraIntrinsics if kind == "camera" else SonarGeometry).from_dict(m)
+        except (KeyError, ValueError, TypeError) as e:
+            raise FileFormatError(mf, f"bad {'calibration' if kind == 'camera' else 'sonar geometry'} ({e})") from None
         if kind == "camera":
-            mf = d / "calibration.yaml"
-            m = read_yaml(mf)
-            try:
-                calib = CameraIntrinsics.from_dict(m)
-            except (KeyError, ValueError, TypeError) as e:
-                raise FileFormatError(mf, f"bad calibration ({e})") from None
+            calib = parsed
             width, height = calib.width, calib.height
             if m.get("static_mask"):
                 mask = d / m["static_mask"]
                 if not mask.is_file():
                     raise FileFormatError(mf, f"static_mask {m['static_mask']!r} does not exist")
         else:
-            mf = d / "sonar.yaml"
-            m = read_yaml(mf)
-            try:
-                geom = SonarGeometry.from_dict(m)
-            except (KeyError, ValueError, TypeError) as e:
-                raise FileFormatError(mf, f"bad sonar geometry ({e})") from None
+            geom = parsed
             if geom.n_bins < 2 or np.any(np.diff(geom.ranges) <= 0):
                 raise FileFormatError(mf, "ranges must be increasing")
             if geom.n_beams < 2 or np.any(np.diff(geom.bearings) <= 0):

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..sonar.geometry import SonarGeometry
+from ..sonar.geometry import SonarGeometry, flat_ice_elevation
 from .noise import salt_of
 from .world import LEVELS, IceWorld, sample
 
@@ -141,18 +141,8 @@ class SonarRenderer:
         if j1 <= j0:
             return
         rf = rs[j0:j1].astype(np.float32)[:, None]  # (J, 1)
-        # solve A cos e + B sin e = C for the elevation e reaching flat ice at range r: per beam,
-        # A cos e + B sin e = Rm cos(e - base)
-        Acoef, Bcoef = a[2], up[2]
-        Rm = np.sqrt(Acoef**2 + Bcoef**2)
-        base = np.arctan2(Bcoef, Acoef).astype(np.float32)[None, :]
-        ratio = np.float32(height) / rf / Rm.astype(np.float32)[None, :]
-        ok = np.abs(ratio) < 1
-        acs = np.arccos(np.clip(ratio, -1, 1))
-        two_pi, pi = np.float32(2 * np.pi), np.float32(np.pi)
-        e1 = (base + acs + pi) % two_pi - pi
-        e2 = (base - acs + pi) % two_pi - pi
-        e = np.where(np.abs(e1) <= np.abs(e2), e1, e2)  # the root nearest the boresight
+        e, ok = flat_ice_elevation(a[2].astype(np.float32)[None, :], np.float32(up[2]), np.float32(height), rf)
+        e = e.astype(np.float32)
         ok &= np.abs(e) < E
         if not ok.any():
             return

@@ -260,9 +260,9 @@ class IceWorld:
         anom[ts] = np.where(s > 0.5, np.int16(a.id), anom[ts])
 
     # --- patches --------------------------------------------------------------------------------
-    def patch(self, level: int, xmin: float, xmax: float, ymin: float, ymax: float,
-              layers: tuple[str, ...] = ("geom", "optic", "acoustic", "ice", "anom")) -> Patch:
-        """Raster of the world covering the box, copied from the cached tiles of ``level``."""
+    def _assemble(self, level: int, xmin: float, xmax: float, ymin: float, ymax: float, layers: dict, get_tile):
+        """Copy the cells covering a box from the tiles ``get_tile(ti, tj)`` of one level into new
+        arrays; ``layers`` maps layer name -> (trailing shape, dtype).  Returns (arrays, i0, j0)."""
         c = LEVELS[level]
         N = TILE_CELLS
         i0, i1 = int(np.floor(xmin / c)) - 1, int(np.ceil(xmax / c)) + 1
@@ -270,46 +270,49 @@ class IceWorld:
         n, m = i1 - i0, j1 - j0
         if n * m > 6000 * 6000:
             raise ValueError(f"patch of {n}x{m} cells at {c} m is too large; use a coarser level")
-        shapes = {"geom": (3,), "optic": (4,), "acoustic": (2,), "ice": (), "anom": ()}
-        dtypes = {"geom": np.float32, "optic": np.float32, "acoustic": np.float32, "ice": np.uint8, "anom": np.int16}
-        out = {k: np.zeros((n, m) + shapes[k], dtypes[k]) for k in layers}
+        out = {k: np.zeros((n, m) + shape, dtype) for k, (shape, dtype) in layers.items()}
         for ti in range(i0 // N, (i1 - 1) // N + 1):
             for tj in range(j0 // N, (j1 - 1) // N + 1):
-                t = self.tile(level, ti, tj)
+                t = get_tile(ti, tj)
                 r0, r1 = max(i0, ti * N), min(i1, (ti + 1) * N)
                 c0, c1 = max(j0, tj * N), min(j1, (tj + 1) * N)
                 for k in layers:
                     out[k][r0 - i0:r1 - i0, c0 - j0:c1 - j0] = t[k][r0 - ti * N:r1 - ti * N, c0 - tj * N:c1 - tj * N]
-        empty = {k: np.zeros((0,)) for k in shapes if k not in layers}
+        return out, i0, j0
+
+    _LAYERS = {"geom": ((3,), np.float32), "optic": ((4,), np.float32), "acoustic": ((2,), np.float32),
+               "ice": ((), np.uint8), "anom": ((), np.int16)}
+
+    def patch(self, level: int, xmin: float, xmax: float, ymin: float, ymax: float,
+              layers: tuple[str, ...] = ("geom", "optic", "acoustic", "ice", "anom")) -> Patch:
+        """Raster of the world covering the box, copied from the cached tiles of ``level``."""
+        out, i0, j0 = self._assemble(level, xmin, xmax, ymin, ymax, {k: self._LAYERS[k] for k in layers},
+                                     lambda ti, tj: self.tile(level, ti, tj))
+        empty = {k: np.zeros((0,)) for k in self._LAYERS if k not in layers}
+        c = LEVELS[level]
         return Patch(x0=i0 * c, y0=j0 * c, cell=c, **out, **empty)
 
     def scatter_patch(self, xmin: float, xmax: float, ymin: float, ymax: float) -> tuple[np.ndarray, float, float]:
         """Acoustic scatterers fixed to the ice: a complex Gaussian field (re, im) on the 1 cm grid,
         (n, m, 2) float32, with its origin (x0, y0).  It is what makes sonar speckle frozen while
         the vehicle is still and decorrelate as it moves."""
-        c = LEVELS[0]
+        out, i0, j0 = self._assemble(0, xmin, xmax, ymin, ymax, {"z": ((2,), np.float32)}, self._scatter_tile)
+        return out["z"], i0 * LEVELS[0], j0 * LEVELS[0]
+
+    def _scatter_tile(self, ti: int, tj: int) -> dict:
+        key = ("scatter", ti, tj)
+        t = self._cache.get(key)
+        if t is not None:
+            self._cache.move_to_end(key)
+            return t
         N = TILE_CELLS
-        i0, i1 = int(np.floor(xmin / c)) - 1, int(np.ceil(xmax / c)) + 1
-        j0, j1 = int(np.floor(ymin / c)) - 1, int(np.ceil(ymax / c)) + 1
-        out = np.zeros((i1 - i0, j1 - j0, 2), np.float32)
-        for ti in range(i0 // N, (i1 - 1) // N + 1):
-            for tj in range(j0 // N, (j1 - 1) // N + 1):
-                key = ("scatter", ti, tj)
-                t = self._cache.get(key)
-                if t is None:
-                    ii = (ti * N + np.arange(N))[:, None]
-                    jj = (tj * N + np.arange(N))[None, :]
-                    u1 = np.maximum(hash_uniform(ii, jj, salt_of(self.seed, "scatter-r")), 1e-12)
-                    u2 = hash_uniform(ii, jj, salt_of(self.seed, "scatter-a"))
-                    rad = np.sqrt(-np.log(u1))  # unit mean power: E|z|^2 = 1
-                    z = np.stack([rad * np.cos(2 * np.pi * u2), rad * np.sin(2 * np.pi * u2)], axis=-1)
-                    t = self._cache_put(key, {"z": z.astype(np.float32)})
-                else:
-                    self._cache.move_to_end(key)
-                r0, r1 = max(i0, ti * N), min(i1, (ti + 1) * N)
-                c0, c1 = max(j0, tj * N), min(j1, (tj + 1) * N)
-                out[r0 - i0:r1 - i0, c0 - j0:c1 - j0] = t["z"][r0 - ti * N:r1 - ti * N, c0 - tj * N:c1 - tj * N]
-        return out, i0 * c, j0 * c
+        ii = (ti * N + np.arange(N))[:, None]
+        jj = (tj * N + np.arange(N))[None, :]
+        u1 = np.maximum(hash_uniform(ii, jj, salt_of(self.seed, "scatter-r")), 1e-12)
+        u2 = hash_uniform(ii, jj, salt_of(self.seed, "scatter-a"))
+        rad = np.sqrt(-np.log(u1))  # unit mean power: E|z|^2 = 1
+        z = np.stack([rad * np.cos(2 * np.pi * u2), rad * np.sin(2 * np.pi * u2)], axis=-1)
+        return self._cache_put(key, {"z": z.astype(np.float32)})
 
     # --- point queries --------------------------------------------------------------------------
     def relief_at(self, x, y, level: int = 1) -> np.ndarray:

@@ -144,6 +144,24 @@ class SonarGeometry:
         )
 
 
+def flat_ice_elevation(axis_z, up_z, height, r):
+    """Elevation angle(s) at which a beam reaches flat ice, and whether it does.
+
+    The beam's direction at elevation e is ``d(e) = cos e * a + sin e * u`` (``a`` its elevation-0 axis,
+    ``u`` the sonar's up axis, both in the world); the ice is ``height`` away along world z (< 0 when
+    above).  Solves ``r * d_z(e) = height``, i.e. ``A cos e + B sin e = height / r``, keeping the root
+    nearest the boresight.  Broadcasts over ``axis_z`` (beams) and ``r`` (ranges).
+    """
+    A, B = np.asarray(axis_z), np.asarray(up_z)
+    Rm = np.sqrt(A * A + B * B)
+    base = np.arctan2(B, A)
+    ratio = height / np.asarray(r) / Rm
+    acs = np.arccos(np.clip(ratio, -1, 1))
+    e1 = (base + acs + np.pi) % (2 * np.pi) - np.pi
+    e2 = (base - acs + np.pi) % (2 * np.pi) - np.pi
+    return np.where(np.abs(e1) <= np.abs(e2), e1, e2), np.abs(ratio) < 1
+
+
 def flat_ice_points(g: SonarGeometry, T_world_sonar: np.ndarray, ice_z: float) -> np.ndarray:
     """World points (n_bins, n_beams, 3) of flat ice at depth ``ice_z`` seen in each polar cell
     (NaN where the cell's range does not reach the ice inside the elevation aperture).
@@ -155,14 +173,8 @@ def flat_ice_points(g: SonarGeometry, T_world_sonar: np.ndarray, ice_z: float) -
     up = -R[:, 2]
     a = np.einsum("k,j->kj", R[:, 0], np.cos(g.bearings)) + np.einsum("k,j->kj", R[:, 1], np.sin(g.bearings))
     r = g.ranges[:, None]
-    Rm = np.hypot(a[2], up[2])[None, :]
-    base = np.arctan2(up[2], a[2])[None, :]
-    ratio = (ice_z - o[2]) / r / Rm
-    acs = np.arccos(np.clip(ratio, -1, 1))
-    e1 = (base + acs + np.pi) % (2 * np.pi) - np.pi
-    e2 = (base - acs + np.pi) % (2 * np.pi) - np.pi
-    e = np.where(np.abs(e1) <= np.abs(e2), e1, e2)
-    ok = (np.abs(ratio) < 1) & (np.abs(e) <= g.elevation_aperture / 2)
+    e, ok = flat_ice_elevation(a[2][None, :], up[2], ice_z - o[2], r)
+    ok &= np.abs(e) <= g.elevation_aperture / 2
     d = np.cos(e)[..., None] * a.T[None, :, :] + np.sin(e)[..., None] * up[None, None, :]
     P = o[None, None, :] + r[..., None] * d
     P[~ok] = np.nan
