@@ -30,7 +30,7 @@ def test_same_seed_same_bytes(tmp_path, tiny_dataset):
     assert a.keys() == b.keys() and a["cam_up/000000.png"] != b["cam_up/000000.png"]
 
 
-def test_every_named_scenario_builds_and_renders(tmp_path):
+def test_every_named_scenario_builds():
     names = scenarios.all_names()
     assert len(names) == 75 and set(scenarios.REFERENCE) <= set(names)
     for name in names:
@@ -46,15 +46,19 @@ def test_every_named_scenario_builds_and_renders(tmp_path):
     assert y.sonar.rate == 5 and y.trajectory.yaw_rate_deg == 5 and y.cameras[0].tilt_deg == 0
     assert scenarios.scenario("rectangle-all-up").trajectory.distance == 600
     assert scenarios.scenario("scurve-all-fwd").trajectory.distance == 377
-    # and a few of them simulate end to end, shortened
-    for name in ("yaw-platelet-fwd", "lawnmower-multiyear-both", "rectangle-frazil-up"):
-        cfg = scenarios.scenario(name)
-        cfg.trajectory.distance, cfg.trajectory.angle_deg = 1.0, 4.0
-        for c in cfg.cameras:
-            c.width, c.height = 128, 96
-        cfg.sonar.n_beams = 32
-        ds = Dataset(simulate(cfg, tmp_path / name))
-        assert all(len(s) >= 2 for s in ds.sensors.values())
+
+
+
+@pytest.mark.parametrize("name", scenarios.all_names())
+def test_every_named_scenario_simulates(tmp_path, name):
+    """Each of the 75 named scenarios simulates end to end (shortened, small images)."""
+    cfg = scenarios.scenario(name)
+    cfg.trajectory.distance, cfg.trajectory.angle_deg = 0.6, 3.0
+    for c in cfg.cameras:
+        c.width, c.height, c.rate = 96, 72, 4.0
+    cfg.sonar.n_beams, cfg.sonar.rate = 32, 2.0
+    ds = Dataset(simulate(cfg, tmp_path / name))
+    assert all(len(s) >= 2 for s in ds.sensors.values()) and ds.has_truth
 
 
 def test_full_length_all_ice_world_has_24_anomalies_of_every_kind():

@@ -62,6 +62,9 @@ class SonarRenderer:
         dphi = np.gradient(g.bearings) if g.n_beams > 1 else np.array([g.beam_width])
         self.dphi_rel = (dphi / np.median(dphi)).astype(np.float32)
         rr = g.ranges - g.ranges[0]
+        # noise floor drawn as random windows of a fixed bank (fresh normals each ping cost ~4 ms)
+        self._bank = np.random.default_rng(salt_of(seed, "sonar-bank", spec.id) & 0xFFFFFFFF).standard_normal(
+            6 * g.n_bins * g.n_beams, dtype=np.float32)
         # near-field ringing: a fixed pattern across beams (it belongs to the transducer), barely varying
         self.ring_beams = (1 + 0.2 * np.random.default_rng(salt_of(seed, "ring") & 0xFFFFFFFF).standard_normal(g.n_beams)).astype(np.float32)
         self.ring_profile = (spec.ringing * np.exp(-rr / (spec.ringing_length / 3)) * (0.75 + 0.25 * np.cos(2 * np.pi * rr / 0.06))).astype(np.float32)
@@ -72,24 +75,27 @@ class SonarRenderer:
         rng = np.random.default_rng(salt_of(self.seed, "sonar", spec.id, index) & 0xFFFFFFFF)
         nb, nm = g.n_bins, g.n_beams
         field_ = np.zeros((nb, nm), np.complex64)
-        info = {"returns": 0.0}
+        info = {"returns": 0.0, "rows": (0, 0)}
         if not no_returns:
             self._ice_returns(T_world_body, field_, info)
-            self._point_returns(T_world_body, field_)
-        # horizontal beam pattern: neighbouring beams see overlapping sectors
-        if len(self.kernel) > 1:
+            self._point_returns(T_world_body, field_, info)
+        # horizontal beam pattern: neighbouring beams see overlapping sectors (only rows with returns)
+        lo, hi = info.pop("rows")
+        if len(self.kernel) > 1 and hi > lo:
             pad = len(self.kernel) // 2
-            fp = np.pad(field_, ((0, 0), (pad, pad)), mode="edge")
-            acc = np.zeros_like(field_)
+            fp = np.pad(field_[lo:hi], ((0, 0), (pad, pad)), mode="edge")
+            acc = np.zeros_like(fp[:, :nm])
             for i, kv in enumerate(self.kernel):
                 acc += kv * fp[:, i:i + nm]
-            field_ = acc
-        noise = rng.standard_normal((nb, nm, 2), dtype=np.float32) * np.float32(spec.noise_floor / np.sqrt(2))
+            field_[lo:hi] = acc
+        n = nb * nm
+        start = int(rng.integers(0, self._bank.size - 2 * n))
+        noise = self._bank[start:start + 2 * n].reshape(nb, nm, 2) * np.float32(spec.noise_floor / np.sqrt(2))
         amp = np.abs(field_ * np.float32(spec.gain) + (noise[..., 0] + 1j * noise[..., 1]))
         amp += self.ring_profile[:, None] * (self.ring_beams + 0.02 * rng.standard_normal(nm, dtype=np.float32))[None, :]
         return np.clip(amp + 0.5, 0, 255).astype(np.uint8), info
 
-    def _point_returns(self, T_wb: np.ndarray, out: np.ndarray) -> None:
+    def _point_returns(self, T_wb: np.ndarray, out: np.ndarray, info: dict) -> None:
         """Discrete strong scatterers (the world's ``point_targets``: corner reflectors, moorings, a
         weight on a line): each adds one coherent echo at its slant range and bearing, weighted by the
         elevation beam pattern, split between the two beams that straddle its bearing."""
@@ -111,6 +117,8 @@ class SonarRenderer:
             amp = np.sqrt(strength * np.exp(-4 * np.log(2) * (elev / g.elevation_aperture) ** 2))
             phase = np.exp(1j * np.mod(self.k2 * r, 2 * np.pi))
             i, c0 = int(round(row)), int(np.floor(col))
+            lo, hi = info["rows"]
+            info["rows"] = (min(lo, i), max(hi, i + 1)) if hi > lo else (i, i + 1)
             f = col - c0
             out[i, c0] += np.complex64(amp * (1 - f) * phase)
             if c0 + 1 < g.n_beams:
@@ -138,6 +146,7 @@ class SonarRenderer:
         r_far = (-height - rmin) / np.sin(alpha_lo) if alpha_lo > 0.01 else np.inf
         rs = self.r_samples
         j0, j1 = np.searchsorted(rs, r_near), np.searchsorted(rs, r_far)
+        j0, j1 = j0 - j0 % 2, j1 + j1 % 2  # whole bins (two samples each)
         if j1 <= j0:
             return
         rf = rs[j0:j1].astype(np.float32)[:, None]  # (J, 1)
@@ -216,12 +225,7 @@ class SonarRenderer:
         J = re.shape[0]
         # two samples per bin -> bins
         b0 = j0 // 2
-        if j0 % 2:
-            re = np.vstack([np.zeros((1, re.shape[1]), np.float32), re])
-            im = np.vstack([np.zeros((1, im.shape[1]), np.float32), im])
-        if re.shape[0] % 2:
-            re = np.vstack([re, np.zeros((1, re.shape[1]), np.float32)])
-            im = np.vstack([im, np.zeros((1, im.shape[1]), np.float32)])
         nbins = re.shape[0] // 2
+        info["rows"] = (b0, b0 + nbins)
         out[b0:b0 + nbins] += (re.reshape(nbins, 2, -1).sum(1) + 1j * im.reshape(nbins, 2, -1).sum(1)).astype(np.complex64)
         info["returns"] = float(ok.mean()) * J / max(len(self.r_samples), 1)
