@@ -229,6 +229,46 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
     typer.echo(f"preview: {png}")
 
 
+odometry_app = typer.Typer(no_args_is_help=True, help="Frame-to-frame motion from one sensor.")
+app.add_typer(odometry_app, name="odometry")
+
+
+@odometry_app.command("sonar")
+def odometry_sonar(
+    dataset: Path = typer.Argument(..., help="dataset folder"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder"),
+    method: str = typer.Option("lk-rigid", help="lk-rigid"),
+    sensor: Optional[str] = typer.Option(None, help="sonar id (default: the first)"),
+    altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
+) -> None:
+    """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
+    from .core.errors import IcenavError
+    from .pipeline import run_sonar_odometry
+
+    try:
+        prog, cb = _progress(f"sonar odometry ({method})")
+        try:
+            res = run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb)
+        finally:
+            if prog.live.is_started:
+                prog.stop()
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}")
+    from .io.dataset import Dataset
+
+    ds = Dataset(dataset, check_images=False)
+    if ds.has_truth:
+        from .evaluation.metrics import dissertation_errors
+
+        e = dissertation_errors(res["trajectory"], ds.truth_poses())
+        m = e.max_accumulated
+        pct = lambda a: f"{a.percent:.3f} %" if a.percent is not None else "-"  # noqa: E731
+        typer.echo(f"against truth ({e.distance:.1f} m, {e.rotation_deg:.1f} deg): max accumulated error "
+                   f"x {m['x'].metres_or_deg:.3f} m ({pct(m['x'])}), y {m['y'].metres_or_deg:.3f} m ({pct(m['y'])}), "
+                   f"yaw {m['yaw'].metres_or_deg:.3f} deg ({pct(m['yaw'])})")
+
+
 def main() -> None:
     app()
 

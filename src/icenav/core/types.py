@@ -44,6 +44,8 @@ class Motion:
     covariance: np.ndarray | None = None
     valid: bool = True
     reason: str = ""
+    #: estimator-specific diagnostics (tracked features, residual, chosen model, ...)
+    extra: dict = field(default_factory=dict)
 
     @classmethod
     def rejected(cls, t0: float, t1: float, reason: str, **kw) -> "Motion":

@@ -25,6 +25,14 @@ def sine_spaced_bearings(n_beams: int, fov: float) -> np.ndarray:
     return np.arcsin(s)
 
 
+def _table_index(v, table: np.ndarray) -> np.ndarray:
+    """Fractional index of values in an increasing table, -1 outside it (with a round-off margin)."""
+    v = np.asarray(v, dtype=float)
+    eps = 1e-9 * max(1.0, float(np.abs(table).max()))
+    idx = np.interp(np.clip(v, table[0], table[-1]), table, np.arange(len(table), dtype=float))
+    return np.where((v < table[0] - eps) | (v > table[-1] + eps), -1.0, idx)
+
+
 @dataclass
 class SonarGeometry:
     ranges: np.ndarray  # (n_bins,) slant range of each bin centre, m, increasing
@@ -77,12 +85,13 @@ class SonarGeometry:
 
     # --- table lookups --------------------------------------------------------------------------
     def bin_of_range(self, r) -> np.ndarray:
-        """Fractional row index of slant range(s) (interpolated in the range table)."""
-        return np.interp(r, self.ranges, np.arange(self.n_bins), left=-1.0, right=-1.0)
+        """Fractional row index of slant range(s) (interpolated in the range table; -1 outside it)."""
+        return _table_index(r, self.ranges)
 
     def beam_of_bearing(self, b) -> np.ndarray:
-        """Fractional column index of bearing(s) (interpolated in the non-uniform bearing table)."""
-        return np.interp(b, self.bearings, np.arange(self.n_beams), left=-1.0, right=-1.0)
+        """Fractional column index of bearing(s) (interpolated in the non-uniform bearing table; -1
+        outside it)."""
+        return _table_index(b, self.bearings)
 
     # --- Cartesian fan ----------------------------------------------------------------------------
     def fan_maps(self, resolution: float | None = None, width: int | None = None) -> tuple[np.ndarray, np.ndarray, float]:
@@ -188,6 +197,26 @@ def project_to_polar(g: SonarGeometry, T_world_sonar: np.ndarray, P: np.ndarray)
     r = np.linalg.norm(q, axis=-1)
     b = np.arctan2(q[..., 1], q[..., 0])
     return g.bin_of_range(r), g.beam_of_bearing(b)
+
+
+def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float = 0.0, pitch: float = 0.0):
+    """Ground-plane points (n, 2) seen at fractional polar coordinates, in the sonar's *level* frame
+    (x forward horizontally, y starboard, origin below the sonar), for flat ice ``altitude`` metres
+    above the sonar: this is where foreshortening is removed.  Also returns a validity mask (the
+    range reaches the ice inside the elevation aperture)."""
+    from ..core.geometry import euler_zyx_to_matrix
+
+    r = np.interp(rows, np.arange(g.n_bins), g.ranges)
+    b = np.interp(cols, np.arange(g.n_beams), g.bearings)
+    R = euler_zyx_to_matrix(0.0, pitch, roll) @ g.R_body_sonar
+    up = -R[:, 2]
+    a = np.outer(R[:, 0], np.cos(b)) + np.outer(R[:, 1], np.sin(b))  # (3, n)
+    e, ok = flat_ice_elevation(a[2], up[2], -altitude, r)
+    ok &= np.abs(e) <= g.elevation_aperture  # the pattern's side lobes still see some ice
+    ce, se = np.cos(e), np.sin(e)
+    x = r * (ce * a[0] + se * up[0])
+    y = r * (ce * a[1] + se * up[1])
+    return np.column_stack([x, y]), ok
 
 
 def horizontal_range(slant_range, altitude: float):

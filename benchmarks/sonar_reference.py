@@ -1,0 +1,87 @@
+"""Sonar odometry on the reference scenarios, full length, beside the dissertation's Table 22.
+
+Simulates each scenario with the sonar alone (the cameras do not change the sonar data), runs the
+odometry and prints the maximum accumulated and average frame-to-frame errors, and pairs/s.
+
+    .venv/bin/python benchmarks/sonar_reference.py [--method lk-rigid] [--data DIR] [--distance-scale F]
+"""
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import cv2  # noqa: E402
+
+from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
+from icenav.io.dataset import Dataset  # noqa: E402
+from icenav.pipeline import run_sonar_odometry  # noqa: E402
+from icenav.sim.mission import simulate  # noqa: E402
+from icenav.sim.scenarios import scenario  # noqa: E402
+
+#: dissertation Table 22 (max accumulated error, % of distance or of rotation) and the issue's targets
+TABLE22 = {
+    "surge-all-up": {"x": 0.40, "y": 0.73},
+    "rectangle-all-up": {"x": 0.10, "y": 0.24},
+    "scurve-all-up": {"x": 0.55, "y": 0.48, "yaw": 0.04},
+    "yaw-firstyear-up": {"yaw": 0.06},
+    "yaw-multiyear-up": {"yaw": 0.06},
+    "yaw-platelet-up": {"yaw": 0.06},
+    "yaw-frazil-up": {"yaw": 0.06},
+}
+TARGET = {
+    "surge-all-up": {"x": 0.4, "y": 0.7},
+    "rectangle-all-up": {"x": 0.25, "y": 0.25},
+    "scurve-all-up": {"x": 0.5, "y": 0.5, "yaw": 0.04},
+    "yaw-firstyear-up": {"yaw": 0.06}, "yaw-multiyear-up": {"yaw": 0.06},
+    "yaw-platelet-up": {"yaw": 0.06}, "yaw-frazil-up": {"yaw": 0.06},
+}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--method", default="lk-rigid")
+    ap.add_argument("--data", type=Path, default=Path("/tmp/icenav-sonar-reference"))
+    ap.add_argument("--distance-scale", type=float, default=1.0, help="shorten every scenario (1 = full length)")
+    ap.add_argument("--only", nargs="*", default=None)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    rows = []
+    for name in args.only or TABLE22:
+        cfg = scenario(name)
+        cfg.cameras = []
+        cfg.trajectory.distance *= args.distance_scale
+        cfg.trajectory.angle_deg *= args.distance_scale
+        ds_path = args.data / f"{name}-x{args.distance_scale:g}"
+        if not (ds_path / "dataset.yaml").exists():
+            simulate(cfg, ds_path, overwrite=True)
+        ds = Dataset(ds_path)
+        t = time.perf_counter()
+        res = run_sonar_odometry(ds, args.data / "runs" / f"{name}-{args.method}", args.method)
+        pps = res["pairs"] / (time.perf_counter() - t)
+        e = dissertation_errors(res["trajectory"], ds.truth_poses())
+        rows.append((name, e, res, pps))
+    print(f"\nsonar odometry '{args.method}', max accumulated error (% of distance; yaw % of rotation), "
+          "ours / dissertation Table 22 / issue target\n")
+    print("| scenario | distance | valid pairs | x | y | yaw | frame-to-frame x, y (mm), yaw (deg) | pairs/s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, e, res, pps in rows:
+        cells = []
+        for k in ("x", "y", "yaw"):
+            ours = e.max_accumulated[k]
+            if k not in TABLE22[name]:
+                cells.append(f"{ours.metres_or_deg:.2f} {'m' if k != 'yaw' else 'deg'}")
+                continue
+            ok = ours.percent is not None and ours.percent <= TARGET[name][k]
+            cells.append(f"{ours.percent:.3f} / {TABLE22[name][k]:.2f} / {TARGET[name][k]:.2f} {'ok' if ok else 'MISSED'}")
+        f = e.frame_to_frame
+        print(f"| {name} | {e.distance:.0f} m, {e.rotation_deg:.0f} deg | {res['valid']}/{res['pairs']} | "
+              f"{' | '.join(cells)} | {f['x'].metres_or_deg * 1000:.1f}, {f['y'].metres_or_deg * 1000:.1f}, "
+              f"{f['yaw'].metres_or_deg:.3f} | {pps:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

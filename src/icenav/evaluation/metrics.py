@@ -1,0 +1,83 @@
+"""The dissertation's error figures (Tables 22-23), computed against truth.
+
+- Maximum accumulated error: the largest deviation of the estimated x and y from the truth over the
+  run, as a percentage of the distance travelled, and of the yaw as a percentage of the total
+  rotation (the dissertation's s-curve: 0.31 deg of 720 deg = 0.04 %).
+- Average frame-to-frame error: the mean absolute difference between estimated and true motion of
+  each frame pair (x, y in metres; yaw in degrees), also as a percentage of the mean true step.
+
+Both trajectories are expressed relative to their own first pose before comparing (odometry starts at
+the origin), and the estimate is sampled at the truth's timestamps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
+from ..core.types import Trajectory
+
+
+@dataclass
+class AxisError:
+    metres_or_deg: float
+    percent: float | None
+
+
+@dataclass
+class DissertationErrors:
+    distance: float
+    rotation_deg: float
+    max_accumulated: dict[str, AxisError]
+    frame_to_frame: dict[str, AxisError]
+
+    def as_dict(self) -> dict:
+        f = lambda d: {k: {"value": v.metres_or_deg, "percent": v.percent} for k, v in d.items()}  # noqa: E731
+        return {"distance_m": self.distance, "rotation_deg": self.rotation_deg,
+                "max_accumulated": f(self.max_accumulated), "frame_to_frame": f(self.frame_to_frame)}
+
+
+def _xy_yaw(traj: Trajectory) -> np.ndarray:
+    T0i = se3_inverse(traj.poses[0])
+    out = np.empty((len(traj), 3))
+    for k, T in enumerate(traj.poses):
+        R = T0i @ T
+        out[k] = R[0, 3], R[1, 3], matrix_to_euler_zyx(R[:3, :3])[0]
+    out[:, 2] = np.unwrap(out[:, 2])
+    return out
+
+
+def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> DissertationErrors:
+    """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated)."""
+    t = estimate.stamps
+    tr = _xy_yaw(truth)
+    # truth at the estimate's stamps (linear in x, y, unwrapped yaw)
+    gt = np.column_stack([np.interp(t, truth.stamps, tr[:, k]) for k in range(3)])
+    # re-reference the truth to its value at the estimate's first stamp
+    c, s = np.cos(gt[0, 2]), np.sin(gt[0, 2])
+    d = gt[:, :2] - gt[0, :2]
+    gt_rel = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], gt[:, 2] - gt[0, 2]])
+    est = _xy_yaw(estimate)
+    dist = float(np.linalg.norm(np.diff(gt_rel[:, :2], axis=0), axis=1).sum())
+    rot = float(np.abs(np.diff(gt_rel[:, 2])).sum())
+    err = est - gt_rel
+    err[:, 2] = wrap_angle(err[:, 2])
+    pct = lambda v, base: (100.0 * v / base) if base > 1e-9 else None  # noqa: E731
+    mx, my, myaw = np.abs(err[:, 0]).max(), np.abs(err[:, 1]).max(), np.degrees(np.abs(err[:, 2]).max())
+    max_acc = {"x": AxisError(float(mx), pct(mx, dist)), "y": AxisError(float(my), pct(my, dist)),
+               "yaw": AxisError(float(myaw), pct(myaw, np.degrees(rot)))}
+    # frame to frame: motions in the body frame of each first pose
+    def steps(p):
+        dx, dy = np.diff(p[:, 0]), np.diff(p[:, 1])
+        c, s = np.cos(p[:-1, 2]), np.sin(p[:-1, 2])
+        return np.column_stack([c * dx + s * dy, -s * dx + c * dy, np.diff(p[:, 2])])
+
+    se, sg = steps(est), steps(gt_rel)
+    e = np.abs(se - sg)
+    mean_step = np.abs(sg).mean(axis=0)
+    f2f = {"x": AxisError(float(e[:, 0].mean()), pct(e[:, 0].mean(), mean_step[0])),
+           "y": AxisError(float(e[:, 1].mean()), pct(e[:, 1].mean(), mean_step[1])),
+           "yaw": AxisError(float(np.degrees(e[:, 2].mean())), pct(e[:, 2].mean(), mean_step[2]))}
+    return DissertationErrors(dist, float(np.degrees(rot)), max_acc, f2f)

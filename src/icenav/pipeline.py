@@ -1,0 +1,109 @@
+"""Loops over datasets and the files they produce; no algorithm lives here.
+
+Results stream to ``<file>.partial`` while a run goes and are renamed when it ends, so an interrupted
+run never leaves a file that looks whole, and the rows already computed are kept in the partial file.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .core.errors import DatasetError
+from .core.geometry import matrix_to_euler_zyx
+from .core.types import Motion, Trajectory
+from .io.dataset import Dataset
+from .io.files import write_yaml
+from .io.tum import write_tum
+
+ODOMETRY_SONAR_COLUMNS = ["t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"]
+
+
+def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True) -> Trajectory:
+    """Chain relative motions into poses starting at the identity.  A rejected motion is bridged by
+    the last valid velocity (``hold_velocity``) or by no motion; it is never integrated as measured."""
+    poses = [np.eye(4)]
+    stamps = [t_first]
+    last_v = None  # (T, dt) of the last valid motion
+    for m in motions:
+        dt = m.t1 - m.t0
+        if m.valid:
+            T = m.T
+            last_v = (m.T, dt)
+        elif hold_velocity and last_v is not None and last_v[1] > 0:
+            from .core.geometry import rot_z, se3
+
+            T0, dt0 = last_v
+            yaw = matrix_to_euler_zyx(T0[:3, :3])[0] * dt / dt0
+            T = se3(rot_z(yaw), T0[:3, 3] * dt / dt0)
+        else:
+            T = np.eye(4)
+        poses.append(poses[-1] @ T)
+        stamps.append(m.t1)
+    return Trajectory(stamps, poses)
+
+
+def _altitude_series(ds: Dataset, default: float | None):
+    nav = ds.nav("altitude")
+    if nav is not None and len(nav["t"]) >= 1:
+        return lambda t: float(np.interp(t, nav["t"], nav["altitude"]))
+    if default is None:
+        raise DatasetError(ds.path / "nav" / "altitude.csv", "missing, and no --altitude given")
+    return lambda t: float(default)
+
+
+def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
+                       altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
+    ``trajectories/<sonar>.tum``.  Returns a summary (pairs, valid, paths)."""
+    from .sonar.odometry import make_estimator
+
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    sonars = [s for s in ds.sensors.values() if s.type == "fls"]
+    if sensor is not None:
+        sonars = [s for s in sonars if s.id == sensor]
+    if not sonars:
+        raise DatasetError(ds.path / "dataset.yaml", f"no forward-looking sonar{f' {sensor!r}' if sensor else ''} in this dataset")
+    s = sonars[0]
+    est = make_estimator(method, s.geometry)
+    alt_at = _altitude_series(ds, altitude)
+    lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+    out = Path(out)
+    (out / "odometry").mkdir(parents=True, exist_ok=True)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
+                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude})
+    final = out / "odometry" / f"{s.id}.csv"
+    partial = final.with_name(final.name + ".partial")
+    motions: list[Motion] = []
+    n = len(s)
+    prev = s.read(0)
+    with open(partial, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(ODOMETRY_SONAR_COLUMNS)
+        for i in range(1, n):
+            cur = s.read(i)
+            t0, t1 = float(s.stamps[i - 1]), float(s.stamps[i])
+            h = 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z
+            m = est.estimate(prev, cur, t0, t1, h)
+            motions.append(m)
+            yaw = matrix_to_euler_zyx(m.T[:3, :3])[0]
+            cov = m.covariance[np.ix_([0, 1, 5], [0, 1, 5])].ravel() if m.covariance is not None else np.full(9, np.nan)
+            w.writerow([f"{t0:.9f}", f"{t1:.9f}", f"{m.T[0, 3]:.6f}", f"{m.T[1, 3]:.6f}", f"{yaw:.8f}", m.inliers,
+                        m.extra.get("tracked", 0), f"{m.extra.get('residual', float('nan')):.5f}",
+                        " ".join(f"{v:.4g}" for v in cov), int(m.valid), m.reason])
+            if i % 50 == 0:
+                fh.flush()
+            prev = cur
+            if progress is not None:
+                progress(i, n - 1)
+    os.replace(partial, final)
+    traj = integrate(motions, float(s.stamps[0]))
+    write_tum(out / "trajectories" / f"{s.id}.tum", traj)
+    valid = sum(m.valid for m in motions)
+    return {"pairs": len(motions), "valid": valid, "csv": final, "tum": out / "trajectories" / f"{s.id}.tum",
+            "sensor": s.id, "trajectory": traj}

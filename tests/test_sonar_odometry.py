@@ -1,0 +1,159 @@
+"""Sonar odometry: rigid fit, ground mapping, lk-rigid on rendered fans with known motion, rejections."""
+
+import csv
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from icenav.core.errors import ConfigError, DatasetError
+from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3
+from icenav.core.types import Trajectory
+from icenav.evaluation.metrics import dissertation_errors
+from icenav.io.dataset import Dataset
+from icenav.io.tum import read_tum
+from icenav.pipeline import run_sonar_odometry
+from icenav.sim.mission import simulate
+from icenav.sim.sonar import SonarRenderer, SonarSpec
+from icenav.sim.world import IceWorld
+from icenav.sonar.geometry import SonarGeometry, flat_ice_points, polar_to_ground, project_to_polar
+from icenav.sonar.odometry import make_estimator
+from icenav.sonar.rigid import fit_rigid, ransac_rigid
+
+
+def test_weighted_svd_recovers_exact_rigid_transform():
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-5, 5, (50, 2))
+    a = 0.37
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    t = np.array([1.5, -0.7])
+    q = p @ R.T + t
+    R2, t2 = fit_rigid(p, q, rng.uniform(0.1, 1.0, 50))
+    assert np.allclose(R2, R, atol=1e-12) and np.allclose(t2, t, atol=1e-12)
+    # 3-D too (the same equations), and never a reflection
+    P = rng.normal(size=(20, 3))
+    R3 = euler_zyx_to_matrix(0.3, -0.2, 0.5)
+    R3e, t3e = fit_rigid(P, P @ R3.T + [1, 2, 3])
+    assert np.allclose(R3e, R3, atol=1e-12) and np.isclose(np.linalg.det(R3e), 1)
+
+
+def test_ransac_ignores_outliers():
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 10, (200, 2))
+    a = -0.02
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    q = p @ R.T + [0.25, 0.03] + rng.normal(0, 0.005, (200, 2))
+    q[:60] = rng.uniform(0, 10, (60, 2))  # 30 % garbage
+    R2, t2, inl = ransac_rigid(p, q, 0.03, 300, rng)
+    assert inl[60:].mean() > 0.95 and inl[:60].mean() < 0.1
+    assert abs(np.arctan2(R2[1, 0], R2[0, 0]) - a) < 1e-3 and np.allclose(t2, [0.25, 0.03], atol=3e-3)
+
+
+def test_polar_to_ground_inverts_the_projection():
+    g = SonarGeometry.blueview_p900_45()
+    T = np.eye(4)
+    T[:3, :3] = g.R_body_sonar  # level sonar at the origin, ice 2.35 m above
+    P = flat_ice_points(g, T, -2.35)
+    ok = np.isfinite(P[..., 0])
+    rows, cols = project_to_polar(g, T, P[ok])
+    xy, valid = polar_to_ground(g, rows, cols, 2.35)
+    assert valid.all() and np.abs(xy - P[ok][:, :2]).max() < 1e-6
+
+
+@pytest.fixture(scope="module")
+def frazil():
+    w = IceWorld("frazil", 5, [])
+    return w, SonarRenderer(w, SonarSpec(), seed=1)
+
+
+@pytest.mark.parametrize("dx,dy,dyaw_deg", [(0.25, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.0, 1.0), (0.2, 0.05, 0.8)])
+def test_lk_rigid_recovers_known_motion_to_sub_bin(frazil, dx, dy, dyaw_deg):
+    w, r = frazil
+    g = r.spec.geometry
+    est = make_estimator("lk-rigid", g)
+    T0 = se3(np.eye(3), [10.0, 0.0, w.ice_draft + 2.5])
+    T1 = T0 @ se3(euler_zyx_to_matrix(np.radians(dyaw_deg), 0, 0), [dx, dy, 0])
+    a, _ = r.render(T0, 0)
+    b, _ = r.render(T1, 1)
+    m = est.estimate(a, b, 0.0, 0.5, 2.5 + g.position[2])
+    assert m.valid, m.reason
+    half_bin = g.range_resolution / 2
+    assert abs(m.T[0, 3] - dx) < half_bin and abs(m.T[1, 3] - dy) < half_bin
+    beam = np.degrees(np.median(np.diff(g.bearings)))
+    assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]) - dyaw_deg) < beam
+    assert m.inliers > 100 and list(m.axes) == [True, True, False, False, False, True]
+    assert np.all(np.diag(m.covariance) > 0)
+
+
+def test_bad_pairs_are_rejected_with_reasons(frazil):
+    w, r = frazil
+    g = r.spec.geometry
+    est = make_estimator("lk-rigid", g)
+    rng = np.random.default_rng(0)
+    noise = [np.clip(rng.rayleigh(6, (g.n_bins, g.n_beams)), 0, 255).astype(np.uint8) for _ in range(2)]
+    black = np.zeros((g.n_bins, g.n_beams), np.uint8)
+    a, _ = r.render(se3(np.eye(3), [10.0, 0.0, w.ice_draft + 2.5]), 0)
+    far, _ = r.render(se3(np.eye(3), [60.0, 7.0, w.ice_draft + 2.5]), 1)
+    cases = {"noise": (noise[0], noise[1]), "black": (black, black), "black-second": (a, black),
+             "different places": (a, far), "wrong size": (a, a[:100])}
+    for k, (i0, i1) in cases.items():
+        m = est.estimate(i0, i1, 1.0 + len(k), 2.0 + len(k), 2.35)
+        assert not m.valid and m.reason, k
+    assert not est.estimate(a, a, 0.0, 1.0, float("nan")).valid
+
+
+def test_unknown_method_is_a_config_error():
+    with pytest.raises(ConfigError, match="lk-rigid"):
+        make_estimator("magic", SonarGeometry.blueview_p900_45())
+
+
+def test_pipeline_writes_csv_and_tum(tmp_path, tiny_dataset):
+    res = run_sonar_odometry(tiny_dataset, tmp_path / "run")
+    rows = list(csv.DictReader(open(res["csv"])))
+    ds = Dataset(tiny_dataset)
+    assert len(rows) == len(ds.sensors["fls"]) - 1 and set(rows[0]) == {
+        "t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"}
+    tr = read_tum(res["tum"])
+    assert len(tr) == len(ds.sensors["fls"]) and np.allclose(tr.poses[0], np.eye(4))
+    assert not (tmp_path / "run" / "odometry" / "fls.csv.partial").exists()
+
+
+def test_pipeline_needs_an_altitude(tmp_path, tiny_dataset):
+    import shutil
+
+    d = tmp_path / "noalt"
+    shutil.copytree(tiny_dataset, d)
+    (d / "nav" / "altitude.csv").unlink()
+    with pytest.raises(DatasetError, match="altitude"):
+        run_sonar_odometry(d, tmp_path / "r")
+    assert run_sonar_odometry(d, tmp_path / "r2", altitude=2.5)["pairs"] > 0
+
+
+def test_ice_out_of_view_is_flagged_not_integrated(tmp_path):
+    from icenav.config import EventConfig
+
+    cfg = tiny_config(distance=12.0, sonar_rate=2.0)
+    cfg.cameras = []
+    cfg.world.ice = "frazil"
+    cfg.trajectory.events = [EventConfig(kind="ice-out-of-view", start=6.0, duration=12.0, mode="descend", depth=18.0, ramp=2.0)]
+    ds = simulate(cfg, tmp_path / "deep")
+    res = run_sonar_odometry(ds, tmp_path / "run")
+    rows = list(csv.DictReader(open(res["csv"])))
+    t = np.array([float(r["t1"]) for r in rows])
+    valid = np.array([r["valid"] == "1" for r in rows])
+    deep = (t > 9.0) & (t < 15.0)
+    assert not valid[deep].any() and valid[t < 5.0].mean() > 0.9
+    assert all(r["reason"] for r, d in zip(rows, deep) if d)
+
+
+def test_dissertation_metrics_on_known_drift():
+    t = np.arange(0, 201.0)
+    truth = Trajectory(t, [se3(np.eye(3), [0.5 * s, 0.0, 5.0]) for s in t])
+    # estimate: 2 % short in x, drifting 1 m sideways by the end, yaw off by 0.5 deg at the end
+    est = Trajectory(t, [se3(euler_zyx_to_matrix(np.radians(0.5) * s / 200, 0, 0), [0.49 * s, s / 200, 0.0]) for s in t])
+    e = dissertation_errors(est, truth)
+    assert np.isclose(e.distance, 100.0)
+    assert np.isclose(e.max_accumulated["x"].metres_or_deg, 2.0) and np.isclose(e.max_accumulated["x"].percent, 2.0)
+    assert np.isclose(e.max_accumulated["y"].percent, 1.0)
+    assert np.isclose(e.max_accumulated["yaw"].metres_or_deg, 0.5) and e.max_accumulated["yaw"].percent is None
+    assert np.isclose(e.frame_to_frame["x"].metres_or_deg, 0.01, atol=1e-4)
