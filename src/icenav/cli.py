@@ -229,6 +229,28 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
     typer.echo(f"preview: {png}")
 
 
+@app.command("import-sonar")
+def import_sonar(
+    recording: Path = typer.Argument(..., help="ARIS (.aris) recording or Oculus raw pings"),
+    out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write"),
+    rate: float = typer.Option(10.0, help="Hz, for Oculus pings (their ping time has no documented unit)"),
+    altitude: Optional[float] = typer.Option(None, help="m to the imaged surface, written as nav/altitude.csv"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+) -> None:
+    """Convert a vendor sonar recording into an icenav dataset folder."""
+    from .core.errors import IcenavError
+    from .io.sonar_files import import_recording, read_sonar_file
+
+    try:
+        rec = read_sonar_file(recording, rate=rate)
+        path = import_recording(rec, out, overwrite=force, altitude=altitude)
+    except IcenavError as e:
+        _fail(str(e))
+    g = rec.geometry
+    typer.echo(f"wrote {path}: {len(rec)} frames, {g.n_beams} beams x {g.n_bins} bins, "
+               f"{g.ranges[0]:.2f}-{g.ranges[-1]:.2f} m, bearings {g.extra.get('bearing_table', '')}")
+
+
 odometry_app = typer.Typer(no_args_is_help=True, help="Frame-to-frame motion from one sensor.")
 app.add_typer(odometry_app, name="odometry")
 

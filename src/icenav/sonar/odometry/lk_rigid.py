@@ -25,13 +25,13 @@ from .base import body_motion, register
 
 @dataclass
 class LKRigidParams:
-    blur_sigma: float = 1.2
-    flatten_sigma: float = 12.0  # px; 0 keeps the raw brightness envelope
+    blur_sigma: float = 0.5  # light: speckle is the texture LK tracks (swept: 0.5-0.8 best, 2.0 doubles the yaw error)
+    flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
     max_features: int = 1000
     quality: float = 0.005
     min_distance: int = 4
     block_size: int = 7
-    win: int = 21
+    win: int = 15
     levels: int = 3
     fb_max: float = 0.7  # px, forward-backward disagreement allowed
     near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives
@@ -54,7 +54,8 @@ class LKRigid:
         self.p = LKRigidParams(**params)
         g, p = geometry, self.p
         static = np.zeros((g.n_bins, g.n_beams), np.uint8)
-        first = int(np.searchsorted(g.ranges, g.ranges[0] + p.near_skip))
+        # near-field ringing: the first metres, or a tenth of a short window
+        first = int(np.searchsorted(g.ranges, g.ranges[0] + min(p.near_skip, 0.1 * (g.ranges[-1] - g.ranges[0]))))
         static[first:, p.edge_beams:g.n_beams - p.edge_beams] = 255
         self.static_mask = static
         self._cache: OrderedDict = OrderedDict()

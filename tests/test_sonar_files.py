@@ -1,0 +1,78 @@
+"""Vendor sonar readers on the real samples in ../shared/data/real-sonar, and their error messages."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from icenav.cli import app
+from icenav.core.errors import FileFormatError
+from icenav.io.dataset import Dataset
+from icenav.io.sonar_files import read_aris, read_oculus, read_sonar_file
+from icenav.pipeline import run_sonar_odometry
+
+# shared/ lies beside the repository (the sessions' and CI's layout)
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real-sonar"
+needs_samples = pytest.mark.skipif(not REAL.is_dir(), reason="real sonar samples not found beside the repository")
+runner = CliRunner()
+
+
+@needs_samples
+def test_aris_sample():
+    rec = read_aris(REAL / "aris-sample.aris")
+    g = rec.geometry
+    assert rec.frames.shape == (6, 2000, 48) and rec.frames.dtype == np.uint8
+    assert np.all(np.diff(g.ranges) > 0) and 3.2 < g.ranges[0] < 3.4 and 22 < g.ranges[-1] < 24
+    assert np.all(np.diff(g.bearings) > 0) and np.isclose(np.degrees(g.bearings[-1]), 6.742)
+    assert g.extra["bearing_table"].startswith("Sound Metrics")
+    dt = np.diff(rec.stamps)
+    assert np.all(np.abs(dt - 0.1527) < 0.005)  # ~6.5 frames/s from the frame times
+    # beams are stored right to left: column 0 must now be the port-most beam
+    raw0 = np.frombuffer((REAL / "aris-sample.aris").read_bytes(), np.uint8, 48 * 2000, 2048).reshape(2000, 48)
+    assert np.array_equal(rec.frames[0][:, 0], raw0[:, -1])
+
+
+@needs_samples
+def test_oculus_sample():
+    rec = read_oculus(REAL / "oculus-three-pings-8bit.raw")
+    g = rec.geometry
+    assert rec.frames.shape == (3, 703, 256) and np.isclose(np.degrees(g.bearings[0]), -30.0)
+    assert np.all(np.diff(g.bearings) > 0) and abs(g.ranges[-1] - 2.0) < 0.01
+    spacing = np.diff(np.degrees(g.bearings))
+    assert spacing.max() - spacing.min() > 0.02  # a real, non-uniform bearing table
+    assert rec.meta["ping_ids"] == [415323, 415324, 415325]
+
+
+@needs_samples
+def test_import_and_odometry_on_real_samples(tmp_path):
+    for name in ("aris-sample.aris", "oculus-three-pings-8bit.raw"):
+        res = runner.invoke(app, ["import-sonar", str(REAL / name), "--out", str(tmp_path / name), "--altitude", "0.01"])
+        assert res.exit_code == 0, res.output
+        ds = Dataset(tmp_path / name)
+        out = run_sonar_odometry(ds, tmp_path / f"run-{name}")
+        assert out["valid"] == out["pairs"] > 0  # near-static scenes: every pair valid ...
+        for T in np.diff(out["trajectory"].positions, axis=0):
+            assert np.linalg.norm(T) < 0.05  # ... and near-zero motion (< 5 cm per frame)
+
+
+def test_readers_reject_other_files(tmp_path):
+    bad = tmp_path / "x.aris"
+    bad.write_bytes(b"hello world" * 300)
+    with pytest.raises(FileFormatError, match="neither an ARIS"):
+        read_sonar_file(bad)
+    with pytest.raises(FileFormatError, match="not an ARIS"):
+        read_aris(bad)
+    with pytest.raises(FileFormatError, match="no Oculus message header"):
+        read_oculus(bad)
+    res = runner.invoke(app, ["import-sonar", str(bad), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "x.aris" in res.output and len(res.output.strip().splitlines()) == 1
+
+
+@needs_samples
+def test_truncated_oculus_is_reported(tmp_path):
+    data = (REAL / "oculus-three-pings-8bit.raw").read_bytes()
+    cut = tmp_path / "cut.raw"
+    cut.write_bytes(data[: len(data) - 1000])
+    with pytest.raises(FileFormatError, match="truncated"):
+        read_oculus(cut)
