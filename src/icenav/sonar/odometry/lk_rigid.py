@@ -103,7 +103,7 @@ class LKRigid:
         lk = dict(winSize=(p.win, p.win), maxLevel=p.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         pts1, st1, err = cv2.calcOpticalFlowPyrLK(b0, b1, pts0, None, **lk)
-        back, st2, _ = cv2.calcOpticalFlowPyrLK(b1, b0, pts1, None, **lk)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(b1, b0, pts1, pts0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         a0, a1 = pts0.reshape(-1, 2), pts1.reshape(-1, 2)
         fb = np.linalg.norm(back.reshape(-1, 2) - a0, axis=1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < p.fb_max)
