@@ -157,3 +157,21 @@ def test_dissertation_metrics_on_known_drift():
     assert np.isclose(e.max_accumulated["y"].percent, 1.0)
     assert np.isclose(e.max_accumulated["yaw"].metres_or_deg, 0.5) and e.max_accumulated["yaw"].percent is None
     assert np.isclose(e.frame_to_frame["x"].metres_or_deg, 0.01, atol=1e-4)
+
+
+@pytest.mark.parametrize("method", ["farneback", "ecc", "phase-correlation"])
+def test_other_methods_recover_a_surge_and_reject_noise(frazil, method):
+    w, r = frazil
+    g = r.spec.geometry
+    est = make_estimator(method, g)
+    T0 = se3(np.eye(3), [30.0, 0.0, w.ice_draft + 2.5])
+    a, _ = r.render(T0, 10)
+    b, _ = r.render(T0 @ se3(np.eye(3), [0.25, 0.0, 0.0]), 11)
+    m = est.estimate(a, b, 10.0, 10.5, 2.5 + g.position[2])
+    assert m.valid, m.reason
+    assert abs(m.T[0, 3] - 0.25) < 0.02 and abs(m.T[1, 3]) < 0.02
+    assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0])) < 0.2
+    silent = [r.render(T0, k, no_returns=True)[0] for k in (12, 13)]
+    assert not est.estimate(silent[0], silent[1], 12.0, 12.5, 2.35).valid
+    black = np.zeros_like(a)
+    assert not est.estimate(black, black, 14.0, 14.5, 2.35).valid

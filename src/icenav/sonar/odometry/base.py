@@ -50,7 +50,7 @@ def register(name: str):
 
 
 def make_estimator(name: str, geometry: SonarGeometry, **kw) -> SonarOdometry:
-    from . import lk_rigid  # noqa: F401  (registers)
+    from . import dense, lk_rigid, phase  # noqa: F401  (registers)
 
     if name not in ESTIMATORS:
         raise ConfigError(f"sonar method {name!r}: expected one of {', '.join(sorted(ESTIMATORS))}")

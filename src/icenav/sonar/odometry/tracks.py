@@ -1,0 +1,126 @@
+"""What every sonar estimator shares: frame preparation and the metric back end.
+
+``prepare`` smooths a polar frame, divides out the sensor-fixed brightness envelope (elevation beam
+pattern, incidence, TVG: it does not move with the ice and would pull any image matcher toward zero
+motion) and masks the fan border, the near-field ringing and the water without returns.
+
+``motion_from_tracks`` turns point correspondences between two polar frames, however they were
+found (sparse LK, dense flow, an image warp), into a body motion: each point is mapped to the ice
+plane with the altitude (this removes foreshortening), a weighted least-squares rigid motion is fitted
+by SVD inside RANSAC (dissertation eq. 28-37), and the pair is rejected, with its reason, when too
+few points agree or their residual spread is high.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ...core.types import SONAR_AXES, Motion
+from ..geometry import SonarGeometry, polar_to_ground
+from ..rigid import ransac_rigid
+from .base import body_motion
+
+
+@dataclass
+class PrepParams:
+    blur_sigma: float = 0.5  # light: speckle is the texture that is tracked (swept: 0.5-0.8 best, 2.0 doubles the yaw error)
+    flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
+    near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives (at most a tenth of the window)
+    edge_beams: int = 4  # beams at each fan border left out
+    signal_min: float = 4.0  # counts: only where the ice returns
+
+
+@dataclass
+class FitParams:
+    ransac_threshold: float = 0.04  # m on the ice plane
+    ransac_iterations: int = 300
+    min_inliers: int = 20
+    min_inlier_ratio: float = 0.25
+    max_residual: float = 0.025  # m, weighted rms of the inliers
+
+
+def static_mask(g: SonarGeometry, p: PrepParams) -> np.ndarray:
+    m = np.zeros((g.n_bins, g.n_beams), np.uint8)
+    first = int(np.searchsorted(g.ranges, g.ranges[0] + min(p.near_skip, 0.1 * (g.ranges[-1] - g.ranges[0]))))
+    m[first:, p.edge_beams:g.n_beams - p.edge_beams] = 255
+    return m
+
+
+def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(flattened uint8 frame, uint8 mask of where the ice returns)."""
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
+    blur = cv2.GaussianBlur(img, (0, 0), p.blur_sigma) if p.blur_sigma > 0 else img
+    signal = (blur >= p.signal_min).astype(np.uint8) * 255
+    mask = cv2.erode(cv2.bitwise_and(signal, fixed_mask), np.ones((5, 5), np.uint8))
+    if p.flatten_sigma > 0:
+        f = blur.astype(np.float32)
+        env = cv2.GaussianBlur(f, (0, 0), p.flatten_sigma) + 2.0
+        blur = cv2.convertScaleAbs(f / env, alpha=80.0)
+    return blur, mask
+
+
+def check_pair(g: SonarGeometry, img0, img1, t0: float, t1: float, altitude: float) -> Motion | None:
+    """A rejected Motion when the inputs cannot give an estimate, else None."""
+    if img0 is None or img1 is None or img0.shape != img1.shape or img0.shape[:2] != (g.n_bins, g.n_beams):
+        return reject(t0, t1, "frame missing or of the wrong size")
+    if not np.isfinite(altitude) or altitude <= 0:
+        return reject(t0, t1, "no altitude to the ice")
+    return None
+
+
+def reject(t0: float, t1: float, why: str, n: int = 0) -> Motion:
+    return Motion.rejected(t0, t1, why, axes=SONAR_AXES.copy(), inliers=n)
+
+
+def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.ndarray, altitude: float,
+                       p: FitParams, rng: np.random.Generator, t0: float, t1: float, extra: dict | None = None) -> Motion:
+    """Body motion from (n, 2) polar (col, row) correspondences with weights, or a rejection."""
+    q0, v0 = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude)
+    q1, v1 = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude)
+    good = v0 & v1
+    q0, q1, w = q0[good], q1[good], w[good]
+    if len(q0) < p.min_inliers:
+        return reject(t0, t1, f"too few tracks on the ice plane ({len(q0)})", len(q0))
+    R, t, inl = ransac_rigid(q0, q1, p.ransac_threshold, p.ransac_iterations, rng, w)
+    n_in = int(inl.sum())
+    if n_in < p.min_inliers:
+        return reject(t0, t1, f"too few inliers ({n_in} of {len(q0)})", n_in)
+    if n_in < p.min_inlier_ratio * len(q0):
+        return reject(t0, t1, f"inconsistent tracks: {n_in} of {len(q0)} agree", n_in)
+    wi = w[inl]
+    res = q0[inl] @ R.T + t - q1[inl]
+    sigma2 = float((wi * (res * res).sum(1)).sum() / wi.sum() / 2)
+    rms = np.sqrt(sigma2)
+    if rms > p.max_residual:
+        return reject(t0, t1, f"residual spread {rms * 100:.1f} cm above {p.max_residual * 100:.1f} cm", n_in)
+    # covariance of a weighted 2-D rigid fit: translation sigma^2 / n_eff, rotation sigma^2 / spread
+    n_eff = wi.sum() ** 2 / (wi * wi).sum()
+    centred = q0[inl] - (wi[:, None] * q0[inl]).sum(0) / wi.sum()
+    spread = float((wi * (centred * centred).sum(1)).sum() / wi.sum()) * n_eff
+    var = (max(sigma2 / n_eff, 1e-8), max(sigma2 / n_eff, 1e-8), max(sigma2 / max(spread, 1e-6), 1e-10))
+    m = body_motion(g, R, t, t0, t1, var, n_in)
+    m.extra = {"residual": rms, **(extra or {})}
+    return m
+
+
+class PreparedCache:
+    """Each frame of a sequence is prepared once: keyed by time stamp and a sample of its pixels."""
+
+    def __init__(self, size: int = 3):
+        self.size = size
+        self._d: dict = {}
+
+    def get(self, img: np.ndarray, t: float, make):
+        key = (t, img.shape, hash(img[::13, ::7].tobytes()))
+        hit = self._d.get(key)
+        if hit is None:
+            hit = self._d[key] = make(img)
+            while len(self._d) > self.size:
+                self._d.pop(next(iter(self._d)))
+        return hit
