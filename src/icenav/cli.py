@@ -259,7 +259,7 @@ app.add_typer(odometry_app, name="odometry")
 def odometry_sonar(
     dataset: Path = typer.Argument(..., help="dataset folder"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder"),
-    method: str = typer.Option("lk-rigid", help="lk-rigid"),
+    method: str = typer.Option("lk-rigid", help="lk-rigid | farneback | ecc | phase-correlation"),
     sensor: Optional[str] = typer.Option(None, help="sonar id (default: the first)"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
 ) -> None:

@@ -97,7 +97,7 @@ class ECC(_Dense):
                 cc, Ws = cv2.findTransformECC(s0, s1, Ws, cv2.MOTION_EUCLIDEAN, crit, sm, 3)
                 W = Ws.copy()
                 W[:, 2] /= scale
-        except cv2.error as e:
-            return None, None, {}, f"image alignment did not converge ({str(e).splitlines()[-1].strip()[:60]})"
+        except cv2.error:
+            return None, None, {}, "image alignment did not converge (images uncorrelated or too far apart)"
         a1 = a0 @ W[:, :2].T + W[:, 2]
         return a1.astype(np.float32), np.ones(len(a0)), {"ecc": float(cc)}, ""
