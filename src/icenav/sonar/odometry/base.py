@@ -23,18 +23,49 @@ class SonarOdometry(Protocol):
         sonar's height below the ice (m).  A frame pair that cannot be trusted gives a rejected Motion."""
 
 
-def body_motion(g: SonarGeometry, R: np.ndarray, t: np.ndarray, t0: float, t1: float, var_xyyaw, inliers: int,
-                extra_reason: str = "") -> Motion:
-    """Body motion from a ground-plane rigid map ``q = R p + t`` (ice points in the level sonar frame
-    at t0 -> at t1).  The sonar moved by the inverse map; the lever arm carries it to the body."""
-    yaw = float(np.arctan2(R[1, 0], R[0, 0]))
-    S = se2_inverse(se2(float(t[0]), float(t[1]), yaw))  # T_s0_s1
-    px, py = float(g.position[0]), float(g.position[1])
-    B = se2(px, py, 0.0)
-    x, y, dyaw = se2_params(B @ S @ se2_inverse(B))
-    cov = np.diag([var_xyyaw[0], var_xyyaw[1], UNMEASURED_VARIANCE, UNMEASURED_VARIANCE, UNMEASURED_VARIANCE, var_xyyaw[2]])
+def _body_params(g: SonarGeometry, tx: float, ty: float, theta: float) -> np.ndarray:
+    """(x, y, yaw) of the body motion for a ground-plane map ``q = R(theta) p + t`` of ice points
+    (level sonar frame at t0 -> at t1): the sonar moved by the inverse map, the lever arm carries
+    it to the body."""
+    S = se2_inverse(se2(tx, ty, theta))  # T_s0_s1
+    B = se2(float(g.position[0]), float(g.position[1]), 0.0)
+    return np.array(se2_params(B @ S @ se2_inverse(B)))
+
+
+def body_motion(g: SonarGeometry, R: np.ndarray, t: np.ndarray, t0: float, t1: float, cov_map: np.ndarray,
+                inliers: int, extra_reason: str = "") -> Motion:
+    """Body Motion from a ground-plane rigid map ``q = R p + t`` and the 3x3 covariance of the map's
+    (tx, ty, theta); the covariance is carried to the body's (x, y, yaw) through the Jacobian of the
+    conversion (central differences), so the sway-yaw correlation of a narrow fan is kept."""
+    theta = float(np.arctan2(R[1, 0], R[0, 0]))
+    p0 = np.array([float(t[0]), float(t[1]), theta])
+    x, y, dyaw = _body_params(g, *p0)
+    J = np.empty((3, 3))
+    for k, h in enumerate((1e-5, 1e-5, 1e-7)):
+        d = np.zeros(3)
+        d[k] = h
+        J[:, k] = (_body_params(g, *(p0 + d)) - _body_params(g, *(p0 - d))) / (2 * h)
+    J[2] = np.where(np.abs(J[2]) > 1e3, 0.0, J[2])  # yaw wrap guard
+    c3 = J @ np.asarray(cov_map, float).reshape(3, 3) @ J.T
+    cov = np.diag([0.0, 0.0, UNMEASURED_VARIANCE, UNMEASURED_VARIANCE, UNMEASURED_VARIANCE, 0.0])
+    idx = [0, 1, 5]
+    cov[np.ix_(idx, idx)] = 0.5 * (c3 + c3.T)
     return Motion(t0=t0, t1=t1, T=se3(rot_z(dyaw), [x, y, 0.0]), axes=SONAR_AXES.copy(), scale_known=True,
                   inliers=int(inliers), covariance=cov, valid=True, reason=extra_reason)
+
+
+def rigid_fit_covariance(q0: np.ndarray, R: np.ndarray, w: np.ndarray, sigma2: float) -> np.ndarray:
+    """3x3 covariance of (tx, ty, theta) of a weighted 2-D rigid fit with residual variance sigma2:
+    ``sigma2 (sum w J^T J)^-1`` with ``J = [[1, 0, -(Rp)_y], [0, 1, (Rp)_x]]`` per point."""
+    rp = q0 @ R.T
+    H = np.zeros((3, 3))
+    H[0, 0] = H[1, 1] = w.sum()
+    H[0, 2] = H[2, 0] = -(w * rp[:, 1]).sum()
+    H[1, 2] = H[2, 1] = (w * rp[:, 0]).sum()
+    H[2, 2] = (w * (rp * rp).sum(1)).sum()
+    # weights are relative; scale them so that sum(w) counts the points
+    H *= len(w) / max(w.sum(), 1e-12)
+    return sigma2 * np.linalg.inv(H + 1e-12 * np.eye(3))
 
 
 ESTIMATORS: dict[str, type] = {}

@@ -25,7 +25,7 @@ class LKRigidParams:
     quality: float = 0.005
     min_distance: int = 4
     block_size: int = 7
-    win: int = 15
+    win: int = 15  # (11, 2 levels) runs 45 pairs/s at similar precision on wide fans, but the narrow ARIS fan drifts sideways
     levels: int = 3
     fb_max: float = 0.7  # px, forward-backward disagreement allowed
     min_features: int = 30

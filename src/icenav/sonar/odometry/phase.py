@@ -145,6 +145,6 @@ class PhaseCorrelation:
         # variance from the peak quality: a sharp peak is worth a fraction of a pixel
         sig_t = res * (0.1 / max(quality, 1e-3))
         sig_r = daz * (0.1 / max(quality, 1e-3))
-        m = body_motion(self.g, R, t, t0, t1, (sig_t**2, sig_t**2, sig_r**2), inliers=int(w0.sum()))
+        m = body_motion(self.g, R, t, t0, t1, np.diag([sig_t**2, sig_t**2, sig_r**2]), inliers=int(w0.sum()))
         m.extra = {"response_rotation": resp_r, "response_translation": resp_t, "tracked": 0, "residual": float("nan")}
         return m

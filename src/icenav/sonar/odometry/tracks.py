@@ -21,7 +21,7 @@ import numpy as np
 from ...core.types import SONAR_AXES, Motion
 from ..geometry import SonarGeometry, polar_to_ground
 from ..rigid import ransac_rigid
-from .base import body_motion
+from .base import body_motion, rigid_fit_covariance
 
 
 @dataclass
@@ -40,6 +40,10 @@ class FitParams:
     min_inliers: int = 20
     min_inlier_ratio: float = 0.25
     max_residual: float = 0.025  # m, weighted rms of the inliers
+    #: tracks on speckle share errors, so the least-squares covariance is optimistic; measured on
+    #: rendered pairs (benchmarks/sonar_methods.py): rms errors 3.2 mm, 3.0 mm, 0.028 deg against
+    #: predicted 1.1 mm, 1.9 mm, 0.015 deg, i.e. a variance ratio of about 4
+    covariance_scale: float = 4.0
 
 
 def static_mask(g: SonarGeometry, p: PrepParams) -> np.ndarray:
@@ -99,12 +103,11 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     rms = np.sqrt(sigma2)
     if rms > p.max_residual:
         return reject(t0, t1, f"residual spread {rms * 100:.1f} cm above {p.max_residual * 100:.1f} cm", n_in)
-    # covariance of a weighted 2-D rigid fit: translation sigma^2 / n_eff, rotation sigma^2 / spread
-    n_eff = wi.sum() ** 2 / (wi * wi).sum()
-    centred = q0[inl] - (wi[:, None] * q0[inl]).sum(0) / wi.sum()
-    spread = float((wi * (centred * centred).sum(1)).sum() / wi.sum()) * n_eff
-    var = (max(sigma2 / n_eff, 1e-8), max(sigma2 / n_eff, 1e-8), max(sigma2 / max(spread, 1e-6), 1e-10))
-    m = body_motion(g, R, t, t0, t1, var, n_in)
+    # full covariance of the fit (the sway-yaw correlation matters on a narrow fan), never below a
+    # floor (1 mm, 0.001 deg): a zero variance would become a hard constraint downstream
+    cov = p.covariance_scale * rigid_fit_covariance(q0[inl], R, wi, max(sigma2, 1e-8))
+    cov += np.diag([1e-6, 1e-6, np.radians(1e-3) ** 2])
+    m = body_motion(g, R, t, t0, t1, cov, n_in)
     m.extra = {"residual": rms, **(extra or {})}
     return m
 
