@@ -54,6 +54,7 @@ def simulate(
     config: Optional[Path] = typer.Option(None, help="YAML file of SimulationConfig fields, merged over the scenario"),
     views: int = typer.Option(20, help="calibration: number of chessboard views"),
     camera: str = typer.Option("up", help="calibration: up | fwd"),
+    lens: str = typer.Option("radtan", help="calibration: radtan | fisheye (dome port)"),
     force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
     dump_config: bool = typer.Option(False, "--dump-config", help="print the resolved configuration and exit"),
 ) -> None:
@@ -71,7 +72,7 @@ def simulate(
         if scenario is None:
             _fail("give a scenario name (icenav simulate --list) or 'calibration'")
         if scenario == "calibration":
-            return _simulate_calibration(out, views, camera, seed or 0, force)
+            return _simulate_calibration(out, views, camera, seed or 0, force, lens)
         cfg = scenarios.scenario(scenario)
         if config is not None:
             from .config import SimulationConfig, load_yaml_config
@@ -142,12 +143,12 @@ def _apply_overrides(cfg, distance, angle, speed, altitude, seed, camera_rate, s
             raise ConfigError(f"event kind {e.kind!r}: expected one of {', '.join(EVENT_KINDS)}")
 
 
-def _simulate_calibration(out: Optional[Path], views: int, camera: str, seed: int, force: bool) -> None:
+def _simulate_calibration(out: Optional[Path], views: int, camera: str, seed: int, force: bool, lens: str = "radtan") -> None:
     from .sim.calibration import write_calibration_set
 
     if out is None:
         _fail("give --out FOLDER for the chessboard views")
-    path = write_calibration_set(out, camera=camera, views=views, seed=seed, overwrite=force)
+    path = write_calibration_set(out, camera=camera, views=views, seed=seed, overwrite=force, lens=lens)
     typer.echo(f"wrote {path}")
 
 
@@ -227,6 +228,44 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
         _fail(str(e))
     typer.echo(f"dataset: {ds}  ({time.time() - t0:.0f} s)")
     typer.echo(f"preview: {png}")
+
+
+@app.command()
+def calibrate(
+    images: list[Path] = typer.Argument(..., help="chessboard images, or a folder of them"),
+    pattern: str = typer.Option("9x6", help="inner corners COLSxROWS"),
+    square: float = typer.Option(0.025, help="square side, m"),
+    model: str = typer.Option("radtan", help="radtan (pinhole, k1 k2 p1 p2 k3) | fisheye (dome ports)"),
+    out: Path = typer.Option(Path("calibration.yaml"), "--out", "-o", help="calibration.yaml to write"),
+    figure: Optional[Path] = typer.Option(None, help="PNG of per-view errors and intrinsics (default beside --out)"),
+) -> None:
+    """Chessboard calibration: intrinsics, distortion, per-view and mean reprojection error."""
+    from .core.errors import ConfigError, IcenavError
+
+    try:
+        from .camera.calibration import calibrate as run, calibration_figure
+        from .io.files import read_image, write_yaml
+
+        try:
+            cols, rows = (int(v) for v in pattern.lower().split("x"))
+        except ValueError:
+            raise ConfigError(f"--pattern {pattern!r}: expected COLSxROWS, e.g. 9x6") from None
+        files = []
+        for p in images:
+            files += sorted(q for q in p.iterdir() if q.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")) \
+                if p.is_dir() else [p]
+        if not files:
+            raise ConfigError(f"no images in {', '.join(str(p) for p in images)}")
+        res = run([(f.name, read_image(f)) for f in files], (cols, rows), square, model)
+        write_yaml(out, res.to_dict())
+        fig = figure or out.with_suffix(".png")
+        calibration_figure(res, fig)
+    except IcenavError as e:
+        _fail(str(e))
+    K = res.intrinsics
+    used = sum(v.used for v in res.views)
+    typer.echo(f"{used} of {len(res.views)} views used; fx {K.fx:.2f} fy {K.fy:.2f} cx {K.cx:.2f} cy {K.cy:.2f} "
+               f"({K.model}); rms {res.rms_px:.3f} px, mean {res.mean_error_px:.3f} px; wrote {out} and {fig}")
 
 
 @app.command("import-sonar")

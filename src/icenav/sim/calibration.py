@@ -54,13 +54,21 @@ def render_board(K, R_cb: np.ndarray, t_cb: np.ndarray, pattern, square: float, 
     return np.repeat(g[..., None], 3, axis=2)
 
 
+#: a dome-port camera: wide field, equidistant fisheye lens
+FISHEYE = dict(hfov_deg=110.0, distortion_model="fisheye", distortion=[0.04, -0.012, 0.002, -0.0004])
+
+
 def write_calibration_set(out: str | Path, camera: str = "up", views: int = 20, seed: int = 0,
-                          pattern: tuple[int, int] = (9, 6), square: float = 0.025, overwrite: bool = False) -> Path:
+                          pattern: tuple[int, int] = (9, 6), square: float = 0.025, overwrite: bool = False,
+                          lens: str = "radtan") -> Path:
     if camera not in ("up", "fwd"):
         raise ConfigError(f"--camera {camera!r}: expected up or fwd")
+    if lens not in ("radtan", "fisheye"):
+        raise ConfigError(f"--lens {lens!r}: expected radtan or fisheye")
     if views < 3:
         raise ConfigError(f"--views {views}: at least 3 views are needed for a calibration")
-    spec = camera_spec(CameraConfig(id=f"cam_{camera}", tilt_deg=90.0 if camera == "up" else 0.0))
+    spec = camera_spec(CameraConfig(id=f"cam_{camera}", tilt_deg=90.0 if camera == "up" else 0.0,
+                                    **(FISHEYE if lens == "fisheye" else {})))
     K = spec.intrinsics
     rng = np.random.default_rng(seed)
     offs = [(-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25)]

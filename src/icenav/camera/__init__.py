@@ -1,0 +1,1 @@
+"""Camera: calibration (and, later, preprocessing, features and odometry)."""
