@@ -26,7 +26,7 @@ import numpy as np
 
 from ..sonar.geometry import SonarGeometry, flat_ice_elevation
 from .noise import salt_of
-from .world import LEVELS, IceWorld, sample
+from .world import LEVELS, SCATTER_CELL, IceWorld, sample
 
 
 @dataclass
@@ -204,7 +204,7 @@ class SonarRenderer:
         area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t
         power = sigma * area * pattern * rf ** np.float32((spec.tvg_db_per_decade - 40) / 10)
         power = np.where(ok, power, 0.0).astype(np.float32)
-        # scatterers fixed to the ice: a complex Gaussian field on the 1 cm grid, interpolated at the
+        # scatterers fixed to the ice: a complex Gaussian field on a 2 cm grid, interpolated at the
         # sample's point of the ice (and renormalised to unit power), with the two-way phase of the
         # sample's range.  A point of the ice keeps its scatterer from frame to frame; only the phase
         # differences inside a cell change as the geometry changes, so speckle is frozen while the
@@ -213,7 +213,7 @@ class SonarRenderer:
         if not ok.any():
             return
         zf, zx0, zy0 = world.scatter_patch(float(wx[ok].min()), float(wx[ok].max()), float(wy[ok].min()), float(wy[ok].max()))
-        c0 = LEVELS[0]
+        c0 = SCATTER_CELL
         fi, fj = (wx - zx0) / c0 - 0.5, (wy - zy0) / c0 - 0.5
         z = sample(zf, fi, fj)
         u, v = fi - np.floor(fi), fj - np.floor(fj)

@@ -25,6 +25,11 @@ from .noise import fractal_noise_grid, hash_uniform, noise_at_points, salt_of
 
 LEVELS = (0.01, 0.04, 0.16)
 TILE_CELLS = 256
+#: cell of the acoustic scatterer field.  The sonar renderer samples the ice along beam centres, so a
+#: field finer than the beam spacing (1.1-2.8 cm over 3.5-9 m) would be resampled afresh by every
+#: sub-beam rotation and decorrelate as no real, beam-integrating sensor does; at 2 cm a rotation by
+#: half a beam is recovered without bias (0.25 % against 2.4 % at 1 cm) and amplitudes stay Rayleigh.
+SCATTER_CELL = 0.02
 
 
 def sample(src: np.ndarray, rows: np.ndarray, cols: np.ndarray, nearest: bool = False) -> np.ndarray:
@@ -260,10 +265,9 @@ class IceWorld:
         anom[ts] = np.where(s > 0.5, np.int16(a.id), anom[ts])
 
     # --- patches --------------------------------------------------------------------------------
-    def _assemble(self, level: int, xmin: float, xmax: float, ymin: float, ymax: float, layers: dict, get_tile):
-        """Copy the cells covering a box from the tiles ``get_tile(ti, tj)`` of one level into new
+    def _assemble(self, c: float, xmin: float, xmax: float, ymin: float, ymax: float, layers: dict, get_tile):
+        """Copy the cells (of size ``c``) covering a box from the tiles ``get_tile(ti, tj)`` into new
         arrays; ``layers`` maps layer name -> (trailing shape, dtype).  Returns (arrays, i0, j0)."""
-        c = LEVELS[level]
         N = TILE_CELLS
         i0, i1 = int(np.floor(xmin / c)) - 1, int(np.ceil(xmax / c)) + 1
         j0, j1 = int(np.floor(ymin / c)) - 1, int(np.ceil(ymax / c)) + 1
@@ -286,18 +290,18 @@ class IceWorld:
     def patch(self, level: int, xmin: float, xmax: float, ymin: float, ymax: float,
               layers: tuple[str, ...] = ("geom", "optic", "acoustic", "ice", "anom")) -> Patch:
         """Raster of the world covering the box, copied from the cached tiles of ``level``."""
-        out, i0, j0 = self._assemble(level, xmin, xmax, ymin, ymax, {k: self._LAYERS[k] for k in layers},
+        out, i0, j0 = self._assemble(LEVELS[level], xmin, xmax, ymin, ymax, {k: self._LAYERS[k] for k in layers},
                                      lambda ti, tj: self.tile(level, ti, tj))
         empty = {k: np.zeros((0,)) for k in self._LAYERS if k not in layers}
         c = LEVELS[level]
         return Patch(x0=i0 * c, y0=j0 * c, cell=c, **out, **empty)
 
     def scatter_patch(self, xmin: float, xmax: float, ymin: float, ymax: float) -> tuple[np.ndarray, float, float]:
-        """Acoustic scatterers fixed to the ice: a complex Gaussian field (re, im) on the 1 cm grid,
-        (n, m, 2) float32, with its origin (x0, y0).  It is what makes sonar speckle frozen while
-        the vehicle is still and decorrelate as it moves."""
-        out, i0, j0 = self._assemble(0, xmin, xmax, ymin, ymax, {"z": ((2,), np.float32)}, self._scatter_tile)
-        return out["z"], i0 * LEVELS[0], j0 * LEVELS[0]
+        """Acoustic scatterers fixed to the ice: a complex Gaussian field (re, im) on the
+        ``SCATTER_CELL`` grid, (n, m, 2) float32, with its origin (x0, y0).  It is what makes sonar
+        speckle frozen while the vehicle is still and decorrelate as it moves."""
+        out, i0, j0 = self._assemble(SCATTER_CELL, xmin, xmax, ymin, ymax, {"z": ((2,), np.float32)}, self._scatter_tile)
+        return out["z"], i0 * SCATTER_CELL, j0 * SCATTER_CELL
 
     def _scatter_tile(self, ti: int, tj: int) -> dict:
         key = ("scatter", ti, tj)
