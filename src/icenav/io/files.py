@@ -97,14 +97,20 @@ def write_png(path: str | Path, image: np.ndarray, compression: int = 1) -> None
     atomic_write_bytes(path, buf.tobytes())
 
 
-def png_size(path: str | Path) -> tuple[int, int, int, int]:
-    """(width, height, bit depth, channels) from a PNG header, without decoding the image."""
+def read_bytes(path: str | Path, n: int | None = None) -> bytes:
+    """The first ``n`` bytes of a file (all when None); a one-line error naming it when unreadable."""
     path = Path(path)
     try:
         with open(path, "rb") as f:
-            head = f.read(26)
+            return f.read() if n is None else f.read(n)
     except OSError as e:
         raise FileFormatError(path, f"unreadable ({e.strerror})") from None
+
+
+def png_size(path: str | Path) -> tuple[int, int, int, int]:
+    """(width, height, bit depth, channels) from a PNG header, without decoding the image."""
+    path = Path(path)
+    head = read_bytes(path, 26)
     if len(head) < 26 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
         raise FileFormatError(path, "not a PNG file")
     w, h = struct.unpack(">II", head[16:24])

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..core.errors import FileFormatError
 from ..sonar.geometry import SonarGeometry
+from .files import read_bytes
 
 ARIS_SIGNATURE = 0x05464444
 ARIS_HEADER = 1024
@@ -80,10 +81,7 @@ def _aris_field(buf: bytes, base: int, name: str):
 
 def read_aris(path: str | Path) -> SonarRecording:
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise FileFormatError(path, f"unreadable ({e.strerror})") from None
+    data = read_bytes(path)
     if len(data) < 2 * ARIS_HEADER or struct.unpack_from("<I", data, 0)[0] != ARIS_SIGNATURE:
         raise FileFormatError(path, "not an ARIS recording (no DDF_05 signature)")
     f0 = ARIS_HEADER
@@ -142,10 +140,7 @@ _OCULUS_BASE = 122  # size of the simple ping result before its bearing table
 
 def read_oculus(path: str | Path, rate: float = 10.0) -> SonarRecording:
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise FileFormatError(path, f"unreadable ({e.strerror})") from None
+    data = read_bytes(path)
     off = 0
     frames, ids, geom, meta = [], [], None, {}
     while off + 16 <= len(data):
@@ -198,11 +193,7 @@ def read_oculus(path: str | Path, rate: float = 10.0) -> SonarRecording:
 def read_sonar_file(path: str | Path, rate: float = 10.0) -> SonarRecording:
     """ARIS or Oculus recording, told apart by content (not by extension)."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            head = f.read(4)
-    except OSError as e:
-        raise FileFormatError(path, f"unreadable ({e.strerror})") from None
+    head = read_bytes(path, 4)
     if len(head) == 4 and struct.unpack("<I", head)[0] == ARIS_SIGNATURE:
         return read_aris(path)
     if len(head) >= 2 and struct.unpack("<H", head[:2])[0] == OCULUS_ID:
