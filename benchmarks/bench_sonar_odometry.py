@@ -32,7 +32,7 @@ def main():
     frames = [r.render(se3(np.eye(3), [100 + 0.25 * i, 0.0, w.ice_draft + 2.5]), i)[0] for i in range(args.pairs + 1)]
     make_estimator("lk-rigid", g)  # registers the estimators
     print(f"\nsonar odometry on one core, {args.pairs} pairs of {g.n_beams} beams x {g.n_bins} bins (budget >= 30 pairs/s)\n")
-    print("| method | pairs/s | ms per pair | valid | budget |")
+    print("| method | pairs/s | ms per pair | valid | budget (speed and >= 90 % valid) |")
     print("|---|---|---|---|---|")
     for name in sorted(ESTIMATORS):
         est = make_estimator(name, g)
@@ -40,7 +40,8 @@ def main():
         valid = sum(est.estimate(frames[i], frames[i + 1], i * 0.5, (i + 1) * 0.5, 2.35).valid for i in range(args.pairs))
         dt = time.perf_counter() - t
         pps = args.pairs / dt
-        print(f"| {name} | {pps:.1f} | {1000 / pps:.1f} | {valid}/{args.pairs} | {'ok' if pps >= 30 else 'MISSED'} |")
+        ok = pps >= 30 and valid >= 0.9 * args.pairs
+        print(f"| {name} | {pps:.1f} | {1000 / pps:.1f} | {valid}/{args.pairs} | {'ok' if ok else 'MISSED'} |")
 
 
 if __name__ == "__main__":
