@@ -330,6 +330,31 @@ def odometry_sonar(
                    f"yaw {m['yaw'].metres_or_deg:.3f} deg ({pct(m['yaw'])})")
 
 
+@odometry_app.command("camera")
+def odometry_camera(
+    dataset: Path = typer.Argument(..., help="dataset folder"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder"),
+    camera: Optional[str] = typer.Option(None, help="camera id (default: the first)"),
+    method: str = typer.Option("auto", help="auto | homography | essential"),
+    altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
+) -> None:
+    """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
+    from .core.errors import IcenavError
+    from .pipeline import run_camera_odometry
+
+    try:
+        prog, cb = _progress(f"camera odometry ({method})")
+        try:
+            res = run_camera_odometry(dataset, out, camera, method, altitude, progress=cb)
+        finally:
+            if prog.live.is_started:
+                prog.stop()
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}"
+               f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
+
+
 def main() -> None:
     app()
 

@@ -107,3 +107,56 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     valid = sum(m.valid for m in motions)
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": out / "trajectories" / f"{s.id}.tum",
             "sensor": s.id, "trajectory": traj}
+
+
+ODOMETRY_CAMERA_COLUMNS = ["t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "model",
+                           "valid", "reason"]
+
+
+def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
+                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Camera odometry over a dataset: ``odometry/<camera>.csv`` and a trajectory.  When any accepted
+    step has no metric scale (essential matrix), the trajectory is ``<camera>.unscaled.tum``: its
+    translations are directions, never metres."""
+    from .camera.odometry import CameraOdometry
+    from .io.files import read_image
+
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    cams = [s for s in ds.sensors.values() if s.type == "camera" and (camera is None or s.id == camera)]
+    if not cams:
+        raise DatasetError(ds.path / "dataset.yaml", f"no camera{f' {camera!r}' if camera else ''} in this dataset")
+    s = cams[0]
+    mask = read_image(s.static_mask, 0) if s.static_mask is not None else None
+    est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask)
+    alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
+    out = Path(out)
+    (out / "odometry").mkdir(parents=True, exist_ok=True)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    final = out / "odometry" / f"{s.id}.csv"
+    partial = final.with_name(final.name + ".partial")
+    motions: list[Motion] = []
+    n = len(s)
+    prev = s.read(0)
+    with open(partial, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(ODOMETRY_CAMERA_COLUMNS)
+        for i in range(1, n):
+            cur = s.read(i)
+            t0, t1 = float(s.stamps[i - 1]), float(s.stamps[i])
+            m = est.estimate(prev, cur, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)))
+            motions.append(m)
+            yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
+            w.writerow([f"{t0:.9f}", f"{t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
+                        f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason])
+            if i % 50 == 0:
+                fh.flush()
+            prev = cur
+            if progress is not None:
+                progress(i, n - 1)
+    os.replace(partial, final)
+    unscaled = any(m.valid and not m.scale_known for m in motions)
+    traj = integrate(motions, float(s.stamps[0]))
+    tum = out / "trajectories" / f"{s.id}{'.unscaled' if unscaled else ''}.tum"
+    write_tum(tum, traj)
+    return {"pairs": len(motions), "valid": sum(m.valid for m in motions), "csv": final, "tum": tum,
+            "scale_known": not unscaled, "trajectory": traj, "sensor": s.id}

@@ -1,0 +1,216 @@
+"""Camera odometry (dissertation chapter 5, Figure 51) with the gates it lacked, and the plane model.
+
+Shared front end: grayscale, CLAHE (eq. 9-10), Shi-Tomasi corners with spatial bucketing (texture-poor
+ice still yields spread points), pyramidal Lucas-Kanade with a forward-backward check, lens
+undistortion of the tracked points (not of whole images).
+
+- ``essential``: Nister's five-point essential matrix in RANSAC, decomposition with cheirality
+  (``recoverPose``), conversion to the vehicle frame.  Gated on the number of tracks, the parallax (with
+  zero or sub-pixel motion the essential matrix is meaningless and OpenCV returns a near-180 deg
+  rotation) and the points passing cheirality.  Unit translation: ``scale_known = False``.
+- ``homography``: the ice underside is locally a plane.  With the altitude to the ice the plane's normal
+  and distance in the camera frame are known, so of the homography's decompositions the one whose
+  normal matches is kept and its translation is metric.  Also the right model for pure rotation.
+- ``auto``: both, and the homography is chosen when it explains the tracks about as well as the
+  essential matrix (the inlier-ratio rule ORB-SLAM uses), or when the essential matrix was rejected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..core.errors import ConfigError
+from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
+from ..core.lens import CameraIntrinsics
+from ..core.types import ALL_AXES, Motion
+
+
+@dataclass
+class CameraOdometryParams:
+    clahe_clip: float = 2.0
+    clahe_tiles: int = 8
+    max_features: int = 1000
+    buckets: tuple[int, int] = (8, 6)
+    quality: float = 0.001
+    min_distance: int = 7
+    win: int = 21
+    levels: int = 3
+    fb_max: float = 1.0  # px
+    min_tracks: int = 30
+    min_parallax_px: float = 1.5  # median track length below which the essential matrix is not trusted
+    ransac_px: float = 1.0
+    min_inliers: int = 25
+    min_cheirality_ratio: float = 0.5
+    homography_ratio: float = 0.8  # choose the plane when it keeps this share of the essential inliers
+
+
+def rejected(t0, t1, why, n=0, model=""):
+    return Motion.rejected(t0, t1, why, axes=ALL_AXES.copy(), inliers=n, scale_known=False, extra={"model": model})
+
+
+class CameraOdometry:
+    """``estimate(img0, img1, t0, t1, altitude)`` -> Motion of the body (in the body at t0)."""
+
+    methods = ("essential", "homography", "auto")
+
+    def __init__(self, intrinsics: CameraIntrinsics, T_body_camera: np.ndarray, method: str = "auto",
+                 static_mask: np.ndarray | None = None, **params):
+        if method not in self.methods:
+            raise ConfigError(f"camera method {method!r}: expected one of {', '.join(self.methods)}")
+        self.K, self.T_bc, self.method = intrinsics, np.asarray(T_body_camera, float), method
+        self.p = CameraOdometryParams(**params)
+        self.clahe = cv2.createCLAHE(clipLimit=self.p.clahe_clip, tileGridSize=(self.p.clahe_tiles, self.p.clahe_tiles))
+        self.mask = static_mask
+        self._cache: dict = {}
+
+    # --- front end ------------------------------------------------------------------------------
+    def prepare(self, img: np.ndarray) -> np.ndarray:
+        g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+        return self.clahe.apply(g)
+
+    def features(self, g: np.ndarray) -> np.ndarray:
+        """Shi-Tomasi corners, at most max_features / buckets per cell of a bucket grid."""
+        H, W = g.shape
+        bx, by = self.p.buckets
+        per = max(4, self.p.max_features // (bx * by))
+        out = []
+        for j in range(by):
+            for i in range(bx):
+                x0, x1 = i * W // bx, (i + 1) * W // bx
+                y0, y1 = j * H // by, (j + 1) * H // by
+                m = None if self.mask is None else (self.mask[y0:y1, x0:x1] == 0).astype(np.uint8) * 255
+                c = cv2.goodFeaturesToTrack(g[y0:y1, x0:x1], per, self.p.quality, self.p.min_distance, mask=m)
+                if c is not None:
+                    out.append(c.reshape(-1, 2) + [x0, y0])
+        return np.vstack(out).astype(np.float32) if out else np.empty((0, 2), np.float32)
+
+    def _prepared(self, img, t):
+        key = (t, img.shape, hash(img[::17, ::11].tobytes()))
+        hit = self._cache.get(key)
+        if hit is None:
+            g = self.prepare(img)
+            hit = self._cache[key] = (g, self.features(g), float(g.std()))
+            while len(self._cache) > 3:
+                self._cache.pop(next(iter(self._cache)))
+        return hit
+
+    def track(self, g0, g1, pts):
+        lk = dict(winSize=(self.p.win, self.p.win), maxLevel=self.p.levels,
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+        p1, s1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, pts.reshape(-1, 1, 2), None, **lk)
+        back, s2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, pts.reshape(-1, 1, 2).copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p1 = p1.reshape(-1, 2)
+        fb = np.linalg.norm(back.reshape(-1, 2) - pts, axis=1)
+        H, W = g0.shape
+        ok = (s1.ravel() == 1) & (s2.ravel() == 1) & (fb < self.p.fb_max)
+        ok &= (p1[:, 0] >= 0) & (p1[:, 0] < W) & (p1[:, 1] >= 0) & (p1[:, 1] < H)
+        return pts[ok], p1[ok]
+
+    def normalised(self, px: np.ndarray) -> np.ndarray:
+        xd = (px[:, 0] - self.K.cx) / self.K.fx
+        yd = (px[:, 1] - self.K.cy) / self.K.fy
+        x, y = self.K.undistort(xd, yd)
+        return np.column_stack([x, y])
+
+    # --- motion ---------------------------------------------------------------------------------
+    def estimate(self, img0, img1, t0: float, t1: float, altitude: float | None = None) -> Motion:
+        p = self.p
+        if img0 is None or img1 is None or img0.shape != img1.shape or img0.shape[:2] != (self.K.height, self.K.width):
+            return rejected(t0, t1, "frame missing or of the wrong size")
+        g0, f0, s0 = self._prepared(img0, t0)
+        g1, _, s1 = self._prepared(img1, t1)
+        if min(s0, s1) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
+            return rejected(t0, t1, "black, saturated or featureless frame")
+        if len(f0) < p.min_tracks:
+            return rejected(t0, t1, f"too few features ({len(f0)})", len(f0))
+        a0, a1 = self.track(g0, g1, f0)
+        if len(a0) < p.min_tracks:
+            return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
+        n0, n1 = self.normalised(a0), self.normalised(a1)
+        parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
+        want_h = self.method in ("homography", "auto")
+        want_e = self.method in ("essential", "auto")
+        mh = self._homography(n0, n1, t0, t1, altitude) if want_h else None
+        me = self._essential(n0, n1, t0, t1, parallax) if want_e else None
+        if self.method == "homography":
+            return mh
+        if self.method == "essential":
+            return me
+        if me is not None and me.valid and (mh is None or not mh.valid or mh.inliers < p.homography_ratio * me.inliers):
+            return me
+        if mh is not None and mh.valid:
+            return mh
+        return me if me is not None else mh
+
+    def _to_body(self, R_21: np.ndarray, t_21: np.ndarray) -> np.ndarray:
+        """Body motion T_b0_b1 from the camera's point map X1 = R X0 + t."""
+        T_c1_c0 = se3(R_21, t_21)
+        return self.T_bc @ se3_inverse(T_c1_c0) @ se3_inverse(self.T_bc)
+
+    def _essential(self, n0, n1, t0, t1, parallax) -> Motion:
+        p = self.p
+        if parallax < p.min_parallax_px:
+            return rejected(t0, t1, f"parallax {parallax:.2f} px too small for the essential matrix", len(n0), "essential")
+        f = self.K.fx
+        E, inl = cv2.findEssentialMat(n0, n1, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=p.ransac_px / f)
+        if E is None or E.shape != (3, 3):
+            return rejected(t0, t1, "no essential matrix", 0, "essential")
+        inl = inl.ravel().astype(bool)
+        if inl.sum() < p.min_inliers:
+            return rejected(t0, t1, f"too few essential inliers ({int(inl.sum())})", int(inl.sum()), "essential")
+        n_good, R, t, mask = cv2.recoverPose(E, n0[inl], n1[inl], np.eye(3))
+        if n_good < p.min_cheirality_ratio * inl.sum():
+            return rejected(t0, t1, f"only {n_good} of {int(inl.sum())} points in front of both views", int(n_good), "essential")
+        yaw, pitch, roll = matrix_to_euler_zyx(R)
+        if abs(np.degrees(roll)) > 90 or abs(np.degrees(pitch)) > 90 or abs(np.degrees(yaw)) > 90:
+            return rejected(t0, t1, "decomposition gave a flipped rotation", int(n_good), "essential")
+        T = self._to_body(R, t.ravel())
+        T[:3, 3] /= max(np.linalg.norm(T[:3, 3]), 1e-12)  # unit translation, direction only
+        return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=False, inliers=int(n_good),
+                      covariance=None, valid=True, extra={"model": "essential", "parallax_px": parallax})
+
+    def _plane_in_camera(self, altitude: float) -> tuple[np.ndarray, float]:
+        """Ice plane normal (from the camera toward the ice) and distance, in the camera frame, for a
+        level vehicle ``altitude`` metres below the ice (body origin)."""
+        R_bc, p_bc = self.T_bc[:3, :3], self.T_bc[:3, 3]
+        n_c = R_bc.T @ np.array([0.0, 0.0, -1.0])  # up in the body, seen from the camera
+        d = altitude + p_bc[2]  # body z is down: a camera above the body origin is nearer the ice
+        return n_c, d
+
+    def _homography(self, n0, n1, t0, t1, altitude) -> Motion:
+        p = self.p
+        if altitude is None or not np.isfinite(altitude) or altitude <= 0:
+            return rejected(t0, t1, "no altitude to the ice for the plane model", 0, "homography")
+        n_c, d = self._plane_in_camera(altitude)
+        if d <= 0 or n_c[2] <= 0.05:
+            return rejected(t0, t1, "the ice plane is not in front of the camera", 0, "homography")
+        f = self.K.fx
+        H, inl = cv2.findHomography(n0, n1, cv2.RANSAC, p.ransac_px / f)
+        if H is None:
+            return rejected(t0, t1, "no homography", 0, "homography")
+        inl = inl.ravel().astype(bool)
+        if inl.sum() < p.min_inliers:
+            return rejected(t0, t1, f"too few homography inliers ({int(inl.sum())})", int(inl.sum()), "homography")
+        _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
+        tmin = min(float(np.linalg.norm(t)) for t in ts)
+        if tmin * d < 2e-3:
+            # no translation to speak of (pure rotation or standing still): the plane normal is
+            # undefined, the rotation is the homography itself
+            k = int(np.argmin([np.linalg.norm(t) for t in ts]))
+            T = self._to_body(Rs[k], np.zeros(3))
+            return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
+                          covariance=None, valid=True, extra={"model": "homography", "plane_match": float("nan")})
+        best, score = None, -np.inf
+        for R, t, n in zip(Rs, ts, ns):
+            s = float(n.ravel() @ n_c)
+            if s > score:
+                best, score = (R, t.ravel(), n.ravel()), s
+        if best is None or score < 0.9:
+            return rejected(t0, t1, f"no decomposition matches the ice plane (cos {score:.2f})", int(inl.sum()), "homography")
+        R, t, _ = best
+        T = self._to_body(R, t * d)  # decomposeHomographyMat gives t / d
+        return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
+                      covariance=None, valid=True, extra={"model": "homography", "plane_match": score})
