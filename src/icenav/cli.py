@@ -17,6 +17,21 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
+def _with_progress(label: str, run):
+    """``run(progress_callback)`` under a progress bar; known errors become one line and status 2."""
+    from .core.errors import IcenavError
+
+    try:
+        prog, cb = _progress(label)
+        try:
+            return run(cb)
+        finally:
+            if prog.live.is_started:
+                prog.stop()
+    except IcenavError as e:
+        _fail(str(e))
+
+
 def _progress(label: str):
     """A rich progress bar on stderr (frames done, frames/s, time left) as a callback(done, total)."""
     from rich.console import Console
@@ -303,18 +318,10 @@ def odometry_sonar(
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
-    from .core.errors import IcenavError
     from .pipeline import run_sonar_odometry
 
-    try:
-        prog, cb = _progress(f"sonar odometry ({method})")
-        try:
-            res = run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb)
-        finally:
-            if prog.live.is_started:
-                prog.stop()
-    except IcenavError as e:
-        _fail(str(e))
+    res = _with_progress(f"sonar odometry ({method})",
+                         lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
@@ -339,18 +346,10 @@ def odometry_camera(
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
 ) -> None:
     """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
-    from .core.errors import IcenavError
     from .pipeline import run_camera_odometry
 
-    try:
-        prog, cb = _progress(f"camera odometry ({method})")
-        try:
-            res = run_camera_odometry(dataset, out, camera, method, altitude, progress=cb)
-        finally:
-            if prog.live.is_started:
-                prog.stop()
-    except IcenavError as e:
-        _fail(str(e))
+    res = _with_progress(f"camera odometry ({method})",
+                         lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}"
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
 

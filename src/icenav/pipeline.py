@@ -56,6 +56,42 @@ def _altitude_series(ds: Dataset, default: float | None):
     return lambda t: float(default)
 
 
+def _pick_sensor(ds: Dataset, kind: str, sensor_id: str | None, what: str):
+    found = [s for s in ds.sensors.values() if s.type == kind and (sensor_id is None or s.id == sensor_id)]
+    if not found:
+        raise DatasetError(ds.path / "dataset.yaml", f"no {what}{f' {sensor_id!r}' if sensor_id else ''} in this dataset")
+    return found[0]
+
+
+def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress) -> list[Motion]:
+    """Estimate every consecutive frame pair of ``stream`` and stream one CSV row per pair to
+    ``odometry/<sensor>.csv.partial`` (renamed when done).  ``estimate(img0, img1, t0, t1)`` -> Motion,
+    ``row(t0, t1, motion)`` -> the CSV fields."""
+    (out / "odometry").mkdir(parents=True, exist_ok=True)
+    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+    final = out / "odometry" / f"{stream.id}.csv"
+    partial = final.with_name(final.name + ".partial")
+    motions: list[Motion] = []
+    n = len(stream)
+    prev = stream.read(0)
+    with open(partial, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(columns)
+        for i in range(1, n):
+            cur = stream.read(i)
+            t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
+            m = estimate(prev, cur, t0, t1)
+            motions.append(m)
+            w.writerow(row(t0, t1, m))
+            if i % 50 == 0:
+                fh.flush()
+            prev = cur
+            if progress is not None:
+                progress(i, n - 1)
+    os.replace(partial, final)
+    return motions
+
+
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
@@ -63,45 +99,26 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     from .sonar.odometry import make_estimator
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    sonars = [s for s in ds.sensors.values() if s.type == "fls"]
-    if sensor is not None:
-        sonars = [s for s in sonars if s.id == sensor]
-    if not sonars:
-        raise DatasetError(ds.path / "dataset.yaml", f"no forward-looking sonar{f' {sensor!r}' if sensor else ''} in this dataset")
-    s = sonars[0]
+    s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
     est = make_estimator(method, s.geometry)
     alt_at = _altitude_series(ds, altitude)
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    (out / "trajectories").mkdir(parents=True, exist_ok=True)
     write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude})
+
+    def row(t0, t1, m):
+        yaw = matrix_to_euler_zyx(m.T[:3, :3])[0]
+        cov = m.covariance[np.ix_([0, 1, 5], [0, 1, 5])].ravel() if m.covariance is not None else np.full(9, np.nan)
+        return [f"{t0:.9f}", f"{t1:.9f}", f"{m.T[0, 3]:.6f}", f"{m.T[1, 3]:.6f}", f"{yaw:.8f}", m.inliers,
+                m.extra.get("tracked", 0), f"{m.extra.get('residual', float('nan')):.5f}",
+                " ".join(f"{v:.4g}" for v in cov), int(m.valid), m.reason]
+
+    motions = _stream_pairs(s, out, ODOMETRY_SONAR_COLUMNS,
+                            lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
+                            row, progress)
     final = out / "odometry" / f"{s.id}.csv"
-    partial = final.with_name(final.name + ".partial")
-    motions: list[Motion] = []
-    n = len(s)
-    prev = s.read(0)
-    with open(partial, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(ODOMETRY_SONAR_COLUMNS)
-        for i in range(1, n):
-            cur = s.read(i)
-            t0, t1 = float(s.stamps[i - 1]), float(s.stamps[i])
-            h = 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z
-            m = est.estimate(prev, cur, t0, t1, h)
-            motions.append(m)
-            yaw = matrix_to_euler_zyx(m.T[:3, :3])[0]
-            cov = m.covariance[np.ix_([0, 1, 5], [0, 1, 5])].ravel() if m.covariance is not None else np.full(9, np.nan)
-            w.writerow([f"{t0:.9f}", f"{t1:.9f}", f"{m.T[0, 3]:.6f}", f"{m.T[1, 3]:.6f}", f"{yaw:.8f}", m.inliers,
-                        m.extra.get("tracked", 0), f"{m.extra.get('residual', float('nan')):.5f}",
-                        " ".join(f"{v:.4g}" for v in cov), int(m.valid), m.reason])
-            if i % 50 == 0:
-                fh.flush()
-            prev = cur
-            if progress is not None:
-                progress(i, n - 1)
-    os.replace(partial, final)
     traj = integrate(motions, float(s.stamps[0]))
     write_tum(out / "trajectories" / f"{s.id}.tum", traj)
     valid = sum(m.valid for m in motions)
@@ -122,38 +139,21 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     from .io.files import read_image
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    cams = [s for s in ds.sensors.values() if s.type == "camera" and (camera is None or s.id == camera)]
-    if not cams:
-        raise DatasetError(ds.path / "dataset.yaml", f"no camera{f' {camera!r}' if camera else ''} in this dataset")
-    s = cams[0]
+    s = _pick_sensor(ds, "camera", camera, "camera")
     mask = read_image(s.static_mask, 0) if s.static_mask is not None else None
     est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask)
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
-    (out / "odometry").mkdir(parents=True, exist_ok=True)
-    (out / "trajectories").mkdir(parents=True, exist_ok=True)
+
+    def row(t0, t1, m):
+        yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
+        return [f"{t0:.9f}", f"{t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
+                f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason]
+
+    motions = _stream_pairs(s, out, ODOMETRY_CAMERA_COLUMNS,
+                            lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1))),
+                            row, progress)
     final = out / "odometry" / f"{s.id}.csv"
-    partial = final.with_name(final.name + ".partial")
-    motions: list[Motion] = []
-    n = len(s)
-    prev = s.read(0)
-    with open(partial, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(ODOMETRY_CAMERA_COLUMNS)
-        for i in range(1, n):
-            cur = s.read(i)
-            t0, t1 = float(s.stamps[i - 1]), float(s.stamps[i])
-            m = est.estimate(prev, cur, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)))
-            motions.append(m)
-            yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
-            w.writerow([f"{t0:.9f}", f"{t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
-                        f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason])
-            if i % 50 == 0:
-                fh.flush()
-            prev = cur
-            if progress is not None:
-                progress(i, n - 1)
-    os.replace(partial, final)
     unscaled = any(m.valid and not m.scale_known for m in motions)
     traj = integrate(motions, float(s.stamps[0]))
     tum = out / "trajectories" / f"{s.id}{'.unscaled' if unscaled else ''}.tum"
