@@ -25,8 +25,11 @@ class LKRigidParams:
     quality: float = 0.005
     min_distance: int = 4
     block_size: int = 7
-    win: int = 15  # (11, 2 levels) runs 45 pairs/s at similar precision on wide fans, but the narrow ARIS fan drifts sideways
-    levels: int = 3
+    #: LK window and pyramid levels; None picks by fan width: on a wide fan (>= 30 deg) 11 px and 2
+    #: levels run 45 pairs/s at the precision of 15 px / 3 levels (25 pairs/s); a narrow fan (ARIS
+    #: telephoto, 13.5 deg) cannot tell sway from yaw well and needs the quieter tracks of the larger window
+    win: int | None = None
+    levels: int | None = None
     fb_max: float = 0.7  # px, forward-backward disagreement allowed
     min_features: int = 30
     prep: PrepParams = field(default_factory=PrepParams)
@@ -46,6 +49,11 @@ class LKRigid:
     def __init__(self, geometry: SonarGeometry, **params):
         self.g = geometry
         self.p = _split(dict(params))
+        wide = np.degrees(geometry.fov) >= 30.0
+        if self.p.win is None:
+            self.p.win = 11 if wide else 15
+        if self.p.levels is None:
+            self.p.levels = 2 if wide else 3
         self.static_mask = static_mask(geometry, self.p.prep)
         self._cache = PreparedCache()
         self._rng = np.random.default_rng(0)
