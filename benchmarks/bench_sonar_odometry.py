@@ -30,7 +30,6 @@ def main():
     r = SonarRenderer(w, SonarSpec())
     g = r.spec.geometry
     frames = [r.render(se3(np.eye(3), [100 + 0.25 * i, 0.0, w.ice_draft + 2.5]), i)[0] for i in range(args.pairs + 1)]
-    make_estimator("lk-rigid", g)  # registers the estimators
     print(f"\nsonar odometry on one core, {args.pairs} pairs of {g.n_beams} beams x {g.n_bins} bins (budget >= 30 pairs/s)\n")
     print("| method | pairs/s | ms per pair | valid | budget (speed and >= 90 % valid) |")
     print("|---|---|---|---|---|")

@@ -45,7 +45,6 @@ def main():
         noise.append((r.render(T0, 3 * k, no_returns=True)[0], r.render(T1, 3 * k + 1, no_returns=True)[0]))
         T2 = se3(np.eye(3), [x0 + 30, y0, z])
         jumps.append((moving[-1][0], r.render(T2, 3 * k + 2)[0]))
-    make_estimator("lk-rigid", g)
     print(f"\n{args.pairs} pairs of each kind, 256 beams x 748 bins, one core\n")
     print("| method | accurate moving pairs | rejected moving | rms error (mm, mm, deg) | noise-only rejected | non-sequential rejected | ms per pair |")
     print("|---|---|---|---|---|---|---|")

@@ -67,6 +67,12 @@ def test_dataset_opens_and_info(tiny_dataset):
     assert img.shape == (ds.sensors["fls"].geometry.n_bins, 64) and img.dtype == np.uint8
 
 
+def _set_stamp(p: Path, line: int, value: str) -> None:
+    lines = p.read_text().splitlines()
+    lines[line] = lines[line].split(",")[0] + "," + value
+    p.write_text("\n".join(lines) + "\n")
+
+
 def _broken(tmp_path, tiny_dataset, how):
     d = tmp_path / "broken"
     shutil.copytree(tiny_dataset, d)
@@ -82,16 +88,10 @@ def _broken(tmp_path, tiny_dataset, how):
         (d / "cam_up" / "calibration.yaml").write_text("width: [640\nheight: 480\n")
         return d, "calibration.yaml"
     if how == "not-increasing":
-        p = d / "fls" / "timestamps.csv"
-        lines = p.read_text().splitlines()
-        lines[3] = lines[3].split(",")[0] + ",0.0"
-        p.write_text("\n".join(lines) + "\n")
+        _set_stamp(d / "fls" / "timestamps.csv", 3, "0.0")
         return d, "timestamps.csv"
     if how == "nan":
-        p = d / "cam_up" / "timestamps.csv"
-        lines = p.read_text().splitlines()
-        lines[2] = lines[2].split(",")[0] + ",nan"
-        p.write_text("\n".join(lines) + "\n")
+        _set_stamp(d / "cam_up" / "timestamps.csv", 2, "nan")
         return d, "timestamps.csv"
     if how == "no-dataset-yaml":
         (d / "dataset.yaml").unlink()

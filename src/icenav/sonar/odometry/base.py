@@ -81,8 +81,6 @@ def register(name: str):
 
 
 def make_estimator(name: str, geometry: SonarGeometry, **kw) -> SonarOdometry:
-    from . import dense, lk_rigid, phase  # noqa: F401  (registers)
-
     if name not in ESTIMATORS:
         raise ConfigError(f"sonar method {name!r}: expected one of {', '.join(sorted(ESTIMATORS))}")
     return ESTIMATORS[name](geometry, **kw)
