@@ -161,3 +161,64 @@ def deep_merge(a: dict, b: dict) -> dict:
     for k, v in b.items():
         out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
+
+
+class AidingConfig(_Model):
+    depth: bool = Field(True, description="absolute z from nav/depth.csv (pressure sensor)")
+    depth_sigma: float = Field(0.05, gt=0, description="m")
+    heading: bool = Field(False, description="absolute yaw from nav/heading.csv (off: polar compasses are biased)")
+    heading_sigma_deg: float = Field(5.0, gt=0)
+    altitude: bool = Field(False, description="change of z between nodes from nav/altitude.csv (ice assumed level)")
+    altitude_sigma: float = Field(0.05, gt=0, description="m per node step: how far the ice draft may change")
+
+
+class FusionConfig(_Model):
+    """Factor-graph fusion (dissertation chapter 8 and section 9.3)."""
+
+    smoother: str = Field("batch", description="batch (Levenberg-Marquardt) | isam2 | fixed-lag")
+    lag: float = Field(10.0, gt=0, description="s, fixed-lag window")
+    noise: str = Field("inliers", description="inliers (Tables 24-25) | covariance (each estimator's own, "
+                                                "inlier model where it gives none)")
+    t_inliers: int = Field(200, gt=0, description="inlier count of a robust estimate (dissertation: 200)")
+    camera_scale: str = Field("eq45", description="unit camera translations get their length from the sonar: "
+                                                  "eq45 (dissertation) | projection (least squares)")
+    robust: str = Field("none", description="none | huber | cauchy on odometry factors")
+    robust_k: float = Field(1.345, gt=0)
+    max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
+                                                   "its nodes are committed without sonar")
+    gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")
+    hold_velocity_sigma: float = Field(0.1, gt=0, description="m/s: a rejected sonar pair is bridged by the "
+                                                              "last robust velocity with this uncertainty")
+    hold_yaw_rate_sigma_deg: float = Field(1.0, gt=0, description="deg/s, same for yaw")
+    attitude_walk_deg: float = Field(2.0, gt=0, description="deg/sqrt(s): keeps roll and pitch posed where no "
+                                                            "camera measured them")
+    heave_walk: float = Field(0.1, gt=0, description="m/sqrt(s), same for z")
+    aiding: AidingConfig = Field(default_factory=AidingConfig)
+
+    @field_validator("smoother")
+    @classmethod
+    def _smoother(cls, v):
+        if v not in ("batch", "isam2", "fixed-lag"):
+            raise ValueError("expected batch, isam2 or fixed-lag")
+        return v
+
+    @field_validator("noise")
+    @classmethod
+    def _noise(cls, v):
+        if v not in ("inliers", "covariance"):
+            raise ValueError("expected inliers or covariance")
+        return v
+
+    @field_validator("camera_scale")
+    @classmethod
+    def _scale(cls, v):
+        if v not in ("eq45", "projection"):
+            raise ValueError("expected eq45 or projection")
+        return v
+
+    @field_validator("robust")
+    @classmethod
+    def _robust(cls, v):
+        if v not in ("none", "huber", "cauchy"):
+            raise ValueError("expected none, huber or cauchy")
+        return v

@@ -18,9 +18,9 @@ from .core.geometry import matrix_to_euler_zyx
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
 from .io.files import write_yaml
+from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, camera_row, sonar_row
 from .io.tum import write_tum
 
-ODOMETRY_SONAR_COLUMNS = ["t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"]
 
 
 def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True) -> Trajectory:
@@ -108,26 +108,15 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude})
 
-    def row(t0, t1, m):
-        yaw = matrix_to_euler_zyx(m.T[:3, :3])[0]
-        cov = m.covariance[np.ix_([0, 1, 5], [0, 1, 5])].ravel() if m.covariance is not None else np.full(9, np.nan)
-        return [f"{t0:.9f}", f"{t1:.9f}", f"{m.T[0, 3]:.6f}", f"{m.T[1, 3]:.6f}", f"{yaw:.8f}", m.inliers,
-                m.extra.get("tracked", 0), f"{m.extra.get('residual', float('nan')):.5f}",
-                " ".join(f"{v:.4g}" for v in cov), int(m.valid), m.reason]
-
-    motions = _stream_pairs(s, out, ODOMETRY_SONAR_COLUMNS,
+    motions = _stream_pairs(s, out, SONAR_COLUMNS,
                             lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
-                            row, progress)
+                            lambda t0, t1, m: sonar_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
     traj = integrate(motions, float(s.stamps[0]))
     write_tum(out / "trajectories" / f"{s.id}.tum", traj)
     valid = sum(m.valid for m in motions)
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": out / "trajectories" / f"{s.id}.tum",
             "sensor": s.id, "trajectory": traj}
-
-
-ODOMETRY_CAMERA_COLUMNS = ["t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "model",
-                           "valid", "reason"]
 
 
 def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
@@ -145,14 +134,9 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
 
-    def row(t0, t1, m):
-        yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
-        return [f"{t0:.9f}", f"{t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
-                f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason]
-
-    motions = _stream_pairs(s, out, ODOMETRY_CAMERA_COLUMNS,
+    motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1))),
-                            row, progress)
+                            lambda t0, t1, m: camera_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
     unscaled = any(m.valid and not m.scale_known for m in motions)
     traj = integrate(motions, float(s.stamps[0]))

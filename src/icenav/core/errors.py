@@ -32,3 +32,7 @@ class ConfigError(IcenavError):
 
 class SimulationError(IcenavError):
     """The simulator cannot produce what was asked (unknown scenario, impossible geometry)."""
+
+
+class FusionError(IcenavError):
+    """The fusion graph cannot be solved (under-constrained or numerically indeterminate)."""

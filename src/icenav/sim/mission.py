@@ -118,12 +118,15 @@ def build(cfg: SimulationConfig) -> Mission:
     anomalies = _place_anomalies(cfg, dense, cams)
     w = cfg.world
     world = IceWorld(w.ice, cfg.seed, anomalies, w.ice_draft, w.relief_scale, w.texture_scale, w.block)
-    rng = np.random.default_rng(salt_of(cfg.seed, "timing") & 0xFFFFFFFF)
+    # one timing stream per sensor id, so adding or removing a sensor never moves another's stamps
+    def rng(sensor_id):
+        return np.random.default_rng(salt_of(cfg.seed, "timing", sensor_id) & 0xFFFFFFFF)
+
     times = {}
     for c in cfg.cameras:
-        times[c.id] = sensor_times(dense.duration, c.rate, c.offset, c.jitter, rng)
+        times[c.id] = sensor_times(dense.duration, c.rate, c.offset, c.jitter, rng(c.id))
     if sonar is not None:
-        times[sonar.id] = sensor_times(dense.duration, cfg.sonar.rate, cfg.sonar.offset, cfg.sonar.jitter, rng)
+        times[sonar.id] = sensor_times(dense.duration, cfg.sonar.rate, cfg.sonar.offset, cfg.sonar.jitter, rng(sonar.id))
     if not times:
         raise ConfigError("no sensors: give at least one camera or enable the sonar")
     return Mission(cfg, world, dense, cams, sonar, times)

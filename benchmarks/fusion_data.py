@@ -1,0 +1,80 @@
+"""Reference data for the fusion benchmarks: each scenario simulated with camera and sonar, full length,
+and both odometries run on it (cached; a finished step is never redone).
+
+    .venv/bin/python benchmarks/fusion_data.py [--data DIR] [--only NAME ...] [--distance-scale F]
+
+Scenario names are the simulator's (``icenav simulate --list``); ``+dropouts`` adds a 20 s camera
+dropout at 25 % of the mission and 20 s of sonar without returns at 60 %.
+"""
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import cv2  # noqa: E402
+
+from icenav.config import EventConfig  # noqa: E402
+from icenav.io.dataset import Dataset  # noqa: E402
+from icenav.pipeline import run_camera_odometry, run_sonar_odometry  # noqa: E402
+from icenav.sim.mission import build, simulate  # noqa: E402
+from icenav.sim.scenarios import scenario  # noqa: E402
+
+DEFAULT = ["yaw-firstyear-up", "yaw-multiyear-up", "yaw-platelet-up", "yaw-frazil-up", "scurve-all-up",
+           "scurve-all-up+dropouts", "surge-all-up", "rectangle-all-up"]
+DATA = Path("/tmp/icenav-fusion-reference")
+
+
+def config_of(name: str, distance_scale: float = 1.0):
+    base, _, extra = name.partition("+")
+    cfg = scenario(base)
+    cfg.trajectory.distance *= distance_scale
+    cfg.trajectory.angle_deg *= distance_scale
+    if extra == "dropouts":
+        duration = build(cfg).dense.duration
+        cfg.trajectory.events = [EventConfig(kind="camera-dropout", start=0.25 * duration, duration=20.0),
+                                 EventConfig(kind="sonar-no-returns", start=0.60 * duration, duration=20.0)]
+    elif extra:
+        raise SystemExit(f"unknown scenario suffix +{extra}")
+    return cfg
+
+
+def prepare(name: str, data: Path = DATA, distance_scale: float = 1.0, log=print) -> tuple[Path, Path]:
+    """(dataset folder, run folder with odometry/ for both sensors) of one scenario."""
+    tag = f"{name}-x{distance_scale:g}"
+    ds_path, run = data / tag, data / "runs" / tag
+    if not (ds_path / "dataset.yaml").exists():
+        t = time.perf_counter()
+        simulate(config_of(name, distance_scale), ds_path, overwrite=True)
+        log(f"{tag}: simulated in {time.perf_counter() - t:.0f} s")
+    ds = Dataset(ds_path)
+    if not (run / "odometry" / "fls.csv").exists():
+        t = time.perf_counter()
+        r = run_sonar_odometry(ds, run, "lk-rigid")
+        log(f"{tag}: sonar odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+    cam = next(s.id for s in ds.sensors.values() if s.type == "camera")
+    if not (run / "odometry" / f"{cam}.csv").exists():
+        t = time.perf_counter()
+        r = run_camera_odometry(ds, run, cam, "auto")
+        log(f"{tag}: camera odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+    return ds_path, run
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--distance-scale", type=float, default=1.0)
+    args = ap.parse_args()
+    cv2.setNumThreads(1)
+    for name in args.only or DEFAULT:
+        prepare(name, args.data, args.distance_scale, log=lambda s: print(s, flush=True))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

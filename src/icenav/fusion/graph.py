@@ -1,0 +1,116 @@
+"""Steps -> GTSAM factors and initial values, one node per step end (section 8.3, Figures 99 and 103).
+
+Per step ``k-1 -> k``:
+- the sonar's x, y, yaw as a 3-component factor (:func:`~icenav.fusion.factors.partial_between`);
+- the camera's 6-DOF ``BetweenFactorPose3`` when the step has one;
+- where no camera constrains the step, a weak random walk on z, roll and pitch only, so the graph
+  stays well-posed without pretending any sensor measured them;
+- optional absolute aiding from ``nav/``: depth (z), heading (yaw), and altitude change (dz).
+
+The first node gets a prior at the origin (z at the measured depth when depth aiding is on), as the
+dissertation's ``P0``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from ..config import FusionConfig
+from .factors import axis_prior, between6, gaussian, partial_between, pose3, robust, world_z_between
+from .steps import Step
+
+#: prior of the first node: the origin, known to 1 mm and 0.01 deg (never a zero sigma)
+PRIOR_SIGMAS = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])  # gtsam order: rotation, translation
+
+
+@dataclass
+class NavSeries:
+    """Aiding series as callables of time (None when absent)."""
+
+    depth: Callable[[float], float] | None = None
+    heading: Callable[[float], float] | None = None
+    altitude: Callable[[float], float] | None = None
+
+
+@dataclass
+class NewFactors:
+    graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values
+    stamps: dict[int, float]
+
+
+class GraphEmitter:
+    """Turns steps into factors for a smoother; keeps its own keys (0, 1, 2, ...) and node stamps."""
+
+    def __init__(self, cfg: FusionConfig | None = None, nav: NavSeries | None = None):
+        self.cfg = cfg or FusionConfig()
+        self.nav = nav or NavSeries()
+        self.stamps: list[float] = []
+        self.sources: list[tuple[str, str, str]] = []  # per node: sonar, camera, camera scale
+        self._init_last: gtsam.Pose3 | None = None
+        self._alt_last: float | None = None
+
+    def _aiding(self, key: int, t: float, g: gtsam.NonlinearFactorGraph) -> None:
+        a = self.cfg.aiding
+        if a.depth and self.nav.depth is not None:
+            g.add(axis_prior(key, ["z"], [self.nav.depth(t)], gaussian(np.diag([a.depth_sigma ** 2]))))
+        if a.heading and self.nav.heading is not None:
+            g.add(axis_prior(key, ["yaw"], [self.nav.heading(t)], gaussian(np.diag([math.radians(a.heading_sigma_deg) ** 2]))))
+        if a.altitude and self.nav.altitude is not None:
+            alt = self.nav.altitude(t)
+            if self._alt_last is not None:
+                # the ice is above: z_ice = z - altitude; level ice => dz = d(altitude)
+                g.add(world_z_between(key - 1, key, alt - self._alt_last, gaussian(np.diag([a.altitude_sigma ** 2]))))
+            self._alt_last = alt
+
+    def start(self, t0: float) -> NewFactors:
+        """The first node and its prior."""
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        T0 = np.eye(4)
+        a = self.cfg.aiding
+        if a.depth and self.nav.depth is not None:
+            T0[2, 3] = self.nav.depth(t0)
+        if a.heading and self.nav.heading is not None:
+            c, s = math.cos(self.nav.heading(t0)), math.sin(self.nav.heading(t0))
+            T0[:2, :2] = [[c, -s], [s, c]]
+        p0 = pose3(T0)
+        g.add(gtsam.PriorFactorPose3(0, p0, gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
+        v.insert(0, p0)
+        self._init_last = p0
+        self.stamps = [t0]
+        self.sources = [("", "", "")]
+        self._aiding(0, t0, g)
+        return NewFactors(g, v, {0: t0})
+
+    def add(self, step: Step, previous_estimate: gtsam.Pose3 | None = None) -> NewFactors:
+        """Factors and the initial value of the node that ends ``step``.  ``previous_estimate``: the
+        smoother's current value of the previous node (streaming); else the running initial guess."""
+        if not self.stamps:
+            raise RuntimeError("GraphEmitter.start() first")
+        cfg = self.cfg
+        j = len(self.stamps)
+        i = j - 1
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        s = step.sonar
+        g.add(partial_between(i, j, ["x", "y", "yaw"], s.d, robust(gaussian(s.cov), cfg.robust, cfg.robust_k)))
+        if step.camera is not None:
+            g.add(between6(i, j, step.camera.T, step.camera.cov, cfg.robust, cfg.robust_k))
+        else:
+            dt = max(step.t1 - step.t0, 1e-3)
+            att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
+            g.add(partial_between(i, j, ["z", "roll", "pitch"], [0.0, 0.0, 0.0],
+                                  gaussian(np.diag([cfg.heave_walk ** 2 * dt, att, att]))))
+        base = previous_estimate if previous_estimate is not None else self._init_last
+        init = base.compose(pose3(step.initial()))
+        v.insert(j, init)
+        self._init_last = init
+        self.stamps.append(step.t1)
+        cam = step.camera
+        self.sources.append((s.source, cam.source if cam else "none", cam.scale if cam else ""))
+        self._aiding(j, step.t1, g)
+        return NewFactors(g, v, {j: step.t1})

@@ -1,0 +1,205 @@
+"""Smoothers over the fusion graph, one interface: ``add(new)``, ``estimate(key)``, ``finish()``.
+
+- ``batch``: Levenberg-Marquardt over the whole trajectory (the dissertation's optimiser).  The LM loop
+  is ours (linearise, damp, solve, retract with GTSAM's linear algebra): the 4.3 Python wheel's
+  ``LevenbergMarquardtOptimizer`` costs time quadratic in the node count with Python factors in the
+  graph (1.3 s per iteration at 2 000 nodes against 0.1 s for the same linearise + solve).
+- ``isam2``: incremental smoothing and mapping 2, one update per node, relinearised to convergence at
+  the end so its final trajectory equals batch LM.
+- ``fixed-lag``: GTSAM's ``IncrementalFixedLagSmoother``; nodes older than ``lag`` seconds are
+  marginalised out and handed to ``on_final`` with their estimate and marginal covariance at that
+  moment, so memory stays bounded on long dives.
+
+Covariances are 6x6 in GTSAM's Pose3 tangent order (rotation, then translation), body frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import gtsam
+import numpy as np
+
+from ..core.errors import FusionError
+from .graph import NewFactors
+
+
+@dataclass
+class NodeEstimate:
+    key: int
+    t: float
+    T: np.ndarray  # 4x4 body in world
+    cov: np.ndarray  # 6x6, gtsam tangent order
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 50,
+                        relative_tol: float = 1e-10, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
+    """Minimise ``graph`` from ``values`` (identity damping, lambda x10 on a failed step, /10 on success)."""
+    keys = list(values.keys())
+    err = graph.error(values)
+    it = 0
+    for it in range(1, max_iterations + 1):
+        lin = graph.linearize(values)
+        while True:
+            damped = gtsam.GaussianFactorGraph()
+            damped.push_back(lin)
+            if lam > 0:
+                A = math.sqrt(lam) * np.eye(6)
+                unit = gtsam.noiseModel.Unit.Create(6)
+                for k in keys:
+                    damped.add(gtsam.JacobianFactor(k, A, np.zeros(6), unit))
+            try:
+                delta = damped.optimize()
+            except RuntimeError as e:
+                raise FusionError(f"fusion graph is indeterminate: {str(e).strip().splitlines()[0]}") from None
+            new = values.retract(delta)
+            new_err = graph.error(new)
+            if new_err <= err:
+                break
+            lam *= 10.0
+            if lam > 1e10:
+                return values, it
+        improvement = err - new_err
+        values, err = new, new_err
+        lam = max(lam / 10.0, 1e-12)
+        if improvement <= relative_tol * max(err, 1e-300) or err < 1e-14:
+            break
+    return values, it
+
+
+class BatchSmoother:
+    name = "batch"
+
+    def __init__(self, **_):
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.values = gtsam.Values()
+        self.stamps: dict[int, float] = {}
+        self.iterations = 0
+
+    def add(self, new: NewFactors) -> None:
+        self.graph.push_back(new.graph)
+        self.values.insert(new.values)
+        self.stamps.update(new.stamps)
+
+    def estimate(self, key: int) -> gtsam.Pose3 | None:
+        return None  # batch: the emitter's running initial guess is used
+
+    def finish(self, covariances: bool = True) -> list[NodeEstimate]:
+        if self.values.size() == 0:
+            return []
+        result, self.iterations = levenberg_marquardt(self.graph, self.values)
+        marg = _marginals(self.graph, result) if covariances else None
+        return [NodeEstimate(k, t, result.atPose3(k).matrix(), marg.marginalCovariance(k) if marg else np.full((6, 6), np.nan))
+                for k, t in sorted(self.stamps.items())]
+
+
+def _marginals(graph, values):
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError as e:
+        raise FusionError(f"marginals failed: {str(e).strip().splitlines()[0]}") from None
+
+
+def _isam_params(relinearize_threshold: float = 0.01) -> gtsam.ISAM2Params:
+    p = gtsam.ISAM2Params()
+    p.setRelinearizeThreshold(relinearize_threshold)
+    p.relinearizeSkip = 1
+    return p
+
+
+class ISAM2Smoother:
+    name = "isam2"
+
+    def __init__(self, **_):
+        self.isam = gtsam.ISAM2(_isam_params())
+        self.stamps: dict[int, float] = {}
+        self.update_times: list[float] = []
+
+    def add(self, new: NewFactors) -> None:
+        import time
+
+        t = time.perf_counter()
+        try:
+            self.isam.update(new.graph, new.values)
+        except RuntimeError as e:
+            raise FusionError(f"iSAM2 update failed at t={max(new.stamps.values()):.3f}: "
+                              f"{str(e).strip().splitlines()[0]}") from None
+        self.update_times.append(time.perf_counter() - t)
+        self.stamps.update(new.stamps)
+
+    def estimate(self, key: int) -> gtsam.Pose3 | None:
+        return self.isam.calculateEstimatePose3(key)
+
+    def finish(self, covariances: bool = True, max_extra: int = 20) -> list[NodeEstimate]:
+        if not self.stamps:
+            return []
+        prev = self.isam.calculateEstimate()
+        for _ in range(max_extra):  # relinearise until nothing moves (the result then equals batch LM)
+            self.isam.update()
+            cur = self.isam.calculateEstimate()
+            moved = max(np.linalg.norm(prev.atPose3(k).localCoordinates(cur.atPose3(k))) for k in self.stamps)
+            prev = cur
+            if moved < 1e-7:
+                break
+        return [NodeEstimate(k, t, prev.atPose3(k).matrix(),
+                             self.isam.marginalCovariance(k) if covariances else np.full((6, 6), np.nan))
+                for k, t in sorted(self.stamps.items())]
+
+
+class FixedLagSmoother:
+    name = "fixed-lag"
+
+    def __init__(self, lag: float = 10.0, on_final: Callable[[NodeEstimate], None] | None = None, **_):
+        self.lag = float(lag)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05))
+        self.window: deque[tuple[int, float]] = deque()
+        self.on_final = on_final
+        self.finished: list[NodeEstimate] = []
+        self.update_times: list[float] = []
+
+    def _emit(self, key: int, t: float) -> None:
+        T = self.smoother.calculateEstimatePose3(key).matrix()
+        cov = self.smoother.getISAM2().marginalCovariance(key)
+        node = NodeEstimate(key, t, T, cov)
+        if self.on_final is not None:
+            self.on_final(node)
+        else:
+            self.finished.append(node)
+
+    def add(self, new: NewFactors) -> None:
+        import time
+
+        t_now = max(new.stamps.values())
+        while self.window and self.window[0][1] < t_now - self.lag:
+            self._emit(*self.window.popleft())
+        ts = gtsam.FixedLagSmootherKeyTimestampMap()
+        for k, t in new.stamps.items():
+            ts.insert((k, t))
+        t0 = time.perf_counter()
+        try:
+            self.smoother.update(new.graph, new.values, ts)
+        except RuntimeError as e:
+            raise FusionError(f"fixed-lag update failed at t={t_now:.3f}: {str(e).strip().splitlines()[0]}") from None
+        self.update_times.append(time.perf_counter() - t0)
+        self.window.extend(sorted(new.stamps.items()))
+
+    def estimate(self, key: int) -> gtsam.Pose3 | None:
+        return self.smoother.calculateEstimatePose3(key)
+
+    def finish(self, covariances: bool = True) -> list[NodeEstimate]:
+        while self.window:
+            self._emit(*self.window.popleft())
+        out, self.finished = self.finished, []
+        return out
+
+
+SMOOTHERS = {"batch": BatchSmoother, "isam2": ISAM2Smoother, "fixed-lag": FixedLagSmoother}
+
+
+def make_smoother(name: str, **kw):
+    if name not in SMOOTHERS:
+        raise ValueError(f"unknown smoother {name!r}: expected {', '.join(SMOOTHERS)}")
+    return SMOOTHERS[name](**kw)

@@ -1,0 +1,305 @@
+"""From two unsynchronised ``Motion`` streams to graph steps between consecutive nodes (Figure 100).
+
+Nodes are the camera's frame stamps (the faster sensor sets the node rate, section 8.3).  Where the
+camera has no frames for longer than ``gap`` seconds, nodes fall on the sonar's stamps instead, so a
+blind camera never leaves the graph without nodes.  Each step ``[t0, t1]`` gets
+
+- the sonar's x, y, yaw over exactly that interval: the velocity of every sonar pair that overlaps it
+  (eq. 43) times the overlap (eq. 44); parts no valid sonar pair covers are bridged by the last robust
+  sonar velocity with a large variance ("held");
+- the camera's 6-DOF motion of that frame pair: metric when the camera measured its own scale
+  (plane homography), else its unit translation times the sonar speed (eq. 45-47).  A rejected camera
+  pair reuses the last robust camera estimate with the maximum variance in ``inliers`` mode (the
+  dissertation's behaviour) and adds nothing in ``covariance`` mode.
+
+The builder is streaming: motions of either sensor may arrive in any order; duplicates and motions
+older than the last committed node are dropped and counted.  A step is committed once the sonar has
+covered it, or once the camera is ``max_wait`` seconds ahead of a silent sonar.  No GTSAM here.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import FusionConfig
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3
+from ..core.types import Motion
+from .noise import camera_variance, sonar_variance
+
+EPS = 1e-6  # s: stamps closer than this are the same instant
+
+
+@dataclass
+class SonarPart:
+    d: np.ndarray  # dx, dy, dyaw over the step, body frame of t0
+    cov: np.ndarray  # 3x3
+    source: str  # measured | held | mixed
+    inliers: int
+
+
+@dataclass
+class CameraPart:
+    T: np.ndarray  # 4x4 T_body0_body1
+    cov: np.ndarray  # 6x6, axis order x y z roll pitch yaw
+    source: str  # measured | robust
+    scale: str  # own (metric from the camera) | sonar (eq. 45-47)
+    inliers: int
+    model: str
+
+
+@dataclass
+class Step:
+    t0: float
+    t1: float
+    sonar: SonarPart
+    camera: CameraPart | None
+
+    def initial(self) -> np.ndarray:
+        """Initial relative pose: the average of both sensors where both measured (section 8.3)."""
+        x, y, yaw = self.sonar.d
+        z = roll = pitch = 0.0
+        if self.camera is not None:
+            cy, cp, cr = matrix_to_euler_zyx(self.camera.T[:3, :3])
+            cx, cyy, z = self.camera.T[:3, 3]
+            x, y, yaw = 0.5 * (x + cx), 0.5 * (y + cyy), 0.5 * (yaw + cy)
+            roll, pitch = cr, cp
+        return se3(euler_zyx_to_matrix(yaw, pitch, roll), [x, y, z])
+
+
+def _sonar_vec(m: Motion) -> np.ndarray:
+    return np.array([m.T[0, 3], m.T[1, 3], matrix_to_euler_zyx(m.T[:3, :3])[0]])
+
+
+def _sonar_cov(m: Motion) -> np.ndarray | None:
+    if m.covariance is None:
+        return None
+    c = np.asarray(m.covariance, float)[np.ix_([0, 1, 5], [0, 1, 5])]
+    return c if np.all(np.isfinite(c)) and np.all(np.diag(c) > 0) else None
+
+
+def camera_speed(unit: np.ndarray, v_son: np.ndarray, rule: str = "eq45") -> float:
+    """Speed for a unit camera translation from the sonar's x, y velocity.
+
+    ``eq45``: the dissertation's eq. 45 (x-component ratio when the motion is along x, y when along y,
+    the mean of both otherwise; the sonar's own speed when the camera moved mostly vertically).
+    ``projection``: the least-squares length that makes the camera's horizontal direction best match
+    the sonar's velocity."""
+    ux, uy = float(unit[0]), float(unit[1])
+    vx, vy = float(v_son[0]), float(v_son[1])
+    if abs(ux) < 0.1 and abs(uy) < 0.1:
+        return math.hypot(vx, vy)
+    if rule == "projection":
+        return max(0.0, (ux * vx + uy * vy) / (ux * ux + uy * uy))
+    if abs(uy) < 0.1:
+        return vx / ux
+    if abs(ux) < 0.1:
+        return vy / uy
+    return vx / (2 * ux) + vy / (2 * uy)
+
+
+@dataclass
+class _Stream:
+    motions: list = field(default_factory=list)  # sorted by t0
+    seen: set = field(default_factory=set)
+    until: float = -math.inf  # latest t1 seen
+
+    def add(self, m: Motion) -> bool:
+        key = (round(m.t0, 6), round(m.t1, 6))
+        if key in self.seen or not m.t1 > m.t0:
+            return False
+        self.seen.add(key)
+        bisect.insort(self.motions, m, key=lambda q: q.t0)
+        self.until = max(self.until, m.t1)
+        return True
+
+
+class StepBuilder:
+    """Streaming Figure 100.  ``add_sonar``/``add_camera`` in any order, then ``steps()`` for the steps
+    that are ready; ``steps(final=True)`` at the end of the data."""
+
+    def __init__(self, cfg: FusionConfig | None = None):
+        self.cfg = cfg or FusionConfig()
+        self.son = _Stream()
+        self.cam = _Stream()
+        self.t_last: float | None = None
+        self.dropped = Counter()
+        self._robust_v = np.zeros(3)  # last robust sonar velocity (x, y, yaw per s)
+        self._robust_cam: tuple[Motion, float] | None = None  # last robust camera motion and its dt
+        self._sonar_seen_valid = False
+
+    # -- input ---------------------------------------------------------------------------------------
+    def add_sonar(self, m: Motion) -> None:
+        self._add(self.son, m, "sonar")
+
+    def add_camera(self, m: Motion) -> None:
+        self._add(self.cam, m, "camera")
+
+    def _add(self, stream: _Stream, m: Motion, name: str) -> None:
+        if self.t_last is not None and m.t1 <= self.t_last + EPS:
+            self.dropped[f"{name} late"] += 1
+        elif not stream.add(m):
+            self.dropped[f"{name} duplicate or empty"] += 1
+
+    # -- output --------------------------------------------------------------------------------------
+    def steps(self, final: bool = False) -> list[Step]:
+        out: list[Step] = []
+        if self.t_last is None:
+            firsts = [s.motions[0].t0 for s in (self.cam, self.son) if s.motions]
+            if not firsts or (not final and not self.cam.motions and self.son.until - min(firsts) < self.cfg.max_wait):
+                return out
+            self.t_last = min(firsts)
+        while True:
+            step_to = self._next_node(final)
+            if step_to is None:
+                break
+            out.append(self._make_step(self.t_last, step_to))
+            self.t_last = step_to
+            self._prune()
+        return out
+
+    def _sonar_ready(self, t: float, final: bool) -> bool:
+        latest = max(self.cam.until, self.son.until)
+        return final or self.son.until >= t - EPS or latest - self.son.until > self.cfg.max_wait
+
+    def _next_node(self, final: bool) -> float | None:
+        cams = self.cam.motions
+        while cams and cams[0].t0 < self.t_last - EPS:  # overlaps what is committed
+            cams.pop(0)
+            self.dropped["camera overlapping"] += 1
+        if cams:
+            c = cams[0]
+            if abs(c.t0 - self.t_last) <= EPS:
+                return c.t1 if self._sonar_ready(c.t1, final) else None
+            # camera frames missing up to c.t0: bridge, at sonar stamps when the gap is long
+            if not self._sonar_ready(c.t0, final):
+                return None
+            if c.t0 - self.t_last > self.cfg.gap:
+                s = self._sonar_stamp_after(self.t_last, c.t0 - self.cfg.gap / 2)
+                if s is not None:
+                    return s
+            return c.t0
+        # no camera pending: the camera is silent; follow the sonar once it is well ahead
+        horizon = self.son.until if final else self.son.until - self.cfg.max_wait
+        if self.cam.until > self.son.until - self.cfg.max_wait and not final:
+            return None
+        s = self._sonar_stamp_after(self.t_last, horizon)
+        return s
+
+    def _sonar_stamp_after(self, t: float, limit: float) -> float | None:
+        for m in self.son.motions:
+            if t + EPS < m.t1 <= limit + EPS:
+                return m.t1
+        return None
+
+    def _prune(self) -> None:
+        ms = self.son.motions
+        while ms and ms[0].t1 <= self.t_last + EPS:
+            ms.pop(0)
+
+    # -- one step ------------------------------------------------------------------------------------
+    def _make_step(self, a: float, b: float) -> Step:
+        sonar = self._sonar_part(a, b)
+        cam = None
+        cams = self.cam.motions
+        if cams and abs(cams[0].t0 - a) <= EPS and abs(cams[0].t1 - b) <= EPS:
+            cam = self._camera_part(cams.pop(0), sonar)
+        return Step(a, b, sonar, cam)
+
+    def _sonar_part(self, a: float, b: float) -> SonarPart:
+        cfg = self.cfg
+        d = np.zeros(3)
+        cov = np.zeros((3, 3))
+        covered = 0.0
+        n_min = None
+        held_var = np.array([cfg.hold_velocity_sigma ** 2] * 2 + [math.radians(cfg.hold_yaw_rate_sigma_deg) ** 2])
+        for m in self.son.motions:
+            if m.t1 <= a + EPS or m.t0 >= b - EPS:
+                continue
+            ov = min(b, m.t1) - max(a, m.t0)
+            if ov <= 0:
+                continue
+            if not m.valid:
+                continue
+            dur = m.t1 - m.t0
+            v = _sonar_vec(m) / dur
+            if m.inliers >= cfg.t_inliers or not self._sonar_seen_valid:
+                self._robust_v = v
+                self._sonar_seen_valid = True
+            d += v * ov
+            c = _sonar_cov(m)
+            if cfg.noise == "covariance" and c is not None:
+                cov += c * (ov / dur)
+            else:
+                sv = sonar_variance(m.inliers, cfg.t_inliers)
+                cov += np.diag([sv.translation, sv.translation, sv.rotation]) * (ov / dur if cfg.noise == "covariance" else 1.0)
+            covered += ov
+            n_min = m.inliers if n_min is None else min(n_min, m.inliers)
+        gap = (b - a) - covered
+        if gap > EPS:
+            d += self._robust_v * gap
+            if cfg.noise == "covariance":
+                cov += np.diag(held_var) * gap * gap
+            else:
+                sv = sonar_variance(0, cfg.t_inliers)
+                cov = np.diag([sv.translation, sv.translation, sv.rotation])
+            n_min = 0
+        if cfg.noise == "inliers" and covered > EPS and gap <= EPS:
+            sv = sonar_variance(n_min, cfg.t_inliers)  # one variance per step, as the dissertation
+            cov = np.diag([sv.translation, sv.translation, sv.rotation])
+        source = "measured" if gap <= EPS else ("held" if covered <= EPS else "mixed")
+        return SonarPart(d, cov, source, int(n_min or 0))
+
+    def _camera_part(self, m: Motion, sonar: SonarPart) -> CameraPart | None:
+        cfg = self.cfg
+        dt = m.t1 - m.t0
+        source = "measured"
+        if m.valid:
+            if m.inliers >= cfg.t_inliers or self._robust_cam is None:
+                self._robust_cam = (m, dt)
+        else:
+            if cfg.noise == "covariance" or self._robust_cam is None:
+                return None
+            rm, rdt = self._robust_cam
+            m = Motion(m.t0, m.t1, _scaled_motion(rm.T, dt / rdt), rm.axes, rm.scale_known, 0, None, True, "",
+                       dict(rm.extra))
+            source = "robust"
+        inliers = m.inliers if source == "measured" else 0
+        T = np.array(m.T, float)
+        sonar_t = float(np.mean(np.diag(sonar.cov)[:2]))
+        if m.scale_known:
+            scale = "own"
+            var = camera_variance(inliers, None, cfg.t_inliers)
+        else:
+            scale = "sonar"
+            t = T[:3, 3]
+            n = np.linalg.norm(t)
+            unit = t / n if n > 1e-12 else np.zeros(3)
+            speed = camera_speed(unit, sonar.d[:2] / dt, cfg.camera_scale) if n > 1e-12 else 0.0
+            T[:3, 3] = dt * speed * unit  # eq. 46-47
+            var = camera_variance(inliers, sonar_t, cfg.t_inliers)
+        if cfg.noise == "covariance" and m.covariance is not None and np.all(np.isfinite(m.covariance)):
+            cov = np.asarray(m.covariance, float)
+        else:
+            cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
+        return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")))
+
+
+def _scaled_motion(T: np.ndarray, f: float) -> np.ndarray:
+    """``T`` as a constant velocity held for ``f`` times its duration (yaw, pitch, roll and translation scaled)."""
+    y, p, r = matrix_to_euler_zyx(T[:3, :3])
+    return se3(euler_zyx_to_matrix(y * f, p * f, r * f), T[:3, 3] * f)
+
+
+def build_steps(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = None) -> tuple[list[Step], Counter]:
+    """All steps of two complete streams (batch use of :class:`StepBuilder`)."""
+    b = StepBuilder(cfg)
+    for m in sonar:
+        b.add_sonar(m)
+    for m in camera:
+        b.add_camera(m)
+    return b.steps(final=True), b.dropped

@@ -1,0 +1,89 @@
+"""Odometry tables of a run folder: ``odometry/<sensor>.csv``, one row per frame pair.
+
+One place for their columns, how a ``Motion`` becomes a row and how a row becomes a ``Motion`` again
+(the fusion reads what the odometry wrote).  Rejected pairs are rows too (``valid = 0`` and a reason).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import FileFormatError
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3
+from ..core.types import ALL_AXES, SONAR_AXES, Motion
+from .tables import read_csv
+
+SONAR_COLUMNS = ["t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"]
+CAMERA_COLUMNS = ["t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "model",
+                  "valid", "reason"]
+_SONAR_COV = [0, 1, 5]  # x, y, yaw in the 6-axis order
+
+
+def sonar_row(m: Motion) -> list:
+    yaw = matrix_to_euler_zyx(m.T[:3, :3])[0]
+    cov = m.covariance[np.ix_(_SONAR_COV, _SONAR_COV)].ravel() if m.covariance is not None else np.full(9, np.nan)
+    return [f"{m.t0:.9f}", f"{m.t1:.9f}", f"{m.T[0, 3]:.6f}", f"{m.T[1, 3]:.6f}", f"{yaw:.8f}", m.inliers,
+            m.extra.get("tracked", 0), f"{m.extra.get('residual', float('nan')):.5f}",
+            " ".join(f"{v:.4g}" for v in cov), int(m.valid), m.reason]
+
+
+def camera_row(m: Motion) -> list:
+    yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
+    return [f"{m.t0:.9f}", f"{m.t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
+            f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason]
+
+
+def _rows(path: Path, columns: list[str]):
+    header, rows = read_csv(path)
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise FileFormatError(path, f"missing column(s) {', '.join(missing)}: not an icenav odometry table")
+    idx = {c: header.index(c) for c in columns}
+    for n, r in enumerate(rows):
+        if len(r) != len(header):
+            raise FileFormatError(path, f"row {n + 2}: {len(r)} fields, header has {len(header)}")
+        yield n + 2, {c: r[i] for c, i in idx.items()}
+
+
+def _num(path, line, row, *names):
+    try:
+        return [float(row[c]) for c in names]
+    except ValueError:
+        raise FileFormatError(path, f"row {line}: {', '.join(names)} must be numbers") from None
+
+
+def read_sonar_odometry(path: str | Path) -> list[Motion]:
+    path = Path(path)
+    out = []
+    for line, r in _rows(path, SONAR_COLUMNS):
+        t0, t1, dx, dy, dyaw, inliers, valid = _num(path, line, r, "t0", "t1", "dx", "dy", "dyaw", "inliers", "valid")
+        cov = None
+        fields = r["covariance"].split()
+        if len(fields) == 9:
+            try:
+                c3 = np.array([float(v) for v in fields]).reshape(3, 3)
+            except ValueError:
+                raise FileFormatError(path, f"row {line}: covariance must be 9 numbers") from None
+            if np.all(np.isfinite(c3)):
+                cov = np.full((6, 6), np.nan)
+                cov[np.ix_(_SONAR_COV, _SONAR_COV)] = c3
+        elif fields:
+            raise FileFormatError(path, f"row {line}: covariance must be 9 numbers, got {len(fields)}")
+        extra = {"tracked": int(float(r["tracked"] or 0))}
+        out.append(Motion(t0=t0, t1=t1, T=se3(rot_z(dyaw), [dx, dy, 0.0]), axes=SONAR_AXES.copy(), scale_known=True,
+                          inliers=int(inliers), covariance=cov, valid=bool(valid), reason=r["reason"], extra=extra))
+    return out
+
+
+def read_camera_odometry(path: str | Path) -> list[Motion]:
+    path = Path(path)
+    out = []
+    for line, r in _rows(path, CAMERA_COLUMNS):
+        t0, t1, dx, dy, dz, roll, pitch, yaw, scale_known, inliers, valid = _num(
+            path, line, r, "t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "valid")
+        T = se3(euler_zyx_to_matrix(yaw, pitch, roll), [dx, dy, dz])
+        out.append(Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=bool(scale_known), inliers=int(inliers),
+                          covariance=None, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]}))
+    return out
