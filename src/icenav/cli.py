@@ -325,16 +325,21 @@ def odometry_sonar(
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
-    ds = Dataset(dataset, check_images=False)
-    if ds.has_truth:
-        from .evaluation.metrics import dissertation_errors
+    _truth_summary(res["trajectory"], Dataset(dataset, check_images=False))
 
-        e = dissertation_errors(res["trajectory"], ds.truth_poses())
-        m = e.max_accumulated
-        pct = lambda a: f"{a.percent:.3f} %" if a.percent is not None else "-"  # noqa: E731
-        typer.echo(f"against truth ({e.distance:.1f} m, {e.rotation_deg:.1f} deg): max accumulated error "
-                   f"x {m['x'].metres_or_deg:.3f} m ({pct(m['x'])}), y {m['y'].metres_or_deg:.3f} m ({pct(m['y'])}), "
-                   f"yaw {m['yaw'].metres_or_deg:.3f} deg ({pct(m['yaw'])})")
+
+def _truth_summary(traj, ds) -> None:
+    """One line of the dissertation's maximum accumulated errors, when the dataset has truth."""
+    if ds is None or not ds.has_truth:
+        return
+    from .evaluation.metrics import dissertation_errors
+
+    e = dissertation_errors(traj, ds.truth_poses())
+    m = e.max_accumulated
+    pct = lambda a: f"{a.percent:.3f} %" if a.percent is not None else "-"  # noqa: E731
+    typer.echo(f"against truth ({e.distance:.1f} m, {e.rotation_deg:.1f} deg): max accumulated error "
+               f"x {m['x'].metres_or_deg:.3f} m ({pct(m['x'])}), y {m['y'].metres_or_deg:.3f} m ({pct(m['y'])}), "
+               f"yaw {m['yaw'].metres_or_deg:.3f} deg ({pct(m['yaw'])})")
 
 
 @odometry_app.command("camera")
@@ -352,6 +357,51 @@ def odometry_camera(
                          lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}"
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
+
+
+@app.command("fuse")
+def fuse_cmd(
+    run: Path = typer.Argument(..., help="run folder with odometry/<sonar>.csv and/or odometry/<camera>.csv"),
+    dataset: Optional[Path] = typer.Option(None, help="dataset for nav/ aiding and truth (default: the one the odometry ran on)"),
+    config: Optional[Path] = typer.Option(None, help="YAML with a 'fusion:' section (see FusionConfig)"),
+    smoother: Optional[str] = typer.Option(None, help="batch | isam2 | fixed-lag"),
+    noise: Optional[str] = typer.Option(None, help="inliers (Tables 24-25) | covariance"),
+    robust: Optional[str] = typer.Option(None, help="none | huber | cauchy"),
+    lag: Optional[float] = typer.Option(None, help="s, fixed-lag window"),
+    sonar: Optional[str] = typer.Option(None, help="sonar table id, when the run has several"),
+    camera: Optional[str] = typer.Option(None, help="camera table id, when the run has several"),
+    depth: Optional[bool] = typer.Option(None, "--depth/--no-depth", help="depth aiding from nav/depth.csv"),
+    heading: Optional[bool] = typer.Option(None, "--heading/--no-heading", help="heading aiding from nav/heading.csv"),
+    altitude: Optional[bool] = typer.Option(None, "--altitude/--no-altitude", help="altitude-change aiding"),
+) -> None:
+    """Factor-graph fusion of a run's odometry: trajectories/fused.tum and fusion/nodes.csv."""
+    from pydantic import ValidationError
+
+    from .config import FusionConfig, format_validation_error
+    from .pipeline import run_fusion
+
+    try:
+        base = {}
+        if config is not None:
+            from .io.files import read_yaml
+            from .core.errors import IcenavError
+
+            try:
+                base = (read_yaml(config) or {}).get("fusion", {}) or {}
+            except IcenavError as e:
+                _fail(str(e))
+        over = {k: v for k, v in dict(smoother=smoother, noise=noise, robust=robust, lag=lag).items() if v is not None}
+        aid = {k: v for k, v in dict(depth=depth, heading=heading, altitude=altitude).items() if v is not None}
+        if aid:
+            over["aiding"] = {**base.get("aiding", {}), **aid}
+        cfg = FusionConfig(**{**base, **over})
+    except ValidationError as e:
+        _fail(format_validation_error(str(config) if config else "fusion options", e))
+    res = _with_progress(f"fusion ({cfg.smoother})", lambda cb: run_fusion(run, dataset, cfg, sonar, camera, progress=cb))
+    dropped = ", ".join(f"{v} {k}" for k, v in res["dropped"].items())
+    typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s); wrote {res['tum']} "
+               f"and {res['nodes_csv']}{f'; dropped {dropped}' if dropped else ''}")
+    _truth_summary(res["trajectory"], res["dataset"])
 
 
 def main() -> None:

@@ -133,6 +133,9 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask)
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
+    (out / "odometry").mkdir(parents=True, exist_ok=True)
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
+                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude})
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1))),
@@ -144,3 +147,117 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     write_tum(tum, traj)
     return {"pairs": len(motions), "valid": sum(m.valid for m in motions), "csv": final, "tum": tum,
             "scale_known": not unscaled, "trajectory": traj, "sensor": s.id}
+
+
+FUSION_NODE_COLUMNS = ["t", "x", "y", "z", "roll", "pitch", "yaw", "sd_x", "sd_y", "sd_z", "sd_roll", "sd_pitch",
+                       "sd_yaw", "sonar", "camera", "camera_scale"]
+
+
+def _odometry_tables(run: Path) -> dict[str, list[Path]]:
+    """The run's odometry CSVs by kind, told apart by their columns."""
+    from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS
+
+    found: dict[str, list[Path]] = {"fls": [], "camera": []}
+    for p in sorted((run / "odometry").glob("*.csv")):
+        header = p.open().readline().strip().split(",")
+        if all(c in header for c in CAMERA_COLUMNS):
+            found["camera"].append(p)
+        elif all(c in header for c in SONAR_COLUMNS):
+            found["fls"].append(p)
+    return found
+
+
+def _choose(tables: list[Path], wanted: str | None, what: str, run: Path) -> Path | None:
+    if wanted is not None:
+        for p in tables:
+            if p.stem == wanted:
+                return p
+        raise DatasetError(run / "odometry", f"no {what} odometry table {wanted}.csv (have: "
+                                             f"{', '.join(p.name for p in tables) or 'none'})")
+    if len(tables) > 1:
+        raise DatasetError(run / "odometry", f"several {what} tables ({', '.join(p.name for p in tables)}): choose one")
+    return tables[0] if tables else None
+
+
+def _nav_series(ds: Dataset | None):
+    from .fusion import NavSeries
+
+    if ds is None:
+        return NavSeries()
+
+    def interp(name, unwrap=False):
+        s = ds.nav(name)
+        if s is None or len(s["t"]) == 0:
+            return None
+        t, v = s["t"], s[name]
+        if unwrap:
+            v = np.unwrap(v)
+        return lambda q: float(np.interp(q, t, v))
+
+    return NavSeries(depth=interp("depth"), heading=interp("heading", unwrap=True), altitude=interp("altitude"))
+
+
+def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, sonar: str | None = None,
+               camera: str | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Fuse the odometry tables of a run folder: ``trajectories/fused.tum`` and ``fusion/nodes.csv``
+    (per node: pose, marginal standard deviations, what constrained it), streamed as nodes are final."""
+    from .config import FusionConfig
+    from .fusion import fuse, node_sigmas
+    from .io.files import read_yaml
+    from .io.odometry import read_camera_odometry, read_sonar_odometry
+
+    cfg = cfg or FusionConfig()
+    run = Path(run)
+    if not (run / "odometry").is_dir():
+        raise DatasetError(run, "not a run folder: no odometry/ (run `icenav odometry sonar|camera` first)")
+    tables = _odometry_tables(run)
+    son_p = _choose(tables["fls"], sonar, "sonar", run)
+    cam_p = _choose(tables["camera"], camera, "camera", run)
+    if son_p is None and cam_p is None:
+        raise DatasetError(run / "odometry", "no odometry tables to fuse")
+    if dataset is None:
+        for p in (son_p, cam_p):
+            meta = p.with_name(p.stem + ".config.yaml") if p is not None else None
+            if meta is not None and meta.exists():
+                dataset = read_yaml(meta).get("dataset")
+                break
+    ds = Dataset(dataset, check_images=False) if dataset is not None and Path(dataset).exists() else None
+    son = read_sonar_odometry(son_p) if son_p else []
+    cam = read_camera_odometry(cam_p) if cam_p else []
+    (run / "fusion").mkdir(parents=True, exist_ok=True)
+    (run / "trajectories").mkdir(parents=True, exist_ok=True)
+    write_yaml(run / "fusion" / "config.yaml", {"fusion": cfg.model_dump(), "sonar": son_p and son_p.name,
+                                                "camera": cam_p and cam_p.name, "dataset": ds and str(ds.path)})
+    nodes_final = run / "fusion" / "nodes.csv"
+    tum_final = run / "trajectories" / "fused.tum"
+    nodes_part = nodes_final.with_name(nodes_final.name + ".partial")
+    tum_part = tum_final.with_name(tum_final.name + ".partial")
+    count = [0]
+    from .core.types import Trajectory
+    from .io.tum import format_tum
+
+    with open(nodes_part, "w", newline="") as fn, open(tum_part, "w") as ft:
+        w = csv.writer(fn, lineterminator="\n")
+        w.writerow(FUSION_NODE_COLUMNS)
+
+        def on_node(node, src):
+            yaw, pitch, roll = matrix_to_euler_zyx(node.T[:3, :3])
+            sd = node_sigmas(node)
+            w.writerow([f"{node.t:.9f}", *(f"{v:.6f}" for v in node.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
+                        f"{yaw:.8f}", *(f"{v:.4g}" for v in sd), *src])
+            ft.write(format_tum(Trajectory([node.t], [node.T])))
+            count[0] += 1
+            if count[0] % 500 == 0:
+                fn.flush()
+                ft.flush()
+
+        res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress)
+    os.replace(nodes_part, nodes_final)
+    os.replace(tum_part, tum_final)
+    from .io.tum import read_tum
+
+    traj = read_tum(tum_final) if cfg.smoother == "fixed-lag" else res.trajectory
+    summary = {"nodes": count[0], "seconds": round(res.seconds, 3), "nodes_per_s": round(count[0] / max(res.seconds, 1e-9), 1),
+               "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations}
+    write_yaml(run / "fusion" / "summary.yaml", summary)
+    return {**summary, "tum": tum_final, "nodes_csv": nodes_final, "trajectory": traj, "dataset": ds}

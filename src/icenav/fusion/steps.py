@@ -131,6 +131,7 @@ class StepBuilder:
         self._robust_v = np.zeros(3)  # last robust sonar velocity (x, y, yaw per s)
         self._robust_cam: tuple[Motion, float] | None = None  # last robust camera motion and its dt
         self._sonar_seen_valid = False
+        self._t_start = -math.inf
 
     # -- input ---------------------------------------------------------------------------------------
     def add_sonar(self, m: Motion) -> None:
@@ -152,7 +153,7 @@ class StepBuilder:
             firsts = [s.motions[0].t0 for s in (self.cam, self.son) if s.motions]
             if not firsts or (not final and not self.cam.motions and self.son.until - min(firsts) < self.cfg.max_wait):
                 return out
-            self.t_last = min(firsts)
+            self.t_last = self._t_start = min(firsts)
         while True:
             step_to = self._next_node(final)
             if step_to is None:
@@ -164,7 +165,8 @@ class StepBuilder:
 
     def _sonar_ready(self, t: float, final: bool) -> bool:
         latest = max(self.cam.until, self.son.until)
-        return final or self.son.until >= t - EPS or latest - self.son.until > self.cfg.max_wait
+        heard = max(self.son.until, self._t_start)  # a sonar not heard from yet counts from the start
+        return final or self.son.until >= t - EPS or latest - heard > self.cfg.max_wait
 
     def _next_node(self, final: bool) -> float | None:
         cams = self.cam.motions

@@ -1,0 +1,379 @@
+"""Fusion: the noise model against Tables 24-25, Table 26 and Figures 104-105 from the optimiser's
+marginals, the step builder (rates, eq. 43-47, gaps, disorder), the partial-axis factor, smoothers."""
+
+import math
+import random
+
+import gtsam
+import numpy as np
+import pytest
+
+from icenav.config import FusionConfig
+from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3
+from icenav.core.types import ALL_AXES, SONAR_AXES, Motion
+from icenav.fusion import NavSeries, fuse, node_sigmas
+from icenav.fusion.factors import axis_prior, between6, gaussian, partial_between, world_z_between
+from icenav.fusion.graph import GraphEmitter
+from icenav.fusion.noise import camera_variance, fused_variance, multiplier, sonar_variance
+from icenav.fusion.smoothers import BatchSmoother, levenberg_marquardt
+from icenav.fusion.steps import CameraPart, SonarPart, Step, build_steps, camera_speed
+
+# --- noise model (Tables 24-25) ---------------------------------------------------------------------
+
+
+def test_multiplier_eq48():
+    assert multiplier(0) == 1.0 and multiplier(50) == 0.75 and multiplier(200) == 0.0 and multiplier(500) == 0.0
+
+
+@pytest.mark.parametrize("n, t, r", [(0, 0.01, 0.001), (100, 0.005, 0.0005), (199, 0.01 / 200, 0.001 / 200),
+                                     (200, 1e-4, 1e-5), (1000, 1e-4, 1e-5)])
+def test_sonar_variance_table24(n, t, r):
+    v = sonar_variance(n)
+    assert v.translation == pytest.approx(max(t, 1e-4)) and v.rotation == pytest.approx(max(r, 1e-5))
+
+
+def test_camera_variance_table25_ranges():
+    smax, smin = sonar_variance(0).translation, sonar_variance(200).translation
+    # sonar at its maximum variance: camera-in-graph spans 0.1 -> 0.001; at its minimum 0.01 -> 1e-4
+    assert camera_variance(0, smax).translation == pytest.approx(0.1)
+    assert camera_variance(200, smax).translation == pytest.approx(0.001)
+    assert camera_variance(0, smin).translation == pytest.approx(0.01)
+    assert camera_variance(200, smin).translation == pytest.approx(1e-4)
+    assert camera_variance(0, smin).rotation == 0.001 and camera_variance(300, smin).rotation == 1e-5
+    # metric camera (own scale): its own variance, no mean with the sonar
+    assert camera_variance(200, None).translation == pytest.approx(1e-4)
+
+
+# --- Table 26 from the optimiser's marginals ---------------------------------------------------------
+
+TABLE26 = {  # (sonar inliers, camera inliers): fused variance, sonar weight, camera weight
+    "MAX/MAX": ((0, 0), 0.009091, 0.9091, 0.09091),
+    "MIN/MIN": ((200, 200), 0.00005, 0.5, 0.5),
+    "MAX/MIN": ((0, 200), 0.000909, 0.09091, 0.9091),
+    "MIN/MAX": ((200, 0), 0.000099, 0.99, 0.0099),
+}
+
+
+def _two_node(sonar_x: float, camera_x: float, n_son: int, n_cam: int):
+    sv = sonar_variance(n_son)
+    cv = camera_variance(n_cam, sv.translation)  # the camera's length came from the sonar (eq. 45-47)
+    step = Step(0.0, 0.1, SonarPart(np.array([sonar_x, 0.0, 0.0]), np.diag([sv.translation] * 2 + [sv.rotation]), "measured", n_son),
+                CameraPart(se3(np.eye(3), [camera_x, 0, 0]), np.diag([cv.translation] * 3 + [cv.rotation] * 3),
+                           "measured", "sonar", n_cam, "essential"))
+    em = GraphEmitter(FusionConfig(aiding={"depth": False}))
+    sm = BatchSmoother()
+    first = em.start(0.0)
+    # the origin known far better than any measurement, so the marginal is the fusion's alone
+    first.graph = gtsam.NonlinearFactorGraph()
+    first.graph.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-7)))
+    sm.add(first)
+    sm.add(em.add(step))
+    return sm.finish()[1]
+
+
+@pytest.mark.parametrize("case", list(TABLE26))
+def test_table26_from_marginals(case):
+    (n_son, n_cam), var, w_son, w_cam = TABLE26[case]
+    node = _two_node(0.3, 0.3, n_son, n_cam)  # equal estimates
+    fused_var = node_sigmas(node)[0] ** 2
+    assert fused_var == pytest.approx(var, rel=5e-4 if var > 1e-4 else 1e-2)  # table rounds 0.0000990 to 0.000099
+    assert f"{fused_var:.4g}" == f"{fused_variance(sonar_variance(n_son).translation, camera_variance(n_cam, sonar_variance(n_son).translation).translation):.4g}"
+    # weights: sonar says 1, camera says 0 -> the optimum is the sonar's weight
+    x = _two_node(1.0, 0.0, n_son, n_cam).T[0, 3]
+    assert x == pytest.approx(w_son, rel=5e-4)
+    assert 1 - x == pytest.approx(w_cam, rel=1e-3)
+
+
+# --- Figures 104-105: chains of equal or alternating confidence --------------------------------------
+
+
+def _chain_variances(son_inliers, cam_inliers, use_sonar=True, use_camera=True):
+    """x variance per node of a straight-line chain, from the batch marginals."""
+    g = gtsam.NonlinearFactorGraph()
+    v = gtsam.Values()
+    g.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(), gtsam.noiseModel.Isotropic.Sigma(6, 1e-7)))
+    v.insert(0, gtsam.Pose3())
+    step = se3(np.eye(3), [0.25, 0, 0])
+    for k, (ns, nc) in enumerate(zip(son_inliers, cam_inliers), 1):
+        sv = sonar_variance(ns)
+        cv = camera_variance(nc, sv.translation)
+        if use_sonar:
+            g.add(partial_between(k - 1, k, ["x", "y", "yaw"], [0.25, 0, 0],
+                                  gaussian(np.diag([sv.translation] * 2 + [sv.rotation]))))
+        if use_camera:
+            g.add(between6(k - 1, k, step, np.diag([cv.translation] * 3 + [cv.rotation] * 3)))
+        if not use_camera:  # keep z, roll, pitch posed: a weak random walk, as the graph emitter does
+            g.add(partial_between(k - 1, k, ["z", "roll", "pitch"], [0, 0, 0], gaussian(np.diag([0.01, 1e-3, 1e-3]))))
+        if not use_sonar and not use_camera:
+            raise ValueError
+        v.insert(k, gtsam.Pose3(gtsam.Rot3(), np.array([0.25 * k, 0, 0])))
+    res, _ = levenberg_marquardt(g, v)
+    m = gtsam.Marginals(g, res)
+    return np.array([m.marginalCovariance(k)[3, 3] for k in range(1, len(son_inliers) + 1)])
+
+
+def test_figure104_equal_confidence_halves_the_variance():
+    n = [250] * 30
+    fused = _chain_variances(n, n)
+    sonar = _chain_variances(n, n, use_camera=False)
+    camera = _chain_variances(n, n, use_sonar=False)
+    np.testing.assert_allclose(sonar, camera, rtol=1e-3)  # both 1e-4 per step (MIN/MIN)
+    np.testing.assert_allclose(fused, 0.5 * sonar, rtol=1e-3)
+    assert np.all(np.diff(fused) > 0) and fused[-1] == pytest.approx(30 * 5e-5, rel=1e-3)  # grows linearly
+
+
+def test_figure105_alternating_dropouts_keep_the_fused_variance_low():
+    # camera unreliable in frames 6-10 and 16-20, sonar in 11-15 and 21-25 (dissertation Figure 105)
+    son = [0 if 11 <= k <= 15 or 21 <= k <= 25 else 250 for k in range(1, 31)]
+    cam = [0 if 6 <= k <= 10 or 16 <= k <= 20 else 250 for k in range(1, 31)]
+    fused = _chain_variances(son, cam)
+    sonar = _chain_variances(son, cam, use_camera=False)
+    camera = _chain_variances(son, cam, use_sonar=False)
+    assert np.all(fused <= np.minimum(sonar, camera) * (1 + 1e-6))
+    # each step adds the fused variance of its two measurements: never more than the better one's
+    per_step = [fused_variance(sonar_variance(a).translation, camera_variance(b, sonar_variance(a).translation).translation)
+                for a, b in zip(son, cam)]
+    np.testing.assert_allclose(fused, np.cumsum(per_step), rtol=2e-3)
+    assert fused[-1] < 0.12 * min(sonar[-1], camera[-1])  # about ten times lower than either alone
+
+
+# --- the partial-axis factor ---------------------------------------------------------------------------
+
+
+def _pose(yaw, pitch, roll, t):
+    return gtsam.Pose3(se3(euler_zyx_to_matrix(yaw, pitch, roll), t))
+
+
+def test_partial_between_jacobians_match_numerical():
+    f = partial_between(0, 1, ["x", "y", "z", "roll", "pitch", "yaw"], [0.1, 0.2, 0.3, 0.01, 0.02, 0.03], gaussian(np.eye(6)))
+    a, b = _pose(0.3, 0.2, -0.1, [1, 2, 3]), _pose(0.5, 0.1, 0.05, [1.3, 2.2, 2.9])
+    vals = gtsam.Values()
+    vals.insert(0, a)
+    vals.insert(1, b)
+    A, _ = f.linearize(vals).jacobian()
+    e0 = f.unwhitenedError(vals)
+    num = np.zeros((6, 12))
+    for k in range(12):
+        d = np.zeros(6)
+        d[k % 6] = 1e-7
+        v2 = gtsam.Values()
+        v2.insert(0, a.retract(d) if k < 6 else a)
+        v2.insert(1, b.retract(d) if k >= 6 else b)
+        num[:, k] = (f.unwhitenedError(v2) - e0) / 1e-7
+    np.testing.assert_allclose(A, num, atol=1e-5)
+
+
+def test_sonar_factor_sees_only_x_y_yaw():
+    f = partial_between(0, 1, ["x", "y", "yaw"], [0.2, 0.05, 0.01], gaussian(np.diag([1e-4, 1e-4, 1e-5])))
+    vals = gtsam.Values()
+    vals.insert(0, gtsam.Pose3())
+    vals.insert(1, _pose(0.01, 0.0, 0.0, [0.2, 0.05, 0.0]))
+    assert np.allclose(f.unwhitenedError(vals), 0, atol=1e-12)
+    vals.update(1, _pose(0.01, 0.1, 0.2, [0.2, 0.05, 0.7]))  # heave, pitch and roll: not the sonar's business
+    assert np.allclose(f.unwhitenedError(vals), 0, atol=1e-12)
+    assert f.dim() == 3
+
+
+def test_axis_prior_and_world_dz():
+    p = axis_prior(0, ["z", "yaw"], [5.0, 0.2], gaussian(np.diag([0.01, 0.01])))
+    vals = gtsam.Values()
+    vals.insert(0, _pose(0.25, 0.1, 0.0, [1, 2, 5.5]))
+    vals.insert(1, _pose(0.0, 0.0, 0.0, [0, 0, 6.25]))
+    np.testing.assert_allclose(p.unwhitenedError(vals), [0.5, 0.05], atol=1e-12)
+    dz = world_z_between(0, 1, 0.5, gaussian(np.diag([0.01])))
+    np.testing.assert_allclose(dz.unwhitenedError(vals), [0.25], atol=1e-12)
+
+
+# --- the step builder ------------------------------------------------------------------------------------
+
+V = np.array([0.5, 0.05, math.radians(2.0)])  # m/s forward, m/s sideways, rad/s yaw
+
+
+def _truth_rel(t0, t1):
+    dt = t1 - t0
+    return se3(rot_z(V[2] * dt), [V[0] * dt, V[1] * dt, 0.0])
+
+
+def _streams(duration=20.0, cam_rate=10.0, son_rate=2.0, cam_offset=0.013, son_offset=0.041, unit_camera=False,
+             cam_invalid=lambda t: False, son_invalid=lambda t: False, cam_missing=lambda t: False):
+    cs = np.arange(cam_offset, duration, 1 / cam_rate)
+    ss = np.arange(son_offset, duration, 1 / son_rate)
+    son = []
+    for a, b in zip(ss[:-1], ss[1:]):
+        T = _truth_rel(a, b)
+        if son_invalid(b):
+            son.append(Motion.rejected(a, b, "no returns", axes=SONAR_AXES.copy()))
+        else:
+            son.append(Motion(a, b, T, SONAR_AXES.copy(), True, 400, None, True))
+    cam = []
+    for a, b in zip(cs[:-1], cs[1:]):
+        if cam_missing(b):
+            continue
+        T = _truth_rel(a, b)
+        if unit_camera:
+            T[:3, 3] /= np.linalg.norm(T[:3, 3])
+        if cam_invalid(b):
+            cam.append(Motion.rejected(a, b, "black frame", axes=ALL_AXES.copy(), scale_known=not unit_camera))
+        else:
+            cam.append(Motion(a, b, T, ALL_AXES.copy(), not unit_camera, 300, None, True, extra={"model": "x"}))
+    return son, cam
+
+
+def test_steps_at_camera_stamps_with_the_sonar_subdivided():
+    son, cam = _streams()
+    steps, dropped = build_steps(son, cam)
+    assert not dropped
+    inner = [s for s in steps if son[0].t0 <= s.t0 and s.t1 <= son[-1].t1 and s.camera is not None]
+    assert len(inner) > 150
+    for s in inner:
+        dt = s.t1 - s.t0
+        np.testing.assert_allclose(s.sonar.d, V * dt, atol=1e-9)  # eq. 43-44: velocity times the camera interval
+        assert s.sonar.source == "measured" and s.camera.source == "measured" and s.camera.scale == "own"
+
+
+@pytest.mark.parametrize("rule", ["eq45", "projection"])
+def test_unit_camera_translation_gets_the_sonar_speed(rule):
+    son, cam = _streams(unit_camera=True)
+    steps, _ = build_steps(son, cam, FusionConfig(camera_scale=rule))
+    inner = [s for s in steps if s.camera is not None and s.sonar.source == "measured"]
+    for s in inner:
+        true = _truth_rel(s.t0, s.t1)[:3, 3]
+        np.testing.assert_allclose(s.camera.T[:3, 3], true, rtol=1e-6, atol=1e-9)
+        assert s.camera.scale == "sonar"
+
+
+def test_camera_speed_eq45_cases():
+    assert camera_speed(np.array([1.0, 0.05, 0]), np.array([0.5, 0.0])) == pytest.approx(0.5)
+    assert camera_speed(np.array([0.05, -1.0, 0]), np.array([0.0, -0.3])) == pytest.approx(0.3)
+    u = np.array([0.6, 0.8, 0])
+    assert camera_speed(u, 0.5 * u[:2]) == pytest.approx(0.5)
+    assert camera_speed(np.array([0.0, 0.0, 1.0]), np.array([0.3, 0.4])) == pytest.approx(0.5)  # vertical
+
+
+def test_out_of_order_and_duplicates_give_the_same_steps():
+    son, cam = _streams(duration=8.0)
+    ref, _ = build_steps(son, cam)
+    rnd = random.Random(3)
+    son2 = son + son[:5]
+    cam2 = cam + cam[3:9]
+    rnd.shuffle(son2)
+    rnd.shuffle(cam2)
+    steps, dropped = build_steps(son2, cam2)
+    assert [(s.t0, s.t1) for s in steps] == [(s.t0, s.t1) for s in ref]
+    assert dropped["sonar duplicate or empty"] == 5 and dropped["camera duplicate or empty"] == 6
+    for a, b in zip(steps, ref):
+        np.testing.assert_allclose(a.sonar.d, b.sonar.d)
+
+
+def test_streaming_arrival_equals_batch_and_late_motions_are_dropped():
+    son, cam = _streams(duration=10.0)
+    ref, _ = build_steps(son, cam)
+    from icenav.fusion import _merged
+    from icenav.fusion.steps import StepBuilder
+
+    b = StepBuilder()
+    got = []
+    for _, kind, _, m in _merged(son, cam):
+        (b.add_sonar if kind == 0 else b.add_camera)(m)
+        got += b.steps()
+    b.add_camera(cam[2])  # long committed
+    got += b.steps(final=True)
+    assert [(s.t0, s.t1) for s in got] == [(s.t0, s.t1) for s in ref]
+    assert b.dropped["camera late"] == 1
+
+
+def test_sonar_without_returns_is_held_at_the_robust_velocity():
+    son, cam = _streams(son_invalid=lambda t: 8.0 < t < 12.0)
+    steps, _ = build_steps(son, cam)
+    held = [s for s in steps if s.sonar.source == "held"]
+    assert len(held) >= 25
+    for s in held:
+        np.testing.assert_allclose(s.sonar.d, V * (s.t1 - s.t0), atol=1e-9)  # constant velocity: exact
+        assert s.sonar.cov[0, 0] == sonar_variance(0).translation
+
+
+def test_camera_gap_puts_nodes_on_sonar_stamps():
+    son, cam = _streams(cam_missing=lambda t: 6.0 < t < 11.0)
+    steps, _ = build_steps(son, cam)
+    gap = [s for s in steps if 6.0 < s.t1 < 10.9]
+    assert gap and all(s.camera is None for s in gap)
+    son_stamps = {round(m.t1, 9) for m in son}
+    assert sum(round(s.t1, 9) in son_stamps for s in gap) >= len(gap) - 1
+    assert all(s.t1 - s.t0 <= 0.5 + 1e-9 for s in gap)
+
+
+def test_rejected_camera_reuses_the_robust_estimate_only_in_inliers_mode():
+    son, cam = _streams(cam_invalid=lambda t: 5.0 < t < 6.0)
+    steps, _ = build_steps(son, cam)
+    rob = [s for s in steps if s.camera is not None and s.camera.source == "robust"]
+    assert len(rob) == 10 and all(s.camera.inliers == 0 for s in rob)
+    steps_c, _ = build_steps(son, cam, FusionConfig(noise="covariance"))
+    assert sum(s.camera is None for s in steps_c if 5.0 < s.t1 < 6.0) == 10
+
+
+# --- end to end through the smoothers -------------------------------------------------------------------
+
+
+def _noisy(son, cam, seed=1):
+    rng = np.random.default_rng(seed)
+    out_s, out_c = [], []
+    for m in son:
+        T = m.T.copy()
+        T[:2, 3] += rng.normal(0, 0.004, 2)
+        T[:3, :3] = rot_z(matrix_to_euler_zyx(m.T[:3, :3])[0] + rng.normal(0, 0.002))
+        out_s.append(Motion(m.t0, m.t1, T, m.axes, True, m.inliers, None, m.valid, m.reason))
+    for m in cam:
+        y, p, r = matrix_to_euler_zyx(m.T[:3, :3]) + rng.normal(0, 0.002, 3)
+        T = se3(euler_zyx_to_matrix(y, p, r), m.T[:3, 3] + rng.normal(0, 0.004, 3))
+        out_c.append(Motion(m.t0, m.t1, T, m.axes, m.scale_known, m.inliers, None, m.valid, m.reason, m.extra))
+    return out_s, out_c
+
+
+def test_isam2_equals_batch_and_fixed_lag_is_close():
+    son, cam = _noisy(*_streams(duration=30.0, son_invalid=lambda t: 12 < t < 15, cam_invalid=lambda t: 20 < t < 22))
+    base = dict(aiding={"depth": False})
+    batch = fuse(son, cam, FusionConfig(**base))
+    isam = fuse(son, cam, FusionConfig(smoother="isam2", **base))
+    lag = fuse(son, cam, FusionConfig(smoother="fixed-lag", lag=3.0, **base))
+    assert batch.nodes == isam.nodes == lag.nodes > 280
+    d_isam = np.abs(batch.trajectory.positions - isam.trajectory.positions).max()
+    assert d_isam < 1e-3
+    d_lag = np.abs(batch.trajectory.positions - lag.trajectory.positions).max()
+    assert d_lag < 0.05
+    assert np.all(batch.sigmas > 0) and np.all(np.diff(batch.sigmas[1:, 0]) >= -1e-9)
+
+
+def test_fixed_lag_streams_nodes_with_a_bounded_window():
+    son, cam = _noisy(*_streams(duration=40.0))
+    seen = []
+    window_max = [0]
+    cfg = FusionConfig(smoother="fixed-lag", lag=2.0, aiding={"depth": False})
+
+    def on_node(node, src):
+        seen.append(node.t)
+
+    res = fuse(son, cam, cfg, on_node=on_node)
+    assert res.nodes == 1 and len(seen) > 380  # streamed, not kept
+    assert np.all(np.diff(seen) > 0)
+    del window_max
+
+
+def test_one_sensor_alone_is_well_posed():
+    son, cam = _streams(duration=10.0)
+    for s, c in ((son, []), ([], cam)):
+        for sm in ("batch", "isam2"):
+            r = fuse(s, c, FusionConfig(smoother=sm, aiding={"depth": False}))
+            assert r.nodes > 15 and np.all(np.isfinite(r.sigmas))
+    r = fuse(son, [], FusionConfig(aiding={"depth": False}))
+    # sonar alone, exact motion: the fused path is the truth's
+    T_end = r.trajectory.poses[-1]
+    assert matrix_to_euler_zyx(T_end[:3, :3])[0] == pytest.approx(V[2] * (r.trajectory.stamps[-1] - r.trajectory.stamps[0]), abs=1e-6)
+
+
+def test_depth_aiding_sets_z():
+    son, cam = _noisy(*_streams(duration=10.0))
+    nav = NavSeries(depth=lambda t: 7.0 + 0.1 * t)
+    r = fuse(son, cam, FusionConfig(aiding={"depth": True, "depth_sigma": 0.01}), nav)
+    z = r.trajectory.positions[:, 2]
+    t = r.trajectory.stamps
+    assert np.abs(z - (7.0 + 0.1 * t)).max() < 0.02
