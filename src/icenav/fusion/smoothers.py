@@ -137,9 +137,12 @@ class ISAM2Smoother:
         if not self.stamps:
             return []
         prev = self.isam.calculateEstimate()
-        for _ in range(max_extra):  # relinearise until nothing moves (the result then equals batch LM)
-            self.isam.update()
-            cur = self.isam.calculateEstimate()
+        up = gtsam.ISAM2UpdateParams()
+        up.force_relinearize = True
+        up.forceFullSolve = True  # no wildfire threshold: every node's delta is solved
+        for _ in range(max_extra):  # relinearise everything until nothing moves: the result is batch LM's
+            self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), up)
+            cur = self.isam.calculateBestEstimate()
             moved = max(np.linalg.norm(prev.atPose3(k).localCoordinates(cur.atPose3(k))) for k in self.stamps)
             prev = cur
             if moved < 1e-7:

@@ -1,0 +1,109 @@
+"""Fusion on the reference scenarios, full length, beside the dissertation (section 8.4.3, Appendix A).
+
+Uses the datasets and odometry of ``benchmarks/fusion_data.py`` (made on the fly when missing), fuses
+them with each noise model, and prints the maximum accumulated errors of sonar alone, camera alone and
+fused; then iSAM2 against batch, and the dropout mission against the same mission without dropouts.
+
+    .venv/bin/python benchmarks/fusion_reference.py [--only NAME ...] [--noise inliers covariance] [--isam2]
+"""
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fusion_data import DATA, DEFAULT, prepare  # noqa: E402
+
+from icenav.config import FusionConfig  # noqa: E402
+from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
+from icenav.fusion import fuse  # noqa: E402
+from icenav.io.dataset import Dataset  # noqa: E402
+from icenav.io.odometry import read_camera_odometry, read_sonar_odometry  # noqa: E402
+from icenav.pipeline import _nav_series, integrate  # noqa: E402
+
+#: the dissertation's fused / sonar / camera figures where it gives them (% of distance or rotation)
+DISSERTATION = {
+    "yaw": {"yaw": (0.11, 0.06, 0.22)},
+    "surge-all-up": {"y": (0.31, 0.61, 0.11)},
+    "scurve-all-up": {"x": (2.61, 0.55, None), "yaw": (0.18, 0.04, 0.33)},
+    "rectangle-all-up": {"x": (0.72, 2.54, 1.3)},
+}
+TARGET = {"x": 0.3, "y": 0.3, "yaw": 0.05}
+
+
+def _pct(e, k):
+    a = e.max_accumulated[k]
+    return a.percent
+
+
+def evaluate(name, noises, isam2=False):
+    ds_path, run = prepare(name, log=lambda s: print(s, file=sys.stderr, flush=True))
+    ds = Dataset(ds_path, check_images=False)
+    truth = ds.truth_poses()
+    son = read_sonar_odometry(run / "odometry" / "fls.csv")
+    cam_csv = next(p for p in (run / "odometry").glob("cam_*.csv"))
+    cam = read_camera_odometry(cam_csv)
+    out = {"sonar": dissertation_errors(integrate(son, son[0].t0), truth),
+           "camera": dissertation_errors(integrate(cam, cam[0].t0), truth)}
+    nav = _nav_series(ds)
+    extra = {}
+    for noise in noises:
+        r = fuse(son, cam, FusionConfig(noise=noise), nav, covariances=False)
+        out[f"fused-{noise}"] = dissertation_errors(r.trajectory, truth)
+        extra[f"nodes/s {noise}"] = r.nodes / r.seconds
+        if isam2:
+            ri = fuse(son, cam, FusionConfig(noise=noise, smoother="isam2"), nav, covariances=False)
+            extra[f"isam2-batch mm {noise}"] = 1000 * float(np.abs(ri.trajectory.positions - r.trajectory.positions).max())
+    return out, extra
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--noise", nargs="*", default=["inliers", "covariance"])
+    ap.add_argument("--isam2", action="store_true", help="also run iSAM2 and report its distance to batch")
+    ap.add_argument("--json", type=Path, default=DATA / "fusion_reference.json")
+    args = ap.parse_args()
+    names = args.only or DEFAULT
+    results = {}
+    for name in names:
+        results[name] = evaluate(name, args.noise, args.isam2)
+    cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
+    print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"
+          f" targets: fused <= best single sensor, x,y <= {TARGET['x']} %, yaw <= {TARGET['yaw']} %\n")
+    print("| scenario | axis | " + " | ".join(cols) + " | dissertation | best single | fused <= best |")
+    print("|---|---|" + "---|" * len(cols) + "---|---|---|")
+    blob = {}
+    for name, (errs, extra) in results.items():
+        axes = ["yaw"] if name.startswith("yaw") else ["x", "y", "yaw"]
+        key = "yaw" if name.startswith("yaw") else name.split("+")[0]
+        for k in axes:
+            vals = {c: _pct(errs[c], k) for c in cols}
+            best = min(v for c, v in vals.items() if c in ("sonar", "camera") and v is not None)
+            fused = [vals[c] for c in cols if c.startswith("fused")]
+            d = DISSERTATION.get(key, {}).get(k)
+            ds = "/".join("-" if x is None else f"{x:.2f}" for x in d) if d else ""
+            ok = "yes" if min(fused) <= best + 1e-9 else "no"
+            print(f"| {name} | {k} | " + " | ".join(f"{vals[c]:.3f}" for c in cols) + f" | {ds} | {best:.3f} | {ok} |")
+        blob[name] = {c: errs[c].as_dict() for c in errs} | {"extra": extra}
+        if extra:
+            print(f"| {name} | | " + "; ".join(f"{k} {v:.1f}" for k, v in extra.items()) + " |" + " |" * (len(cols) + 1))
+    if "scurve-all-up" in results and "scurve-all-up+dropouts" in results:
+        print("\ndropouts (camera blind 20 s, later sonar silent 20 s) against the same mission without:")
+        for c in cols:
+            a, b = results["scurve-all-up"][0][c], results["scurve-all-up+dropouts"][0][c]
+            ratio = max(b.max_accumulated[k].metres_or_deg / max(a.max_accumulated[k].metres_or_deg, 1e-9) for k in ("x", "y"))
+            print(f"  {c}: worst x/y growth x{ratio:.2f} {'(<= 1.5 ok)' if ratio <= 1.5 else '(> 1.5)'}")
+    args.json.write_text(json.dumps(blob, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
