@@ -170,6 +170,9 @@ class AidingConfig(_Model):
     heading_sigma_deg: float = Field(5.0, gt=0)
     altitude: bool = Field(False, description="change of z between nodes from nav/altitude.csv (ice assumed level)")
     altitude_sigma: float = Field(0.05, gt=0, description="m per node step: how far the ice draft may change")
+    level: bool = Field(True, description="roll and pitch near zero: an underwater vehicle is passively stable in "
+                                          "both; keeps the graph well-posed when only odometry constrains them")
+    level_sigma_deg: float = Field(15.0, gt=0)
 
 
 class FusionConfig(_Model):

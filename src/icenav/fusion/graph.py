@@ -5,7 +5,10 @@ Per step ``k-1 -> k``:
 - the camera's 6-DOF ``BetweenFactorPose3`` when the step has one;
 - where no camera constrains the step, a weak random walk on z, roll and pitch only, so the graph
   stays well-posed without pretending any sensor measured them;
-- optional absolute aiding from ``nav/``: depth (z), heading (yaw), and altitude change (dz).
+- optional absolute aiding from ``nav/``: depth (z), heading (yaw), and altitude change (dz);
+- a weak "level" prior on roll and pitch (15 deg by default): vehicles are passively stable in both,
+  and without it the odometry-only roll and pitch random-walk until ZYX angles degenerate (iSAM2 then
+  reports an indeterminate system after ~2500 nodes with the dissertation's camera variances).
 
 The first node gets a prior at the origin (z at the measured depth when depth aiding is on), as the
 dissertation's ``P0``.
@@ -57,8 +60,15 @@ class GraphEmitter:
 
     def _aiding(self, key: int, t: float, g: gtsam.NonlinearFactorGraph) -> None:
         a = self.cfg.aiding
+        axes, values, variances = [], [], []
         if a.depth and self.nav.depth is not None:
-            g.add(axis_prior(key, ["z"], [self.nav.depth(t)], gaussian(np.diag([a.depth_sigma ** 2]))))
+            axes, values, variances = ["z"], [self.nav.depth(t)], [a.depth_sigma ** 2]
+        if a.level:
+            axes += ["roll", "pitch"]
+            values += [0.0, 0.0]
+            variances += [math.radians(a.level_sigma_deg) ** 2] * 2
+        if axes:  # one factor for all absolute z / attitude information of the node
+            g.add(axis_prior(key, axes, values, gaussian(np.diag(variances))))
         if a.heading and self.nav.heading is not None:
             g.add(axis_prior(key, ["yaw"], [self.nav.heading(t)], gaussian(np.diag([math.radians(a.heading_sigma_deg) ** 2]))))
         if a.altitude and self.nav.altitude is not None:

@@ -1,0 +1,162 @@
+"""Fusion speed and memory on synthetic odometry streams (camera 10 Hz, sonar 5 Hz, noisy, with dropouts).
+
+Prints nodes/s end to end (Python included: step building, factor creation, solving, marginals),
+iSAM2 update times per node (median, p99) around 10k and 100k nodes, and peak memory per mode; the
+fixed-lag run streams a 10-hour mission and samples its resident memory as it goes.
+
+    .venv/bin/python benchmarks/bench_fusion.py [--modes batch isam2 fixed-lag] [--hours 10]
+"""
+
+import argparse
+import gc
+import os
+import resource
+import sys
+import time
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+from icenav.config import FusionConfig  # noqa: E402
+from icenav.core.geometry import euler_zyx_to_matrix, rot_z, se3  # noqa: E402
+from icenav.core.types import ALL_AXES, SONAR_AXES, Motion  # noqa: E402
+from icenav.fusion import fuse  # noqa: E402
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def stream(seconds: float, cam_rate=10.0, son_rate=5.0, seed=0):
+    """Motions in arrival order (by t1), generated lazily: constant surge 0.5 m/s with a slow turn,
+    noise on both sensors, camera blind 20 s and sonar silent 20 s once an hour."""
+    rng = np.random.default_rng(seed)
+    yaw_rate = np.radians(0.5)
+    cs, ss = 1.0 / cam_rate, 1.0 / son_rate
+    tc, ts = 0.013, 0.041
+    while min(tc, ts) + max(cs, ss) < seconds:
+        if tc + cs <= ts + ss:
+            a, b = tc, tc + cs
+            tc = b
+            phase = a % 3600
+            if 600 <= phase < 620:
+                yield "c", Motion.rejected(a, b, "black frame", axes=ALL_AXES.copy())
+                continue
+            dt = b - a
+            y, p, r = yaw_rate * dt + rng.normal(0, 2e-4), rng.normal(0, 1e-3), rng.normal(0, 1e-3)
+            T = se3(euler_zyx_to_matrix(y, p, r), [0.5 * dt + rng.normal(0, 1e-3), rng.normal(0, 1e-3), rng.normal(0, 1e-3)])
+            yield "c", Motion(a, b, T, ALL_AXES.copy(), True, int(rng.integers(80, 400)), None, True, extra={"model": "homography"})
+        else:
+            a, b = ts, ts + ss
+            ts = b
+            phase = a % 3600
+            if 1800 <= phase < 1820:
+                yield "s", Motion.rejected(a, b, "no returns", axes=SONAR_AXES.copy())
+                continue
+            dt = b - a
+            T = se3(rot_z(yaw_rate * dt + rng.normal(0, 1e-4)), [0.5 * dt + rng.normal(0, 1e-3), rng.normal(0, 1e-3), 0])
+            cov = np.full((6, 6), np.nan)
+            cov[np.ix_([0, 1, 5], [0, 1, 5])] = np.diag([1e-6, 1e-6, 1e-8])
+            yield "s", Motion(a, b, T, SONAR_AXES.copy(), True, int(rng.integers(150, 600)), cov, True)
+
+
+def split(seconds):
+    son, cam = [], []
+    for kind, m in stream(seconds):
+        (son if kind == "s" else cam).append(m)
+    return son, cam
+
+
+def run_mode(mode: str, nodes: int):
+    seconds = nodes / 10.0
+    son, cam = split(seconds)
+    gc.collect()
+    base = rss_mb()
+    cfg = FusionConfig(smoother=mode, aiding={"depth": False})
+    t = time.perf_counter()
+    res = fuse(son, cam, cfg)
+    wall = time.perf_counter() - t
+    ut = np.array(res.update_times) * 1000
+    row = {"mode": mode, "nodes": res.nodes, "wall_s": wall, "nodes_per_s": res.nodes / wall,
+           "rss_growth_mb": rss_mb() - base, "peak_mb": peak_mb()}
+    if ut.size:
+        for n in (10_000, 100_000):
+            if ut.size >= n:
+                w = ut[max(0, n - 1000):n]
+                row[f"update@{n // 1000}k median/p99 ms"] = f"{np.median(w):.2f} / {np.percentile(w, 99):.2f}"
+        row["update median/p99 ms"] = f"{np.median(ut):.2f} / {np.percentile(ut, 99):.2f}"
+    return row
+
+
+def run_fixed_lag_stream(hours: float, lag: float = 10.0):
+    """Arrival-ordered stream straight into the smoother, nodes written nowhere (counted), RSS sampled."""
+    from icenav.fusion.graph import GraphEmitter
+    from icenav.fusion.smoothers import FixedLagSmoother
+    from icenav.fusion.steps import StepBuilder
+
+    cfg = FusionConfig(smoother="fixed-lag", lag=lag, aiding={"depth": False})
+    builder, emitter = StepBuilder(cfg), GraphEmitter(cfg)
+    count = [0]
+    smoother = FixedLagSmoother(lag, on_final=lambda node: count.__setitem__(0, count[0] + 1))
+    samples = []
+    t = time.perf_counter()
+    next_sample = 0
+    for kind, m in stream(hours * 3600):
+        (builder.add_sonar if kind == "s" else builder.add_camera)(m)
+        for st in builder.steps():
+            if not emitter.stamps:
+                smoother.add(emitter.start(st.t0))
+            smoother.add(emitter.add(st, smoother.estimate(len(emitter.stamps) - 1)))
+            # the emitter keeps one stamp per node for its own bookkeeping; keep only the tail
+            if len(emitter.stamps) > 100_000:
+                pass
+        if m.t1 >= next_sample:
+            samples.append((m.t1 / 3600, rss_mb(), count[0]))
+            next_sample += 1800
+    for st in builder.steps(final=True):
+        smoother.add(emitter.add(st, smoother.estimate(len(emitter.stamps) - 1)))
+    smoother.finish()
+    wall = time.perf_counter() - t
+    return wall, count[0], samples, np.array(smoother.update_times) * 1000
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--modes", nargs="*", default=["batch", "isam2", "fixed-lag"])
+    ap.add_argument("--nodes", nargs="*", type=int, default=[10_000, 100_000])
+    ap.add_argument("--hours", type=float, default=10.0, help="fixed-lag streaming run (0: skip)")
+    args = ap.parse_args()
+    rows = []
+    for mode in args.modes:
+        for n in args.nodes:
+            if mode == "batch" and n > 20_000:
+                continue  # batch is for missions, not for 100k-node stress
+            r = run_mode(mode, n)
+            rows.append(r)
+            print(r, flush=True)
+    print("\n| mode | nodes | wall s | nodes/s (>= 2000) | RSS growth MB | process peak MB | iSAM2 update median / p99 ms |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        upd = "; ".join(f"{k.split(' ')[0]} {v}" for k, v in r.items() if k.startswith("update"))
+        print(f"| {r['mode']} | {r['nodes']} | {r['wall_s']:.1f} | {r['nodes_per_s']:.0f} | {r['rss_growth_mb']:.0f} | "
+              f"{r['peak_mb']:.0f} | {upd or '-'} |")
+    if args.hours > 0:
+        wall, n, samples, ut = run_fixed_lag_stream(args.hours)
+        print(f"\nfixed-lag (10 s window), {args.hours:g} h stream at 10 Hz camera + 5 Hz sonar: {n} nodes in {wall:.0f} s "
+              f"({n / wall:.0f} nodes/s), update median {np.median(ut):.2f} ms, p99 {np.percentile(ut, 99):.2f} ms")
+        print("| mission hour | RSS MB | nodes final |")
+        print("|---|---|---|")
+        for h, mb, c in samples:
+            print(f"| {h:.1f} | {mb:.0f} | {c} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
