@@ -97,3 +97,50 @@ def test_run_files(tmp_path, tiny_dataset):
                                      "model", "valid", "reason"}
     tr = read_tum(res["tum"])
     assert len(tr) == len(rows) + 1 and (res["tum"].name.endswith(".unscaled.tum") != res["scale_known"])
+
+
+def test_plane_fit_recovers_an_exact_motion_from_noiseless_points():
+    """Analytic: points on the plane n.X = d seen before and after a known (R, t); the fit from a
+    wrong start (identity) and from the pure-rotation start recovers it exactly."""
+    from icenav.camera.plane import fit_plane_motion
+
+    rng = np.random.default_rng(4)
+    n, d = np.array([0.05, -0.02, 1.0]) / np.linalg.norm([0.05, -0.02, 1.0]), 2.3
+    x0 = rng.uniform(-0.4, 0.4, (120, 2))
+    X0 = np.column_stack([x0, np.ones(120)])
+    X0 *= (d / (X0 @ n))[:, None]  # on the plane
+    R = euler_zyx_to_matrix(np.radians(3.0), np.radians(-1.0), np.radians(0.5))
+    t = np.array([0.08, -0.03, 0.01])
+    X1 = X0 @ R.T + t
+    x1 = X1[:, :2] / X1[:, 2:3]
+    fit = fit_plane_motion(x0, x1, n, d, [(np.eye(3), np.zeros(3))])
+    np.testing.assert_allclose(fit.R, R, atol=1e-8)
+    np.testing.assert_allclose(fit.t, t, atol=1e-8)
+    assert fit.rms < 1e-9
+
+
+def test_turning_on_the_spot_over_relief_keeps_the_plane_branch():
+    """Pure yaw of 0.5 deg over rough platelet ice: an accepted pair has the right yaw and no made-up
+    translation beyond what its covariance admits (the homography decomposition picked the wrong branch
+    on half of such pairs); a pair the plane does not explain is rejected, not guessed.  (On the
+    almost featureless first-year ice, static test spots give 45-50 inliers of ~220 tracks and yaw
+    errors up to 0.8 deg with a claimed 0.06 deg: noted in the issue, not hidden here.)"""
+    w = IceWorld("platelet", 5, [])
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    r = CameraRenderer(w, spec, seed=2)
+    od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "auto")
+    valid = 0
+    for k in range(6):
+        T0 = se3(np.eye(3), [30.0 + 3 * k, 5.0, w.ice_draft + 2.5])
+        T1 = T0 @ se3(euler_zyx_to_matrix(np.radians(0.5), 0, 0), [0, 0, 0])
+        m = od.estimate(r.render(T0, 2 * k)[0], r.render(T1, 2 * k + 1)[0], 0.0, 0.1, 2.5)
+        if not m.valid:
+            assert m.reason
+            continue
+        valid += 1
+        assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]) - 0.5) < 0.05
+        assert m.covariance is not None and np.all(np.linalg.eigvalsh(m.covariance) > 0)
+        sd = np.sqrt(np.diag(m.covariance))
+        assert np.linalg.norm(m.T[:2, 3]) < 0.05
+        assert np.all(np.abs(m.T[:2, 3]) < 4 * sd[:2] + 1e-3), (m.T[:2, 3], sd[:2])
+    assert valid >= 4

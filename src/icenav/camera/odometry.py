@@ -9,8 +9,9 @@ undistortion of the tracked points (not of whole images).
   zero or sub-pixel motion the essential matrix is meaningless and OpenCV returns a near-180 deg
   rotation) and the points passing cheirality.  Unit translation: ``scale_known = False``.
 - ``homography``: the ice underside is locally a plane.  With the altitude to the ice the plane's normal
-  and distance in the camera frame are known, so of the homography's decompositions the one whose
-  normal matches is kept and its translation is metric.  Also the right model for pure rotation.
+  and distance in the camera frame are known, so rotation and metric translation are fitted to the
+  homography's inliers with that plane fixed (``camera.plane``), from every decomposition branch and
+  from the pure rotation.  Also the right model for pure rotation.  Gives a covariance.
 - ``auto``: both, and the homography is chosen when it explains the tracks about as well as the
   essential matrix (the inlier-ratio rule ORB-SLAM uses), or when the essential matrix was rejected.
 """
@@ -26,6 +27,7 @@ from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
 from ..core.types import ALL_AXES, Motion
+from .plane import exp_so3, fit_plane_motion
 
 
 @dataclass
@@ -45,6 +47,8 @@ class CameraOdometryParams:
     min_inliers: int = 25
     min_cheirality_ratio: float = 0.5
     homography_ratio: float = 0.8  # choose the plane when it keeps this share of the essential inliers
+    plane_rms_px: float = 1.5  # transfer error above which the plane model is rejected
+    covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -195,22 +199,28 @@ class CameraOdometry:
         if inl.sum() < p.min_inliers:
             return rejected(t0, t1, f"too few homography inliers ({int(inl.sum())})", int(inl.sum()), "homography")
         _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
-        tmin = min(float(np.linalg.norm(t)) for t in ts)
-        if tmin * d < 2e-3:
-            # no translation to speak of (pure rotation or standing still): the plane normal is
-            # undefined, the rotation is the homography itself
-            k = int(np.argmin([np.linalg.norm(t) for t in ts]))
-            T = self._to_body(Rs[k], np.zeros(3))
-            return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
-                          covariance=None, valid=True, extra={"model": "homography", "plane_match": float("nan")})
-        best, score = None, -np.inf
-        for R, t, n in zip(Rs, ts, ns):
-            s = float(n.ravel() @ n_c)
-            if s > score:
-                best, score = (R, t.ravel(), n.ravel()), s
-        if best is None or score < 0.9:
-            return rejected(t0, t1, f"no decomposition matches the ice plane (cos {score:.2f})", int(inl.sum()), "homography")
-        R, t, _ = best
-        T = self._to_body(R, t * d)  # decomposeHomographyMat gives t / d
+        # every branch facing the camera as a start; the plane's normal itself is known, not refitted
+        starts = [(R, t.ravel() * d) for R, t, nn in zip(Rs, ts, ns) if float(nn.ravel() @ n_c) > 0]
+        fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts)
+        rms_px = fit.rms * f
+        if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
+            return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")
+        T = self._to_body(fit.R, fit.t)
+        cov = self._body_covariance(fit) * p.covariance_scale ** 2
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
-                      covariance=None, valid=True, extra={"model": "homography", "plane_match": score})
+                      covariance=cov, valid=True, extra={"model": "homography", "rms_px": rms_px})
+
+    def _body_covariance(self, fit) -> np.ndarray:
+        """Covariance of the body motion (x, y, z, roll, pitch, yaw) from the plane fit's."""
+        def axes(dp):
+            T = self._to_body(fit.R @ exp_so3(dp[:3]), fit.t + dp[3:])
+            yaw, pitch, roll = matrix_to_euler_zyx(T[:3, :3])
+            return np.array([*T[:3, 3], roll, pitch, yaw])
+
+        base = axes(np.zeros(6))
+        J = np.empty((6, 6))
+        for k in range(6):
+            dp = np.zeros(6)
+            dp[k] = 1e-7
+            J[:, k] = (axes(dp) - base) / 1e-7
+        return J @ fit.cov @ J.T
