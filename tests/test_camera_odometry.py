@@ -94,7 +94,7 @@ def test_run_files(tmp_path, tiny_dataset):
     res = run_camera_odometry(tiny_dataset, tmp_path / "run")
     rows = list(csv.DictReader(open(res["csv"])))
     assert rows and set(rows[0]) == {"t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers",
-                                     "model", "valid", "reason"}
+                                     "model", "valid", "reason", "covariance"}
     tr = read_tum(res["tum"])
     assert len(tr) == len(rows) + 1 and (res["tum"].name.endswith(".unscaled.tum") != res["scale_known"])
 

@@ -62,3 +62,15 @@ def test_fuse_errors_are_one_line(tmp_path, odometry_run):
     assert r.exit_code == 2 and "fls.csv" in r.output and "row 4" in r.output
     r = runner.invoke(app, ["fuse", str(run), "--noise", "guess"])
     assert r.exit_code == 2 and "noise" in r.output
+
+
+def test_camera_table_without_covariance_column_still_reads(tmp_path, odometry_run):
+    run, _, cam = odometry_run
+    src = (run / "odometry" / "cam_up.csv").read_text().splitlines()
+    old = [",".join(line.split(",")[:13]) for line in src]  # the columns before covariance existed
+    p = tmp_path / "cam_up.csv"
+    p.write_text("\n".join(old) + "\n")
+    ms = read_camera_odometry(p)
+    assert len(ms) == cam["pairs"] and all(m.covariance is None for m in ms)
+    new = read_camera_odometry(run / "odometry" / "cam_up.csv")
+    assert any(m.covariance is not None for m in new if m.valid and m.extra["model"] == "homography")

@@ -160,7 +160,7 @@ def _odometry_tables(run: Path) -> dict[str, list[Path]]:
     found: dict[str, list[Path]] = {"fls": [], "camera": []}
     for p in sorted((run / "odometry").glob("*.csv")):
         header = p.open().readline().strip().split(",")
-        if all(c in header for c in CAMERA_COLUMNS):
+        if all(c in header for c in CAMERA_COLUMNS if c != "covariance"):
             found["camera"].append(p)
         elif all(c in header for c in SONAR_COLUMNS):
             found["fls"].append(p)

@@ -17,7 +17,8 @@ from .tables import read_csv
 
 SONAR_COLUMNS = ["t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"]
 CAMERA_COLUMNS = ["t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "model",
-                  "valid", "reason"]
+                  "valid", "reason", "covariance"]
+_CAMERA_OPTIONAL = {"covariance"}  # tables written before it existed still read
 _SONAR_COV = [0, 1, 5]  # x, y, yaw in the 6-axis order
 
 
@@ -31,20 +32,23 @@ def sonar_row(m: Motion) -> list:
 
 def camera_row(m: Motion) -> list:
     yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
+    cov = "" if m.covariance is None else " ".join(f"{v:.4g}" for v in np.asarray(m.covariance).ravel())
     return [f"{m.t0:.9f}", f"{m.t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
-            f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason]
+            f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason, cov]
 
 
-def _rows(path: Path, columns: list[str]):
+def _rows(path: Path, columns: list[str], optional=frozenset()):
     header, rows = read_csv(path)
-    missing = [c for c in columns if c not in header]
+    missing = [c for c in columns if c not in header and c not in optional]
     if missing:
         raise FileFormatError(path, f"missing column(s) {', '.join(missing)}: not an icenav odometry table")
-    idx = {c: header.index(c) for c in columns}
+    idx = {c: header.index(c) for c in columns if c in header}
     for n, r in enumerate(rows):
         if len(r) != len(header):
             raise FileFormatError(path, f"row {n + 2}: {len(r)} fields, header has {len(header)}")
-        yield n + 2, {c: r[i] for c, i in idx.items()}
+        row = {c: "" for c in optional}
+        row.update({c: r[i] for c, i in idx.items()})
+        yield n + 2, row
 
 
 def _num(path, line, row, *names):
@@ -54,23 +58,30 @@ def _num(path, line, row, *names):
         raise FileFormatError(path, f"row {line}: {', '.join(names)} must be numbers") from None
 
 
+def _covariance(path, line, text: str, n: int) -> np.ndarray | None:
+    """An n x n covariance written as n*n numbers; empty or non-finite: None (no covariance)."""
+    fields = text.split()
+    if not fields:
+        return None
+    if len(fields) != n * n:
+        raise FileFormatError(path, f"row {line}: covariance must be {n * n} numbers, got {len(fields)}")
+    try:
+        c = np.array([float(v) for v in fields]).reshape(n, n)
+    except ValueError:
+        raise FileFormatError(path, f"row {line}: covariance must be {n * n} numbers") from None
+    return c if np.all(np.isfinite(c)) else None
+
+
 def read_sonar_odometry(path: str | Path) -> list[Motion]:
     path = Path(path)
     out = []
     for line, r in _rows(path, SONAR_COLUMNS):
         t0, t1, dx, dy, dyaw, inliers, valid = _num(path, line, r, "t0", "t1", "dx", "dy", "dyaw", "inliers", "valid")
+        c3 = _covariance(path, line, r["covariance"], 3)
         cov = None
-        fields = r["covariance"].split()
-        if len(fields) == 9:
-            try:
-                c3 = np.array([float(v) for v in fields]).reshape(3, 3)
-            except ValueError:
-                raise FileFormatError(path, f"row {line}: covariance must be 9 numbers") from None
-            if np.all(np.isfinite(c3)):
-                cov = np.full((6, 6), np.nan)
-                cov[np.ix_(_SONAR_COV, _SONAR_COV)] = c3
-        elif fields:
-            raise FileFormatError(path, f"row {line}: covariance must be 9 numbers, got {len(fields)}")
+        if c3 is not None:
+            cov = np.full((6, 6), np.nan)
+            cov[np.ix_(_SONAR_COV, _SONAR_COV)] = c3
         extra = {"tracked": int(float(r["tracked"] or 0))}
         out.append(Motion(t0=t0, t1=t1, T=se3(rot_z(dyaw), [dx, dy, 0.0]), axes=SONAR_AXES.copy(), scale_known=True,
                           inliers=int(inliers), covariance=cov, valid=bool(valid), reason=r["reason"], extra=extra))
@@ -80,10 +91,11 @@ def read_sonar_odometry(path: str | Path) -> list[Motion]:
 def read_camera_odometry(path: str | Path) -> list[Motion]:
     path = Path(path)
     out = []
-    for line, r in _rows(path, CAMERA_COLUMNS):
+    for line, r in _rows(path, CAMERA_COLUMNS, _CAMERA_OPTIONAL):
         t0, t1, dx, dy, dz, roll, pitch, yaw, scale_known, inliers, valid = _num(
             path, line, r, "t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "valid")
         T = se3(euler_zyx_to_matrix(yaw, pitch, roll), [dx, dy, dz])
+        cov = _covariance(path, line, r["covariance"], 6)
         out.append(Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=bool(scale_known), inliers=int(inliers),
-                          covariance=None, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]}))
+                          covariance=cov, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]}))
     return out
