@@ -78,8 +78,9 @@ def main():
     cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
     print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"
           f" targets: fused <= best single sensor, x,y <= {TARGET['x']} %, yaw <= {TARGET['yaw']} %\n")
-    print("| scenario | axis | " + " | ".join(cols) + " | dissertation | best single | fused <= best |")
-    print("|---|---|" + "---|" * len(cols) + "---|---|---|")
+    fcols = [c for c in cols if c.startswith("fused")]
+    print("| scenario | axis | " + " | ".join(cols) + " | dissertation | best single | " + " | ".join(f"{c} <= best" for c in fcols) + " |")
+    print("|---|---|" + "---|" * len(cols) + "---|---|" + "---|" * len(fcols))
     blob = {}
     for name, (errs, extra) in results.items():
         axes = ["yaw"] if name.startswith("yaw") else ["x", "y", "yaw"]
@@ -87,14 +88,13 @@ def main():
         for k in axes:
             vals = {c: _pct(errs[c], k) for c in cols}
             best = min(v for c, v in vals.items() if c in ("sonar", "camera") and v is not None)
-            fused = [vals[c] for c in cols if c.startswith("fused")]
             d = DISSERTATION.get(key, {}).get(k)
             ds = "/".join("-" if x is None else f"{x:.2f}" for x in d) if d else ""
-            ok = "yes" if min(fused) <= best + 1e-9 else "no"
-            print(f"| {name} | {k} | " + " | ".join(f"{vals[c]:.3f}" for c in cols) + f" | {ds} | {best:.3f} | {ok} |")
+            oks = " | ".join("yes" if vals[c] <= best + 1e-9 else "no" for c in fcols)
+            print(f"| {name} | {k} | " + " | ".join(f"{vals[c]:.3f}" for c in cols) + f" | {ds} | {best:.3f} | {oks} |")
         blob[name] = {c: errs[c].as_dict() for c in errs} | {"extra": extra}
         if extra:
-            print(f"| {name} | | " + "; ".join(f"{k} {v:.1f}" for k, v in extra.items()) + " |" + " |" * (len(cols) + 1))
+            print(f"| {name} | | " + "; ".join(f"{k} {v:.1f}" for k, v in extra.items()) + " |" + " |" * (len(cols) + len(fcols)))
     if "scurve-all-up" in results and "scurve-all-up+dropouts" in results:
         print("\ndropouts (camera blind 20 s, later sonar silent 20 s) against the same mission without:")
         for c in cols:
