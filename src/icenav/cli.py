@@ -219,7 +219,8 @@ def preview(
 @app.command()
 def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="folder for the demo's dataset and preview"),
          distance: float = typer.Option(30.0, help="m of the all-ice s-curve to simulate")) -> None:
-    """Simulate a short all-ice s-curve mission (both cameras + sonar) and write its preview."""
+    """Simulate a short all-ice s-curve mission (both cameras + sonar), run sonar and camera odometry
+    and the fusion on it, and write its preview and the trajectories against the truth."""
     import time
 
     from .core.errors import IcenavError
@@ -239,10 +240,30 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
             if prog.live.is_started:
                 prog.stop()
         png = write_preview(ds, out / "preview.png")
+        typer.echo(f"dataset: {ds}  ({time.time() - t0:.0f} s)")
+        typer.echo(f"preview: {png}")
+        _demo_navigation(ds, out)
     except IcenavError as e:
         _fail(str(e))
-    typer.echo(f"dataset: {ds}  ({time.time() - t0:.0f} s)")
-    typer.echo(f"preview: {png}")
+
+
+def _demo_navigation(ds_path: Path, out: Path) -> None:
+    """Sonar and camera odometry, fusion, and the trajectories against the truth."""
+    from .evaluation.figures import trajectory_figure
+    from .io.dataset import Dataset
+    from .pipeline import run_camera_odometry, run_fusion, run_sonar_odometry
+
+    run = out / "run"
+    son = _with_progress("sonar odometry (lk-rigid)", lambda cb: run_sonar_odometry(ds_path, run, progress=cb))
+    cam = _with_progress("camera odometry (auto)", lambda cb: run_camera_odometry(ds_path, run, "cam_up", progress=cb))
+    fus = _with_progress("fusion (batch)", lambda cb: run_fusion(run, ds_path, progress=cb))
+    ds = Dataset(ds_path, check_images=False)
+    for label, res in (("sonar", son), ("camera", cam), ("fused", fus)):
+        typer.echo(f"{label}: {res['tum']}")
+        _truth_summary(res["trajectory"], ds)
+    fig = trajectory_figure({"truth": ds.truth_poses(), "sonar": son["trajectory"], "camera": cam["trajectory"],
+                             "fused": fus["trajectory"]}, out / "trajectories.png", f"{ds.name}: odometry and fusion")
+    typer.echo(f"trajectories: {fig}")
 
 
 @app.command()

@@ -12,8 +12,9 @@ undistortion of the tracked points (not of whole images).
   and distance in the camera frame are known, so rotation and metric translation are fitted to the
   homography's inliers with that plane fixed (``camera.plane``), from every decomposition branch and
   from the pure rotation.  Also the right model for pure rotation.  Gives a covariance.
-- ``auto``: both, and the homography is chosen when it explains the tracks about as well as the
-  essential matrix (the inlier-ratio rule ORB-SLAM uses), or when the essential matrix was rejected.
+- ``auto``: both; when both are valid the one with the lower GRIC (Torr 1998: robust residuals plus
+  penalties for model dimension and parameters) is kept, and the chosen model and both scores are
+  reported; otherwise whichever is valid.
 """
 
 from __future__ import annotations
@@ -46,8 +47,9 @@ class CameraOdometryParams:
     ransac_px: float = 1.0
     min_inliers: int = 25
     min_cheirality_ratio: float = 0.5
-    homography_ratio: float = 0.8  # choose the plane when it keeps this share of the essential inliers
+    gric_sigma_px: float = 1.0  # image noise assumed by the model-selection score
     plane_rms_px: float = 1.5  # transfer error above which the plane model is rejected
+    plane_tilt_deg: float = 5.0  # prior on how far the ice normal leans from the level vehicle's up (roll, pitch, slope)
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
 
 
@@ -143,11 +145,32 @@ class CameraOdometry:
             return mh
         if self.method == "essential":
             return me
-        if me is not None and me.valid and (mh is None or not mh.valid or mh.inliers < p.homography_ratio * me.inliers):
-            return me
-        if mh is not None and mh.valid:
+        if mh.valid and me.valid:
+            g_h, g_e = self._gric(n0, n1, mh, me)
+            best = mh if g_h <= g_e else me
+            best.extra.update({"gric_h": g_h, "gric_e": g_e})
+            return best
+        if mh.valid:
             return mh
-        return me if me is not None else mh
+        return me if me.valid else mh
+
+    def _gric(self, n0, n1, mh: Motion, me: Motion) -> tuple[float, float]:
+        """Torr's geometric robust information criterion of the plane and the epipolar model over
+        all tracks (lower is better): residuals capped at the outlier level, plus a penalty for the
+        model's dimension (plane 2, epipolar 3) and its parameters (homography 8, essential 5)."""
+        n = len(n0)
+        s2 = (self.p.gric_sigma_px / self.K.fx) ** 2
+        X0 = np.column_stack([n0, np.ones(n)])
+        X1 = np.column_stack([n1, np.ones(n)])
+        p = X0 @ mh.extra["_H"].T
+        e_h = ((p[:, :2] / p[:, 2:3] - n1) ** 2).sum(1)
+        E = me.extra["_E"]
+        Ex0, Etx1 = X0 @ E.T, X1 @ E
+        e_e = (np.einsum("ij,ij->i", X1, Ex0) ** 2) / (Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30)
+        r = 4.0
+        g_h = float(np.minimum(e_h / s2, 2 * (r - 2)).sum() + np.log(r) * 2 * n + np.log(r * n) * 8)
+        g_e = float(np.minimum(e_e / s2, 2 * (r - 3)).sum() + np.log(r) * 3 * n + np.log(r * n) * 5)
+        return g_h, g_e
 
     def _to_body(self, R_21: np.ndarray, t_21: np.ndarray) -> np.ndarray:
         """Body motion T_b0_b1 from the camera's point map X1 = R X0 + t."""
@@ -174,7 +197,7 @@ class CameraOdometry:
         T = self._to_body(R, t.ravel())
         T[:3, 3] /= max(np.linalg.norm(T[:3, 3]), 1e-12)  # unit translation, direction only
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=False, inliers=int(n_good),
-                      covariance=None, valid=True, extra={"model": "essential", "parallax_px": parallax})
+                      covariance=None, valid=True, extra={"model": "essential", "parallax_px": parallax, "_E": E})
 
     def _plane_in_camera(self, altitude: float) -> tuple[np.ndarray, float]:
         """Ice plane normal (from the camera toward the ice) and distance, in the camera frame, for a
@@ -201,14 +224,15 @@ class CameraOdometry:
         _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
         # every branch facing the camera as a start; the plane's normal itself is known, not refitted
         starts = [(R, t.ravel() * d) for R, t, nn in zip(Rs, ts, ns) if float(nn.ravel() @ n_c) > 0]
-        fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts)
+        fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f)
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")
         T = self._to_body(fit.R, fit.t)
         cov = self._body_covariance(fit) * p.covariance_scale ** 2
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
-                      covariance=cov, valid=True, extra={"model": "homography", "rms_px": rms_px})
+                      covariance=cov, valid=True,
+                      extra={"model": "homography", "rms_px": rms_px, "_H": fit.R + np.outer(fit.t, fit.normal) / d})
 
     def _body_covariance(self, fit) -> np.ndarray:
         """Covariance of the body motion (x, y, z, roll, pitch, yaw) from the plane fit's."""

@@ -3,10 +3,12 @@ distance ``d`` known in the first camera frame (from the altitude and the camera
 
 Decomposing a homography (Malis and Vargas 2007, OpenCV's ``decomposeHomographyMat``) re-estimates the
 normal from the image; with little translation (turning on the spot, hovering) that normal is noise
-and the decomposition picks the wrong branch.  Here the normal is not a free parameter: rotation and
-metric translation (6 values) are fitted to the tracked points by Gauss-Newton on the transfer error,
-started from every decomposition branch and from the pure rotation, and the best fit is kept.  Its
-covariance follows from the Jacobian and the residual spread.  numpy only.
+and the decomposition picks the wrong branch.  Here the normal is known up to the vehicle's roll and
+pitch and the ice's slope: rotation, metric translation and a small tilt of the normal (8 values, the
+tilt held to the level normal by a prior of ``tilt_sigma``) are fitted to the tracked points by
+Levenberg-Marquardt on the transfer error, started from every decomposition branch and from the pure
+rotation, and the best fit is kept.  Its covariance follows from the Jacobian and the residual spread.
+numpy only.
 """
 
 from __future__ import annotations
@@ -41,66 +43,93 @@ class PlaneFit:
     rms: float  # transfer residual, normalised image units
     cov: np.ndarray  # 6x6 of (rotation vector, translation) perturbations, right-multiplied on R
     iterations: int
+    normal: np.ndarray  # the fitted plane normal (camera 0)
 
 
-def _residual(R, t, X0, x1, n, d):
-    H = R + np.outer(t, n) / d
-    p = X0 @ H.T
-    return (p[:, :2] / p[:, 2:3] - x1).ravel()
+def _basis(n):
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
 
 
-def _refine(R, t, X0, x1, n, d, iterations=15, eps=1e-7):
-    r = _residual(R, t, X0, x1, n, d)
+class _Model:
+    """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
+
+    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit):
+        self.X0, self.x1, self.n, self.d = X0, x1, n, d
+        self.e1, self.e2 = _basis(n)
+        self.w = prior_unit / tilt_sigma
+
+    def normal(self, tilt):
+        m = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
+        return m / np.linalg.norm(m)
+
+    def residual(self, R, t, tilt):
+        H = R + np.outer(t, self.normal(tilt)) / self.d
+        p = self.X0 @ H.T
+        r = (p[:, :2] / p[:, 2:3] - self.x1).ravel()
+        return np.concatenate([r, self.w * np.asarray(tilt)])
+
+
+def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
+    tilt = np.zeros(2)
+    r = model.residual(R, t, tilt)
     cost = r @ r
     lam = 1e-6
     it = 0
     J = None
     for it in range(1, iterations + 1):
-        J = np.empty((r.size, 6))
-        for k in range(6):
-            dw = np.zeros(3)
-            dt = np.zeros(3)
-            (dw if k < 3 else dt)[k % 3] = eps
-            J[:, k] = (_residual(R @ exp_so3(dw), t + dt, X0, x1, n, d) - r) / eps
+        J = np.empty((r.size, 8))
+        for k in range(8):
+            dp = np.zeros(8)
+            dp[k] = eps
+            J[:, k] = (model.residual(R @ exp_so3(dp[:3]), t + dp[3:6], tilt + dp[6:]) - r) / eps
         A = J.T @ J
         g = J.T @ r
         while True:
             try:
                 step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
             except np.linalg.LinAlgError:
-                return R, t, cost, J, it
-            R2, t2 = R @ exp_so3(step[:3]), t + step[3:]
-            r2 = _residual(R2, t2, X0, x1, n, d)
+                return R, t, tilt, cost, J, it
+            R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
+            r2 = model.residual(R2, t2, tilt2)
             c2 = r2 @ r2
             if c2 <= cost:
                 break
             lam *= 10
             if lam > 1e6:
-                return R, t, cost, J, it
+                return R, t, tilt, cost, J, it
         done = cost - c2 < 1e-12 * max(cost, 1e-30) or np.abs(step).max() < 1e-10
-        R, t, r, cost = R2, t2, r2, c2
+        R, t, tilt, r, cost = R2, t2, tilt2, r2, c2
         lam = max(lam / 10, 1e-9)
         if done:
             break
-    return R, t, cost, J, it
+    return R, t, tilt, cost, J, it
 
 
-def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]]) -> PlaneFit:
-    """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0.
-    ``starts``: initial (R, t) guesses; the pure rotation is always tried too."""
+def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
+                     tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3) -> PlaneFit:
+    """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0,
+    whose normal may tilt by about ``tilt_sigma`` (rad); ``pixel``: one pixel in normalised units
+    (1 / focal length), the scale of the tilt prior.  ``starts``: initial (R, t) guesses; the pure
+    rotation is always tried too."""
     X0 = np.column_stack([x0, np.ones(len(x0))])
     n = np.asarray(n, float) / np.linalg.norm(n)
+    model = _Model(X0, x1, n, d, tilt_sigma, pixel)
     best = None
     tried = list(starts) + [(starts[0][0] if starts else np.eye(3), np.zeros(3))]
     for R0, t0 in tried:
-        R, t, cost, J, it = _refine(nearest_rotation(R0), np.asarray(t0, float).ravel(), X0, x1, n, d)
-        if best is None or cost < best[2]:
-            best = (R, t, cost, J, it)
-    R, t, cost, J, it = best
-    dof = max(1, 2 * len(x0) - 6)
-    s2 = cost / dof
+        out = _refine(nearest_rotation(R0), np.asarray(t0, float).ravel(), model)
+        if best is None or out[3] < best[3]:
+            best = out
+    R, t, tilt, cost, J, it = best
+    m = len(x0)
+    r = model.residual(R, t, tilt)[: 2 * m]
+    dof = max(1, 2 * m - 8)
+    s2 = (r @ r) / dof
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        cov = s2 * np.linalg.inv(J.T @ J)[:6, :6]
     except np.linalg.LinAlgError:
         cov = np.full((6, 6), np.inf)
-    return PlaneFit(R, t, float(np.sqrt(cost / max(1, len(x0)))), cov, it)
+    return PlaneFit(R, t, float(np.sqrt((r @ r) / max(1, m))), cov, it, model.normal(tilt))

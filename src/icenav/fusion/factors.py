@@ -59,11 +59,21 @@ def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
 
 
 def _angles_with_jacobians(R: gtsam.Rot3, which: list[int]):
-    """ZYX roll, pitch, yaw of R and their 1x3 Jacobians w.r.t. R's right tangent."""
+    """ZYX roll, pitch, yaw of R and their 1x3 Jacobians w.r.t. R's right tangent.  At gimbal lock
+    (pitch +-90 deg, reachable by a wild optimiser step) GTSAM has no derivative; a central
+    difference stands in, so the step is rejected by the optimiser instead of aborting it."""
     vals, jacs = [], []
     for k in which:
+        f = lambda Q, k=k: (Q.roll, Q.pitch, Q.yaw)[k - 3]()  # noqa: E731
         H = np.zeros((1, 3), order="F")
-        vals.append((R.roll, R.pitch, R.yaw)[k - 3](H))
+        try:
+            vals.append((R.roll, R.pitch, R.yaw)[k - 3](H))
+        except RuntimeError:
+            vals.append(f(R))
+            for c in range(3):
+                d = np.zeros(3)
+                d[c] = 1e-6
+                H[0, c] = (f(R.retract(d)) - f(R.retract(-d))) / 2e-6
         jacs.append(H)
     return vals, jacs
 
