@@ -377,3 +377,73 @@ def test_depth_aiding_sets_z():
     z = r.trajectory.positions[:, 2]
     t = r.trajectory.stamps
     assert np.abs(z - (7.0 + 0.1 * t)).max() < 0.02
+
+
+# --- robustness: gating, adaptation, initial guess ------------------------------------------------------
+
+
+def _with_cov(motions, cov6):
+    return [Motion(m.t0, m.t1, m.T, m.axes, m.scale_known, m.inliers, np.array(cov6), m.valid, m.reason, m.extra)
+            for m in motions]
+
+
+def _sonar_cov(motions, c3):
+    out = []
+    for m in motions:
+        cov = np.full((6, 6), np.nan)
+        cov[np.ix_([0, 1, 5], [0, 1, 5])] = c3
+        out.append(Motion(m.t0, m.t1, m.T, m.axes, True, m.inliers, cov, m.valid, m.reason))
+    return out
+
+
+def test_wild_camera_pairs_are_gated_and_a_consistent_camera_is_not():
+    son, cam = _streams(duration=20.0)
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-7]))
+    cam = _with_cov(cam, np.diag([1e-5] * 3 + [1e-6] * 3))
+    steps, dropped = build_steps(son, cam, FusionConfig(noise="covariance"))
+    assert not dropped  # exact data: nothing disagrees
+    wild = []
+    for k, m in enumerate(cam):
+        T = m.T.copy()
+        if k % 20 == 7:  # pitch 5 deg and 20 cm more forward in 0.1 s: the x-pitch ambiguity gone wrong
+            T = T @ se3(euler_zyx_to_matrix(0, np.radians(5), 0), [0.2, 0, 0])
+        wild.append(Motion(m.t0, m.t1, T, m.axes, True, m.inliers, m.covariance, True, "", m.extra))
+    steps, dropped = build_steps(son, wild, FusionConfig(noise="covariance"))
+    assert dropped["camera gated (disagrees with sonar and motion model)"] == sum(1 for k in range(len(cam)) if k % 20 == 7)
+
+
+def test_over_confident_camera_is_inflated_and_cannot_pull_the_fusion_off():
+    son, cam = _streams(duration=30.0)
+    son = _sonar_cov(son, np.diag([4e-6, 4e-6, 1e-7]))
+    rng = np.random.default_rng(5)
+    bad = []
+    for m in cam:  # yaw noise 10 mrad per pair while claiming 1 mrad
+        T = m.T @ se3(rot_z(rng.normal(0, 0.01)), [0, 0, 0])
+        bad.append(Motion(m.t0, m.t1, T, m.axes, True, 300, np.diag([1e-6] * 3 + [1e-6] * 3), True, "", m.extra))
+    from icenav.fusion.steps import StepBuilder
+
+    b = StepBuilder(FusionConfig(noise="covariance"))
+    for m in son:
+        b.add_sonar(m)
+    for m in bad:
+        b.add_camera(m)
+    b.steps(final=True)
+    assert b._inflation > 8  # NIS / 6 with one axis 100x over-confident: ~17, less what the gate clips
+    off = fuse(son, bad, FusionConfig(noise="covariance", adaptive=False, aiding={"depth": False}))
+    on = fuse(son, bad, FusionConfig(noise="covariance", aiding={"depth": False}))
+    t = on.trajectory.stamps
+    true_yaw = V[2] * (t - t[0])
+    yaw = lambda r: np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
+    assert np.abs(yaw(on) - true_yaw).max() < 0.5 * np.abs(yaw(off) - true_yaw).max()
+
+
+def test_initial_guess_does_not_tumble_with_a_pitch_drifting_camera():
+    son, cam = _streams(duration=20.0)
+    drift = [Motion(m.t0, m.t1, m.T @ se3(euler_zyx_to_matrix(0, np.radians(1.0), 0), [0, 0, 0]), m.axes, True,
+                    m.inliers, None, True, "", m.extra) for m in cam]  # 1 deg of pitch per frame: 200 deg in all
+    r = fuse(son, drift, FusionConfig(aiding={"depth": False}))
+    assert r.iterations < 50  # converged, not stopped
+    pitch = np.array([matrix_to_euler_zyx(T[:3, :3])[1] for T in r.trajectory.poses])
+    # the confident camera chain outweighs the 15 deg level prior, but the optimum is reached from a
+    # level start: pitch grows smoothly and stays short of gimbal lock instead of wrapping around
+    assert np.abs(pitch).max() < np.radians(80) and np.all(np.diff(pitch) > -1e-3)

@@ -187,6 +187,11 @@ class FusionConfig(_Model):
                                                   "eq45 (dissertation) | projection (least squares)")
     robust: str = Field("none", description="none | huber | cauchy on odometry factors")
     robust_k: float = Field(1.345, gt=0)
+    camera_gate: float = Field(22.46, ge=0, description="chi-square (6 dof; 22.46 = p 0.999) of the camera's motion "
+                                                       "against the sonar (x, y, yaw) and the motion model (z, roll, "
+                                                       "pitch) above which a camera pair is dropped; 0: off")
+    adaptive: bool = Field(True, description="covariance mode: inflate the camera's covariance by the running mean "
+                                             "of its normalised disagreement with the sonar (never deflate)")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")
     gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")

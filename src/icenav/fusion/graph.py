@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 
 from ..config import FusionConfig
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
 from .factors import axis_prior, between6, gaussian, partial_between, pose3, robust, world_z_between
 from .steps import Step
 
@@ -78,6 +79,19 @@ class GraphEmitter:
                 g.add(world_z_between(key - 1, key, alt - self._alt_last, gaussian(np.diag([a.altitude_sigma ** 2]))))
             self._alt_last = alt
 
+    def _anchored(self, pose: gtsam.Pose3, t: float) -> gtsam.Pose3:
+        """The initial guess with z and attitude taken from the absolute information where there is
+        some (depth; level roll and pitch), so an odometry that drifts in pitch cannot start the
+        optimiser from a tumbling vehicle."""
+        a = self.cfg.aiding
+        T = pose.matrix()
+        if a.level:
+            yaw = matrix_to_euler_zyx(T[:3, :3])[0]
+            T[:3, :3] = euler_zyx_to_matrix(yaw, 0.0, 0.0)
+        if a.depth and self.nav.depth is not None:
+            T[2, 3] = self.nav.depth(t)
+        return pose3(T)
+
     def start(self, t0: float) -> NewFactors:
         """The first node and its prior."""
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -116,7 +130,7 @@ class GraphEmitter:
             g.add(partial_between(i, j, ["z", "roll", "pitch"], [0.0, 0.0, 0.0],
                                   gaussian(np.diag([cfg.heave_walk ** 2 * dt, att, att]))))
         base = previous_estimate if previous_estimate is not None else self._init_last
-        init = base.compose(pose3(step.initial()))
+        init = self._anchored(base.compose(pose3(step.initial())), step.t1)
         v.insert(j, init)
         self._init_last = init
         self.stamps.append(step.t1)

@@ -132,6 +132,8 @@ class StepBuilder:
         self._robust_cam: tuple[Motion, float] | None = None  # last robust camera motion and its dt
         self._sonar_seen_valid = False
         self._t_start = -math.inf
+        self._inflation = 1.0  # camera covariance scale learnt from its disagreement with the sonar
+        self._nis_mean = 1.0
 
     # -- input ---------------------------------------------------------------------------------------
     def add_sonar(self, m: Motion) -> None:
@@ -285,10 +287,43 @@ class StepBuilder:
             T[:3, 3] = dt * speed * unit  # eq. 46-47
             var = camera_variance(inliers, sonar_t, cfg.t_inliers)
         if cfg.noise == "covariance" and m.covariance is not None and np.all(np.isfinite(m.covariance)):
-            cov = np.asarray(m.covariance, float)
+            cov = np.asarray(m.covariance, float) * self._inflation
         else:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
+        if source == "measured" and not self._consistent(T, cov, sonar, dt):
+            return None
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")))
+
+    def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float) -> bool:
+        """Gate the camera's motion against what else is known of the step: its x, y, yaw against the
+        sonar's, its z, roll and pitch against the vehicle's motion model (``heave_walk``,
+        ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof.  In
+        covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation) inflates
+        the camera covariances that follow when the camera proves over-confident."""
+        cfg = self.cfg
+        if sonar.source != "measured":
+            return True
+        yaw, pitch, roll = matrix_to_euler_zyx(T[:3, :3])
+        e = np.array([T[0, 3] - sonar.d[0], T[1, 3] - sonar.d[1], T[2, 3], roll, pitch,
+                      (yaw - sonar.d[2] + np.pi) % (2 * np.pi) - np.pi])
+        S = np.array(cov, float).copy()
+        S[np.ix_([0, 1, 5], [0, 1, 5])] += sonar.cov
+        att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
+        S[2, 2] += cfg.heave_walk ** 2 * dt
+        S[3, 3] += att
+        S[4, 4] += att
+        try:
+            nis = float(e @ np.linalg.solve(S, e))
+        except np.linalg.LinAlgError:
+            return True
+        if cfg.noise == "covariance" and cfg.adaptive:
+            raw = nis * self._inflation  # about what the uninflated covariance would give
+            self._nis_mean += 0.02 * (min(raw / 6.0, 1e4) - self._nis_mean)
+            self._inflation = max(1.0, self._nis_mean)
+        if cfg.camera_gate > 0 and nis > cfg.camera_gate:
+            self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
+            return False
+        return True
 
 
 def _scaled_motion(T: np.ndarray, f: float) -> np.ndarray:
