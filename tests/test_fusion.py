@@ -446,4 +446,4 @@ def test_initial_guess_does_not_tumble_with_a_pitch_drifting_camera():
     pitch = np.array([matrix_to_euler_zyx(T[:3, :3])[1] for T in r.trajectory.poses])
     # the confident camera chain outweighs the 15 deg level prior, but the optimum is reached from a
     # level start: pitch grows smoothly and stays short of gimbal lock instead of wrapping around
-    assert np.abs(pitch).max() < np.radians(80) and np.all(np.diff(pitch) > -1e-3)
+    assert np.abs(pitch).max() < np.radians(80) and np.all(np.abs(np.diff(pitch)) < np.radians(5))

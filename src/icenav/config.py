@@ -169,10 +169,13 @@ class AidingConfig(_Model):
     heading: bool = Field(False, description="absolute yaw from nav/heading.csv (off: polar compasses are biased)")
     heading_sigma_deg: float = Field(5.0, gt=0)
     altitude: bool = Field(False, description="change of z between nodes from nav/altitude.csv (ice assumed level)")
-    altitude_sigma: float = Field(0.05, gt=0, description="m per node step: how far the ice draft may change")
+    altitude_sigma: float = Field(0.05, gt=0, description="m between two altitude factors: how far the ice draft may change")
     level: bool = Field(True, description="roll and pitch near zero: an underwater vehicle is passively stable in "
                                           "both; keeps the graph well-posed when only odometry constrains them")
     level_sigma_deg: float = Field(15.0, gt=0)
+    interval: float = Field(0.2, gt=0, description="s between absolute factors of one kind (the nav rate: "
+                                                   "a sample is not counted at every camera node)")
+    level_interval: float = Field(1.0, gt=0, description="s between level priors")
 
 
 class FusionConfig(_Model):
@@ -180,6 +183,8 @@ class FusionConfig(_Model):
 
     smoother: str = Field("batch", description="batch (Levenberg-Marquardt) | isam2 | fixed-lag")
     lag: float = Field(10.0, gt=0, description="s, fixed-lag window")
+    sigmas_every: int = Field(1, ge=1, description="fixed-lag: marginal sigmas of every n-th node (each costs "
+                                                   "~0.8 ms; the others are written as nan)")
     noise: str = Field("inliers", description="inliers (Tables 24-25) | covariance (each estimator's own, "
                                                 "inlier model where it gives none)")
     t_inliers: int = Field(200, gt=0, description="inlier count of a robust estimate (dissertation: 200)")

@@ -68,7 +68,7 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
     def final(node: NodeEstimate):
         on_node(node, emitter.sources[node.key] if node.key < len(emitter.sources) else ("", "", ""))
 
-    smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final if on_node else None)
+    smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final if on_node else None, sigmas_every=cfg.sigmas_every)
     total = len(sonar) + len(camera)
     streaming = cfg.smoother != "batch"
 

@@ -57,27 +57,37 @@ class GraphEmitter:
         self.stamps: list[float] = []
         self.sources: list[tuple[str, str, str]] = []  # per node: sonar, camera, camera scale
         self._init_last: gtsam.Pose3 | None = None
-        self._alt_last: float | None = None
+        self._alt_last: tuple[int, float] | None = None
+        self._aid_last: dict[str, float] = {}
 
     def _aiding(self, key: int, t: float, g: gtsam.NonlinearFactorGraph) -> None:
+        """Absolute factors on this node, each at most every ``interval`` (nav sensors are slower than
+        the camera: the same depth sample must not be counted at every node); the level prior every
+        ``level_interval``."""
         a = self.cfg.aiding
+        due = lambda name, every: t - self._aid_last.get(name, -math.inf) >= every - 1e-9  # noqa: E731
         axes, values, variances = [], [], []
-        if a.depth and self.nav.depth is not None:
+        if a.depth and self.nav.depth is not None and due("depth", a.interval):
             axes, values, variances = ["z"], [self.nav.depth(t)], [a.depth_sigma ** 2]
-        if a.level:
+            self._aid_last["depth"] = t
+        if a.level and due("level", a.level_interval):
             axes += ["roll", "pitch"]
             values += [0.0, 0.0]
             variances += [math.radians(a.level_sigma_deg) ** 2] * 2
+            self._aid_last["level"] = t
         if axes:  # one factor for all absolute z / attitude information of the node
             g.add(axis_prior(key, axes, values, gaussian(np.diag(variances))))
-        if a.heading and self.nav.heading is not None:
+        if a.heading and self.nav.heading is not None and due("heading", a.interval):
             g.add(axis_prior(key, ["yaw"], [self.nav.heading(t)], gaussian(np.diag([math.radians(a.heading_sigma_deg) ** 2]))))
-        if a.altitude and self.nav.altitude is not None:
+            self._aid_last["heading"] = t
+        if a.altitude and self.nav.altitude is not None and due("altitude", a.interval):
             alt = self.nav.altitude(t)
             if self._alt_last is not None:
                 # the ice is above: z_ice = z - altitude; level ice => dz = d(altitude)
-                g.add(world_z_between(key - 1, key, alt - self._alt_last, gaussian(np.diag([a.altitude_sigma ** 2]))))
-            self._alt_last = alt
+                k0, alt0 = self._alt_last
+                g.add(world_z_between(k0, key, alt - alt0, gaussian(np.diag([a.altitude_sigma ** 2]))))
+            self._alt_last = (key, alt)
+            self._aid_last["altitude"] = t
 
     def _anchored(self, pose: gtsam.Pose3, t: float) -> gtsam.Pose3:
         """The initial guess with z and attitude taken from the absolute information where there is

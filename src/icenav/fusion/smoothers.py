@@ -103,10 +103,10 @@ def _marginals(graph, values):
         raise FusionError(f"marginals failed: {str(e).strip().splitlines()[0]}") from None
 
 
-def _isam_params(relinearize_threshold: float = 0.01) -> gtsam.ISAM2Params:
+def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setRelinearizeThreshold(relinearize_threshold)
-    p.relinearizeSkip = 1
+    p.relinearizeSkip = skip
     return p
 
 
@@ -145,18 +145,22 @@ class ISAM2Smoother:
             cur = self.isam.calculateBestEstimate()
             moved = max(np.linalg.norm(prev.atPose3(k).localCoordinates(cur.atPose3(k))) for k in self.stamps)
             prev = cur
-            if moved < 1e-7:
+            if moved < 1e-4:  # 0.1 mm: batch LM and iSAM2 then agree well inside 1 mm
                 break
-        return [NodeEstimate(k, t, prev.atPose3(k).matrix(),
-                             self.isam.marginalCovariance(k) if covariances else np.full((6, 6), np.nan))
+        # one batch marginals object: iSAM2's per-key marginal walks the tree from the root (the newest
+        # node), which makes all N of them cost O(N^2)
+        marg = _marginals(self.isam.getFactorsUnsafe(), prev) if covariances else None
+        return [NodeEstimate(k, t, prev.atPose3(k).matrix(), marg.marginalCovariance(k) if marg else np.full((6, 6), np.nan))
                 for k, t in sorted(self.stamps.items())]
 
 
 class FixedLagSmoother:
     name = "fixed-lag"
 
-    def __init__(self, lag: float = 10.0, on_final: Callable[[NodeEstimate], None] | None = None, **_):
+    def __init__(self, lag: float = 10.0, on_final: Callable[[NodeEstimate], None] | None = None,
+                 sigmas_every: int = 1, **_):
         self.lag = float(lag)
+        self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~0.8 ms at 100 nodes in the window
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05))
         self.window: deque[tuple[int, float]] = deque()
         self.on_final = on_final
@@ -165,7 +169,10 @@ class FixedLagSmoother:
 
     def _emit(self, key: int, t: float) -> None:
         T = self.smoother.calculateEstimatePose3(key).matrix()
-        cov = self.smoother.getISAM2().marginalCovariance(key)
+        if key % self.sigmas_every == 0:
+            cov = self.smoother.getISAM2().marginalCovariance(key)
+        else:
+            cov = np.full((6, 6), np.nan)
         node = NodeEstimate(key, t, T, cov)
         if self.on_final is not None:
             self.on_final(node)
