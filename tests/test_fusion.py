@@ -447,3 +447,34 @@ def test_initial_guess_does_not_tumble_with_a_pitch_drifting_camera():
     # the confident camera chain outweighs the 15 deg level prior, but the optimum is reached from a
     # level start: pitch grows smoothly and stays short of gimbal lock instead of wrapping around
     assert np.abs(pitch).max() < np.radians(80) and np.all(np.abs(np.diff(pitch)) < np.radians(5))
+
+
+def test_heading_aiding_bounds_yaw_drift_and_altitude_aiding_follows_the_ice():
+    son, cam = _streams(duration=20.0)
+    biased = [Motion(m.t0, m.t1, m.T @ se3(rot_z(0.002), [0, 0, 0]), m.axes, True, m.inliers, None, True) for m in son]
+    off = fuse(biased, [], FusionConfig(aiding={"depth": False}))
+    true_yaw = lambda r: V[2] * (r.trajectory.stamps - r.trajectory.stamps[0])  # noqa: E731
+    yaw = lambda r: np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
+    heading = NavSeries(heading=lambda t: V[2] * (t - biased[0].t0))
+    on = fuse(biased, [], FusionConfig(aiding={"depth": False, "heading": True, "heading_sigma_deg": 0.5}), heading)
+    assert np.abs(yaw(off) - true_yaw(off)).max() > np.radians(3)
+    assert np.abs(yaw(on) - true_yaw(on)).max() < np.radians(0.5)
+    # the vehicle climbs 0.05 m/s under level ice: the altitude shrinks by as much
+    alt = NavSeries(altitude=lambda t: 3.0 - 0.05 * t)
+    r = fuse(son, [], FusionConfig(aiding={"depth": False, "altitude": True, "altitude_sigma": 0.005}), alt)
+    z = r.trajectory.positions[:, 2] - r.trajectory.positions[0, 2]
+    np.testing.assert_allclose(z, -0.05 * (r.trajectory.stamps - r.trajectory.stamps[0]), atol=0.02)
+
+
+@pytest.mark.parametrize("kernel", ["huber", "cauchy"])
+def test_robust_kernel_shrugs_off_a_gross_sonar_outlier(kernel):
+    son, cam = _streams(duration=10.0)
+    base = dict(aiding={"depth": False}, camera_gate=0)
+    clean = fuse(son, cam, FusionConfig(**base)).trajectory.positions
+    k = len(son) // 2
+    m = son[k]
+    # a sonar pair 2 m off, with fewer inliers (variance 0.0025 against the camera's 1e-4)
+    son[k] = Motion(m.t0, m.t1, m.T @ se3(np.eye(3), [2.0, 0, 0]), m.axes, True, 150, None, True)
+    err = lambda cfg: np.abs(fuse(son, cam, cfg).trajectory.positions - clean).max()  # noqa: E731
+    plain, rob = err(FusionConfig(**base)), err(FusionConfig(robust=kernel, **base))
+    assert plain > 0.05 and rob < 0.35 * plain, (plain, rob)
