@@ -182,7 +182,7 @@ class CameraOdometry:
         if parallax < p.min_parallax_px:
             return rejected(t0, t1, f"parallax {parallax:.2f} px too small for the essential matrix", len(n0), "essential")
         f = self.K.fx
-        E, inl = cv2.findEssentialMat(n0, n1, np.eye(3), method=cv2.RANSAC, prob=0.999, threshold=p.ransac_px / f)
+        E, inl = cv2.findEssentialMat(n0, n1, np.eye(3), method=cv2.USAC_DEFAULT, prob=0.999, threshold=p.ransac_px / f)
         if E is None or E.shape != (3, 3):
             return rejected(t0, t1, "no essential matrix", 0, "essential")
         inl = inl.ravel().astype(bool)
@@ -215,7 +215,7 @@ class CameraOdometry:
         if d <= 0 or n_c[2] <= 0.05:
             return rejected(t0, t1, "the ice plane is not in front of the camera", 0, "homography")
         f = self.K.fx
-        H, inl = cv2.findHomography(n0, n1, cv2.RANSAC, p.ransac_px / f)
+        H, inl = cv2.findHomography(n0, n1, cv2.USAC_DEFAULT, p.ransac_px / f)
         if H is None:
             return rejected(t0, t1, "no homography", 0, "homography")
         inl = inl.ravel().astype(bool)
