@@ -7,6 +7,7 @@ say so in their field names: ``*_deg``).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -181,16 +182,16 @@ class AidingConfig(_Model):
 class FusionConfig(_Model):
     """Factor-graph fusion (dissertation chapter 8 and section 9.3)."""
 
-    smoother: str = Field("batch", description="batch (Levenberg-Marquardt) | isam2 | fixed-lag")
+    smoother: Literal["batch", "isam2", "fixed-lag"] = Field("batch", description="batch (Levenberg-Marquardt) | isam2 | fixed-lag")
     lag: float = Field(10.0, gt=0, description="s, fixed-lag window")
     sigmas_every: int = Field(1, ge=1, description="fixed-lag: marginal sigmas of every n-th node (each costs "
                                                    "~0.8 ms; the others are written as nan)")
-    noise: str = Field("inliers", description="inliers (Tables 24-25) | covariance (each estimator's own, "
+    noise: Literal["inliers", "covariance"] = Field("inliers", description="inliers (Tables 24-25) | covariance (each estimator's own, "
                                                 "inlier model where it gives none)")
     t_inliers: int = Field(200, gt=0, description="inlier count of a robust estimate (dissertation: 200)")
-    camera_scale: str = Field("eq45", description="unit camera translations get their length from the sonar: "
+    camera_scale: Literal["eq45", "projection"] = Field("eq45", description="unit camera translations get their length from the sonar: "
                                                   "eq45 (dissertation) | projection (least squares)")
-    robust: str = Field("none", description="none | huber | cauchy on odometry factors")
+    robust: Literal["none", "huber", "cauchy"] = Field("none", description="none | huber | cauchy on odometry factors")
     robust_k: float = Field(1.345, gt=0)
     camera_gate: float = Field(22.46, ge=0, description="chi-square (6 dof; 22.46 = p 0.999) of the camera's motion "
                                                        "against the sonar (x, y, yaw) and the motion model (z, roll, "
@@ -208,30 +209,3 @@ class FusionConfig(_Model):
     heave_walk: float = Field(0.1, gt=0, description="m/sqrt(s), same for z")
     aiding: AidingConfig = Field(default_factory=AidingConfig)
 
-    @field_validator("smoother")
-    @classmethod
-    def _smoother(cls, v):
-        if v not in ("batch", "isam2", "fixed-lag"):
-            raise ValueError("expected batch, isam2 or fixed-lag")
-        return v
-
-    @field_validator("noise")
-    @classmethod
-    def _noise(cls, v):
-        if v not in ("inliers", "covariance"):
-            raise ValueError("expected inliers or covariance")
-        return v
-
-    @field_validator("camera_scale")
-    @classmethod
-    def _scale(cls, v):
-        if v not in ("eq45", "projection"):
-            raise ValueError("expected eq45 or projection")
-        return v
-
-    @field_validator("robust")
-    @classmethod
-    def _robust(cls, v):
-        if v not in ("none", "huber", "cauchy"):
-            raise ValueError("expected none, huber or cauchy")
-        return v
