@@ -80,11 +80,11 @@ def run_mode(mode: str, nodes: int):
     gc.collect()
     base = rss_mb()
     cfg = FusionConfig(smoother=mode, aiding={"depth": False})
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     res = fuse(son, cam, cfg)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     ut = np.array(res.update_times) * 1000
-    row = {"mode": mode, "nodes": res.nodes, "wall_s": wall, "nodes_per_s": res.nodes / wall,
+    row = {"mode": mode, "nodes": res.nodes, "wall_s": wall, "nodes_per_s": res.nodes / wall, "nodes_per_cpu_s": res.nodes / cpu,
            "rss_growth_mb": rss_mb() - base, "peak_mb": peak_mb()}
     if ut.size:
         for n in (10_000, 100_000):
@@ -141,11 +141,11 @@ def main():
             r = run_mode(mode, n)
             rows.append(r)
             print(r, flush=True)
-    print("\n| mode | nodes | wall s | nodes/s (>= 2000) | RSS growth MB | process peak MB | iSAM2 update median / p99 ms |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| mode | nodes | wall s | nodes/s wall (>= 2000) | nodes per CPU-s | RSS growth MB | process peak MB | iSAM2 update median / p99 ms |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         upd = "; ".join(f"{k.split(' ')[0]} {v}" for k, v in r.items() if k.startswith("update"))
-        print(f"| {r['mode']} | {r['nodes']} | {r['wall_s']:.1f} | {r['nodes_per_s']:.0f} | {r['rss_growth_mb']:.0f} | "
+        print(f"| {r['mode']} | {r['nodes']} | {r['wall_s']:.1f} | {r['nodes_per_s']:.0f} | {r['nodes_per_cpu_s']:.0f} | {r['rss_growth_mb']:.0f} | "
               f"{r['peak_mb']:.0f} | {upd or '-'} |")
     if args.hours > 0:
         wall, n, samples, ut = run_fixed_lag_stream(args.hours)

@@ -89,21 +89,22 @@ def _relative_axes(Ti: gtsam.Pose3, Tj: gtsam.Pose3, idx: list[int], want_jac: b
     H1 = np.zeros((6, 6), order="F")
     H2 = np.zeros((6, 6), order="F")
     rel = Ti.between(Tj, H1, H2)
-    Rm = rel.rotation().matrix()
-    rot_idx = [k for k in idx if k >= 3]
-    ang_vals, ang_jacs = _angles_with_jacobians(rel.rotation(), rot_idx)
+    rot = rel.rotation()
     t = rel.translation()
-    rows, vals = [], []
-    for k in idx:
+    D = np.zeros((len(idx), 6))
+    vals = np.empty(len(idx))
+    Rm = rot.matrix() if min(idx) < 3 else None
+    rot_idx = [k for k in idx if k >= 3]
+    ang_vals, ang_jacs = _angles_with_jacobians(rot, rot_idx) if rot_idx else ([], [])
+    for n, k in enumerate(idx):
         if k < 3:
-            vals.append(t[k])
-            rows.append(np.concatenate([np.zeros(3), Rm[k]]))  # d t / d(omega, v) = [0, R]
+            vals[n] = t[k]
+            D[n, 3:] = Rm[k]  # d t / d(omega, v) = [0, R]
         else:
             j = rot_idx.index(k)
-            vals.append(ang_vals[j])
-            rows.append(np.concatenate([ang_jacs[j][0], np.zeros(3)]))
-    D = np.array(rows)
-    return np.array(vals), D @ H1, D @ H2
+            vals[n] = ang_vals[j]
+            D[n, :3] = ang_jacs[j][0]
+    return vals, D @ H1, D @ H2
 
 
 def _residual(pred: np.ndarray, meas: np.ndarray, idx: list[int]) -> np.ndarray:
