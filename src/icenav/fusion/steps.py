@@ -104,7 +104,11 @@ def camera_speed(unit: np.ndarray, v_son: np.ndarray, rule: str = "eq45") -> flo
 
 @dataclass
 class _Stream:
-    motions: list = field(default_factory=list)  # sorted by t0
+    """Pending motions of one sensor, sorted by t0.  Consumed from the front through a head index (a
+    ``list.pop(0)`` per node would make long batch runs quadratic)."""
+
+    items: list = field(default_factory=list)
+    head: int = 0
     seen: set = field(default_factory=set)
     until: float = -math.inf  # latest t1 seen
 
@@ -113,9 +117,27 @@ class _Stream:
         if key in self.seen or not m.t1 > m.t0:
             return False
         self.seen.add(key)
-        bisect.insort(self.motions, m, key=lambda q: q.t0)
+        bisect.insort(self.items, m, lo=self.head, key=lambda q: q.t0)
         self.until = max(self.until, m.t1)
         return True
+
+    def __bool__(self) -> bool:
+        return self.head < len(self.items)
+
+    def first(self) -> Motion:
+        return self.items[self.head]
+
+    def pop(self) -> Motion:
+        m = self.items[self.head]
+        self.head += 1
+        if self.head > 4096 and self.head * 2 > len(self.items):
+            del self.items[: self.head]
+            self.head = 0
+        return m
+
+    def pending(self):
+        for i in range(self.head, len(self.items)):
+            yield self.items[i]
 
 
 class StepBuilder:
@@ -152,8 +174,8 @@ class StepBuilder:
     def steps(self, final: bool = False) -> list[Step]:
         out: list[Step] = []
         if self.t_last is None:
-            firsts = [s.motions[0].t0 for s in (self.cam, self.son) if s.motions]
-            if not firsts or (not final and not self.cam.motions and self.son.until - min(firsts) < self.cfg.max_wait):
+            firsts = [s.first().t0 for s in (self.cam, self.son) if s]
+            if not firsts or (not final and not self.cam and self.son.until - min(firsts) < self.cfg.max_wait):
                 return out
             self.t_last = self._t_start = min(firsts)
         while True:
@@ -171,12 +193,12 @@ class StepBuilder:
         return final or self.son.until >= t - EPS or latest - heard > self.cfg.max_wait
 
     def _next_node(self, final: bool) -> float | None:
-        cams = self.cam.motions
-        while cams and cams[0].t0 < self.t_last - EPS:  # overlaps what is committed
-            cams.pop(0)
+        cams = self.cam
+        while cams and cams.first().t0 < self.t_last - EPS:  # overlaps what is committed
+            cams.pop()
             self.dropped["camera overlapping"] += 1
         if cams:
-            c = cams[0]
+            c = cams.first()
             if abs(c.t0 - self.t_last) <= EPS:
                 return c.t1 if self._sonar_ready(c.t1, final) else None
             # camera frames missing up to c.t0: bridge, at sonar stamps when the gap is long
@@ -195,23 +217,28 @@ class StepBuilder:
         return s
 
     def _sonar_stamp_after(self, t: float, limit: float) -> float | None:
-        for m in self.son.motions:
+        for m in self.son.pending():
+            if m.t0 > limit + EPS:
+                break
             if t + EPS < m.t1 <= limit + EPS:
                 return m.t1
         return None
 
     def _prune(self) -> None:
-        ms = self.son.motions
-        while ms and ms[0].t1 <= self.t_last + EPS:
-            ms.pop(0)
+        ms = self.son
+        while ms and ms.first().t1 <= self.t_last + EPS:
+            ms.pop()
+        for st in (self.son, self.cam):  # a motion ending before the last node is late anyway: forget it
+            if len(st.seen) > 4096:
+                st.seen = {k for k in st.seen if k[1] > self.t_last}
 
     # -- one step ------------------------------------------------------------------------------------
     def _make_step(self, a: float, b: float) -> Step:
         sonar = self._sonar_part(a, b)
         cam = None
-        cams = self.cam.motions
-        if cams and abs(cams[0].t0 - a) <= EPS and abs(cams[0].t1 - b) <= EPS:
-            cam = self._camera_part(cams.pop(0), sonar)
+        cams = self.cam
+        if cams and abs(cams.first().t0 - a) <= EPS and abs(cams.first().t1 - b) <= EPS:
+            cam = self._camera_part(cams.pop(), sonar)
         return Step(a, b, sonar, cam)
 
     def _sonar_part(self, a: float, b: float) -> SonarPart:
@@ -221,8 +248,10 @@ class StepBuilder:
         covered = 0.0
         n_min = None
         held_var = np.array([cfg.hold_velocity_sigma ** 2] * 2 + [math.radians(cfg.hold_yaw_rate_sigma_deg) ** 2])
-        for m in self.son.motions:
-            if m.t1 <= a + EPS or m.t0 >= b - EPS:
+        for m in self.son.pending():  # sorted by t0 and pruned behind the last node: a few are looked at
+            if m.t0 >= b - EPS:
+                break
+            if m.t1 <= a + EPS:
                 continue
             ov = min(b, m.t1) - max(a, m.t0)
             if ov <= 0:
