@@ -43,7 +43,7 @@ def _pct(e, k):
     return a.percent
 
 
-def evaluate(name, noises, isam2=False):
+def evaluate(name, noises, isam2=False, figures=None):
     ds_path, run = prepare(name, log=lambda s: print(s, file=sys.stderr, flush=True))
     ds = Dataset(ds_path, check_images=False)
     truth = ds.truth_poses()
@@ -54,13 +54,20 @@ def evaluate(name, noises, isam2=False):
            "camera": dissertation_errors(integrate(cam, cam[0].t0), truth)}
     nav = _nav_series(ds)
     extra = {}
+    trajs = {"truth": truth, "sonar": integrate(son, son[0].t0), "camera": integrate(cam, cam[0].t0)}
     for noise in noises:
         r = fuse(son, cam, FusionConfig(noise=noise), nav, covariances=False)
+        trajs[f"fused {noise}"] = r.trajectory
         out[f"fused-{noise}"] = dissertation_errors(r.trajectory, truth)
+        extra[f"camera gated {noise}"] = sum(v for k, v in r.dropped.items() if "gated" in k)
         extra[f"nodes/s {noise}"] = r.nodes / r.seconds
         if isam2:
             ri = fuse(son, cam, FusionConfig(noise=noise, smoother="isam2"), nav, covariances=False)
             extra[f"isam2-batch mm {noise}"] = 1000 * float(np.abs(ri.trajectory.positions - r.trajectory.positions).max())
+    if figures is not None:
+        from icenav.evaluation.figures import trajectory_figure
+
+        trajectory_figure(trajs, figures / f"{name}.png", f"{name}: sonar, camera and fused against the truth")
     return out, extra
 
 
@@ -70,11 +77,12 @@ def main():
     ap.add_argument("--noise", nargs="*", default=["inliers", "covariance"])
     ap.add_argument("--isam2", action="store_true", help="also run iSAM2 and report its distance to batch")
     ap.add_argument("--json", type=Path, default=DATA / "fusion_reference.json")
+    ap.add_argument("--figures", type=Path, default=DATA / "figures", help="one trajectory plot per scenario")
     args = ap.parse_args()
     names = args.only or DEFAULT
     results = {}
     for name in names:
-        results[name] = evaluate(name, args.noise, args.isam2)
+        results[name] = evaluate(name, args.noise, args.isam2, args.figures)
     cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
     print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"
           f" targets: fused <= best single sensor, x,y <= {TARGET['x']} %, yaw <= {TARGET['yaw']} %\n")

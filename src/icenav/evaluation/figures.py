@@ -10,7 +10,8 @@ from ..core.geometry import matrix_to_euler_zyx, se3_inverse
 from ..core.types import Trajectory
 
 _STYLE = {"truth": dict(color="k", lw=2.0, ls="-"), "fused": dict(color="tab:red", lw=1.6),
-          "sonar": dict(color="tab:blue", lw=1.0, ls="--"), "camera": dict(color="tab:green", lw=1.0, ls="-.")}
+          "sonar": dict(color="tab:blue", lw=1.0, ls="--"), "camera": dict(color="tab:green", lw=1.0, ls="-."),
+          "fused covariance": dict(color="tab:purple", lw=1.4)}
 
 
 def _relative(traj: Trajectory) -> tuple[np.ndarray, np.ndarray]:
@@ -33,7 +34,7 @@ def trajectory_figure(trajectories: dict[str, Trajectory], path: str | Path, tit
         if tr is None or len(tr) < 2:
             continue
         xy, yaw = _relative(tr)
-        st = _STYLE.get(name.split(" ")[0], {})
+        st = _STYLE.get(name, _STYLE.get(name.split(" ")[0], {}))
         ax.plot(xy[:, 1], xy[:, 0], label=name, **st)
         ay.plot(tr.stamps - tr.stamps[0], np.degrees(yaw), label=name, **st)
     ax.set_xlabel("east from start (m)")
