@@ -35,7 +35,7 @@ def config_of(name: str, distance_scale: float = 1.0):
     cfg.trajectory.distance *= distance_scale
     cfg.trajectory.angle_deg *= distance_scale
     if extra == "dropouts":
-        duration = build(cfg).dense.duration
+        duration = build(cfg).trajectory.duration
         cfg.trajectory.events = [EventConfig(kind="camera-dropout", start=0.25 * duration, duration=20.0),
                                  EventConfig(kind="sonar-no-returns", start=0.60 * duration, duration=20.0)]
     elif extra:
