@@ -173,10 +173,10 @@ class AidingConfig(_Model):
     altitude_sigma: float = Field(0.05, gt=0, description="m between two altitude factors: how far the ice draft may change")
     level: bool = Field(True, description="roll and pitch near zero: an underwater vehicle is passively stable in "
                                           "both; keeps the graph well-posed when only odometry constrains them")
-    level_sigma_deg: float = Field(15.0, gt=0)
+    level_sigma_deg: float = Field(3.0, gt=0, description="deg; passively stable vehicles seldom lean more")
     interval: float = Field(0.2, gt=0, description="s between absolute factors of one kind (the nav rate: "
                                                    "a sample is not counted at every camera node)")
-    level_interval: float = Field(1.0, gt=0, description="s between level priors")
+    level_interval: float = Field(0.2, gt=0, description="s between level priors")
 
 
 class FusionConfig(_Model):

@@ -107,6 +107,9 @@ def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10) -> gtsam.IS
     p = gtsam.ISAM2Params()
     p.setRelinearizeThreshold(relinearize_threshold)
     p.relinearizeSkip = skip
+    # QR, not Cholesky: sonar yaw steps known to 1e-5 rad beside degree-level priors make the normal
+    # equations too ill-conditioned for Cholesky ("indeterminate system" on the 377 m s-curve)
+    p.setFactorization("QR")
     return p
 
 

@@ -319,6 +319,8 @@ class StepBuilder:
             cov = np.asarray(m.covariance, float) * self._inflation
         else:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
+            if cfg.noise == "covariance":
+                cov = cov * self._inflation  # the inlier model stands in for a missing covariance
         if source == "measured" and not self._consistent(T, cov, sonar, dt):
             return None
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")))
@@ -335,7 +337,9 @@ class StepBuilder:
         yaw, pitch, roll = matrix_to_euler_zyx(T[:3, :3])
         e = np.array([T[0, 3] - sonar.d[0], T[1, 3] - sonar.d[1], T[2, 3], roll, pitch,
                       (yaw - sonar.d[2] + np.pi) % (2 * np.pi) - np.pi])
-        S = np.array(cov, float).copy()
+        # the gate uses the camera's own covariance: inflation re-weights what passes, it must not
+        # let through what the camera itself would call inconsistent
+        S = np.array(cov, float) / self._inflation
         S[np.ix_([0, 1, 5], [0, 1, 5])] += sonar.cov
         att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
         S[2, 2] += cfg.heave_walk ** 2 * dt
@@ -346,8 +350,12 @@ class StepBuilder:
         except np.linalg.LinAlgError:
             return True
         if cfg.noise == "covariance" and cfg.adaptive:
-            raw = nis * self._inflation  # about what the uninflated covariance would give
-            self._nis_mean += 0.02 * (min(raw / 6.0, 1e4) - self._nis_mean)
+            # moment estimate of the camera's variance scale on the axes the sonar shares:
+            # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance
+            k3 = [0, 1, 5]
+            cam_kk = np.diag(cov)[k3] / self._inflation
+            f = np.maximum(0.0, e[k3] ** 2 - np.diag(sonar.cov)) / np.maximum(cam_kk, 1e-30)
+            self._nis_mean += 0.02 * (min(float(f.mean()), 1e4) - self._nis_mean)
             self._inflation = max(1.0, self._nis_mean)
         if cfg.camera_gate > 0 and nis > cfg.camera_gate:
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
