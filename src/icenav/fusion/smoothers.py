@@ -52,7 +52,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 for k in keys:
                     damped.add(gtsam.JacobianFactor(k, A, np.zeros(6), unit))
             try:
-                delta = damped.optimize()
+                delta = damped.optimize(gtsam.EliminateQR)  # QR: see _isam_params
             except RuntimeError as e:
                 raise FusionError(f"fusion graph is indeterminate: {str(e).strip().splitlines()[0]}") from None
             new = values.retract(delta)
@@ -96,9 +96,20 @@ class BatchSmoother:
                 for k, t in sorted(self.stamps.items())]
 
 
+class _QRMarginals:
+    """Marginal covariances from a QR-eliminated Bayes tree (``gtsam.Marginals`` always uses Cholesky,
+    which fails on these graphs where the sonar pins yaw to 1e-5 rad beside degree-level priors)."""
+
+    def __init__(self, graph, values):
+        self.tree = graph.linearize(values).eliminateMultifrontal(None, gtsam.EliminateQR)
+
+    def marginalCovariance(self, key):
+        return self.tree.marginalCovariance(key)
+
+
 def _marginals(graph, values):
     try:
-        return gtsam.Marginals(graph, values)
+        return _QRMarginals(graph, values)
     except RuntimeError as e:
         raise FusionError(f"marginals failed: {str(e).strip().splitlines()[0]}") from None
 
