@@ -114,13 +114,15 @@ def _marginals(graph, values):
         raise FusionError(f"marginals failed: {str(e).strip().splitlines()[0]}") from None
 
 
-def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10) -> gtsam.ISAM2Params:
+def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10, qr: bool = True) -> gtsam.ISAM2Params:
     p = gtsam.ISAM2Params()
     p.setRelinearizeThreshold(relinearize_threshold)
     p.relinearizeSkip = skip
-    # QR, not Cholesky: sonar yaw steps known to 1e-5 rad beside degree-level priors make the normal
-    # equations too ill-conditioned for Cholesky ("indeterminate system" on the 377 m s-curve)
-    p.setFactorization("QR")
+    # QR for whole missions: sonar yaw steps known to 1e-5 rad chained over thousands of nodes make the
+    # root's Schur complement cancel in Cholesky ("indeterminate system" on the full s-curve and
+    # surge).  QR costs 5-10 ms per update; the fixed-lag window is short enough for Cholesky.
+    if qr:
+        p.setFactorization("QR")
     return p
 
 
@@ -175,7 +177,7 @@ class FixedLagSmoother:
                  sigmas_every: int = 1, **_):
         self.lag = float(lag)
         self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~0.8 ms at 100 nodes in the window
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05))
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05, 10, qr=False))
         self.window: deque[tuple[int, float]] = deque()
         self.on_final = on_final
         self.finished: list[NodeEstimate] = []
