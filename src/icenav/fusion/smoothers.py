@@ -52,7 +52,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 for k in keys:
                     damped.add(gtsam.JacobianFactor(k, A, np.zeros(6), unit))
             try:
-                delta = damped.optimize(gtsam.EliminateQR)  # QR: see _isam_params
+                delta = _solve(damped)
             except RuntimeError as e:
                 raise FusionError(f"fusion graph is indeterminate: {str(e).strip().splitlines()[0]}") from None
             new = values.retract(delta)
@@ -107,7 +107,19 @@ class _QRMarginals:
         return self.tree.marginalCovariance(key)
 
 
+def _solve(lin: gtsam.GaussianFactorGraph) -> gtsam.VectorValues:
+    """Cholesky (fast); QR when Cholesky meets the cancellation of a long, tightly chained graph."""
+    try:
+        return lin.optimize()
+    except RuntimeError:
+        return lin.optimize(gtsam.EliminateQR)
+
+
 def _marginals(graph, values):
+    try:
+        return gtsam.Marginals(graph, values)
+    except RuntimeError:
+        pass
     try:
         return _QRMarginals(graph, values)
     except RuntimeError as e:
