@@ -95,7 +95,10 @@ def main():
         key = "yaw" if name.startswith("yaw") else name.split("+")[0]
         for k in axes:
             vals = {c: _pct(errs[c], k) for c in cols}
-            best = min(v for c, v in vals.items() if c in ("sonar", "camera") and v is not None)
+            if any(v is None for v in vals.values()):  # no rotation to speak of: degrees, not %
+                vals = {c: errs[c].max_accumulated[k].metres_or_deg for c in cols}
+                k = f"{k} (deg)"
+            best = min(v for c, v in vals.items() if c in ("sonar", "camera"))
             d = DISSERTATION.get(key, {}).get(k)
             ds = "/".join("-" if x is None else f"{x:.2f}" for x in d) if d else ""
             oks = " | ".join("yes" if vals[c] <= best + 1e-9 else "no" for c in fcols)

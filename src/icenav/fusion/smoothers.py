@@ -130,9 +130,10 @@ def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10, qr: bool = 
     p = gtsam.ISAM2Params()
     p.setRelinearizeThreshold(relinearize_threshold)
     p.relinearizeSkip = skip
-    # QR for whole missions: sonar yaw steps known to 1e-5 rad chained over thousands of nodes make the
-    # root's Schur complement cancel in Cholesky ("indeterminate system" on the full s-curve and
-    # surge).  QR costs 5-10 ms per update; the fixed-lag window is short enough for Cholesky.
+    # QR: sonar yaw steps known to 1e-5 rad chained over thousands of nodes make the root's Schur
+    # complement cancel in Cholesky ("indeterminate system" on the full s-curve and surge, and after
+    # ~1300 s even in a 10 s fixed-lag window, through the marginal it carries).  QR costs 3-14 ms
+    # per update of a whole-mission iSAM2.
     if qr:
         p.setFactorization("QR")
     return p
@@ -189,7 +190,7 @@ class FixedLagSmoother:
                  sigmas_every: int = 1, **_):
         self.lag = float(lag)
         self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~0.8 ms at 100 nodes in the window
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05, 10, qr=False))
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05, 10))
         self.window: deque[tuple[int, float]] = deque()
         self.on_final = on_final
         self.finished: list[NodeEstimate] = []
