@@ -104,24 +104,25 @@ def run_fixed_lag_stream(hours: float, lag: float = 10.0):
     cfg = FusionConfig(smoother="fixed-lag", lag=lag, aiding={"depth": False})
     builder, emitter = StepBuilder(cfg), GraphEmitter(cfg)
     count = [0]
-    smoother = FixedLagSmoother(lag, on_final=lambda node: count.__setitem__(0, count[0] + 1))
+    def final(node):
+        emitter.pop_sources(node.key)
+        count[0] += 1
+
+    smoother = FixedLagSmoother(lag, on_final=final)
     samples = []
     t = time.perf_counter()
     next_sample = 0
     for kind, m in stream(hours * 3600):
         (builder.add_sonar if kind == "s" else builder.add_camera)(m)
         for st in builder.steps():
-            if not emitter.stamps:
+            if not emitter.count:
                 smoother.add(emitter.start(st.t0))
-            smoother.add(emitter.add(st, smoother.estimate(len(emitter.stamps) - 1)))
-            # the emitter keeps one stamp per node for its own bookkeeping; keep only the tail
-            if len(emitter.stamps) > 100_000:
-                pass
+            smoother.add(emitter.add(st, smoother.estimate(emitter.count - 1)))
         if m.t1 >= next_sample:
             samples.append((m.t1 / 3600, rss_mb(), count[0]))
             next_sample += 1800
     for st in builder.steps(final=True):
-        smoother.add(emitter.add(st, smoother.estimate(len(emitter.stamps) - 1)))
+        smoother.add(emitter.add(st, smoother.estimate(emitter.count - 1)))
     smoother.finish()
     wall = time.perf_counter() - t
     return wall, count[0], samples, np.array(smoother.update_times) * 1000

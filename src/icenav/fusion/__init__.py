@@ -63,10 +63,9 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
     t_start = time.perf_counter()
     builder = StepBuilder(cfg)
     emitter = GraphEmitter(cfg, nav)
-    sources_of: dict[int, tuple[str, str, str]] = {}
 
     def final(node: NodeEstimate):
-        on_node(node, emitter.sources[node.key] if node.key < len(emitter.sources) else ("", "", ""))
+        on_node(node, emitter.pop_sources(node.key))
 
     smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final if on_node else None, sigmas_every=cfg.sigmas_every)
     total = len(sonar) + len(camera)
@@ -74,9 +73,9 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
 
     def commit(steps):
         for st in steps:
-            if not emitter.stamps:
+            if not emitter.count:
                 smoother.add(emitter.start(st.t0))
-            prev = smoother.estimate(len(emitter.stamps) - 1) if streaming else None
+            prev = smoother.estimate(emitter.count - 1) if streaming else None
             smoother.add(emitter.add(st, prev))
 
     for n, (_, kind, _, m) in enumerate(_merged(sonar, camera), 1):
@@ -87,15 +86,15 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
             progress(n, total)
     commit(builder.steps(final=True))
     nodes = smoother.finish(covariances=covariances)
+    sources_of = [emitter.sources.get(nd.key, ("", "", "")) for nd in nodes]
     if on_node is not None and cfg.smoother == "fixed-lag":
-        nodes = []
+        nodes, sources_of = [], []
     elif on_node is not None:
         for node in nodes:
             final(node)
     stamps = [nd.t for nd in nodes]
     poses = [nd.T for nd in nodes]
     sig = np.array([node_sigmas(nd) for nd in nodes]).reshape(-1, 6)
-    sources_of = [emitter.sources[nd.key] for nd in nodes]
     if progress is not None:
         progress(total, total)
     return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,

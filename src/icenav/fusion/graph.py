@@ -49,13 +49,16 @@ class NewFactors:
 
 
 class GraphEmitter:
-    """Turns steps into factors for a smoother; keeps its own keys (0, 1, 2, ...) and node stamps."""
+    """Turns steps into factors for a smoother; keys 0, 1, 2, ... in node order.  Keeps only the node
+    count, the last stamp and, per node not yet taken by :meth:`pop_sources`, what constrained it, so a
+    10-hour stream does not grow it."""
 
     def __init__(self, cfg: FusionConfig | None = None, nav: NavSeries | None = None):
         self.cfg = cfg or FusionConfig()
         self.nav = nav or NavSeries()
-        self.stamps: list[float] = []
-        self.sources: list[tuple[str, str, str]] = []  # per node: sonar, camera, camera scale
+        self.count = 0  # nodes so far
+        self.last_stamp: float | None = None
+        self.sources: dict[int, tuple[str, str, str]] = {}  # per node: sonar, camera, camera scale
         self._init_last: gtsam.Pose3 | None = None
         self._alt_last: tuple[int, float] | None = None
         self._aid_last: dict[str, float] = {}
@@ -89,6 +92,9 @@ class GraphEmitter:
             self._alt_last = (key, alt)
             self._aid_last["altitude"] = t
 
+    def pop_sources(self, key: int) -> tuple[str, str, str]:
+        return self.sources.pop(key, ("", "", ""))
+
     def _anchored(self, pose: gtsam.Pose3, t: float) -> gtsam.Pose3:
         """The initial guess with z and attitude taken from the absolute information where there is
         some (depth; level roll and pitch), so an odometry that drifts in pitch cannot start the
@@ -116,18 +122,18 @@ class GraphEmitter:
         g.add(gtsam.PriorFactorPose3(0, p0, gtsam.noiseModel.Diagonal.Sigmas(PRIOR_SIGMAS)))
         v.insert(0, p0)
         self._init_last = p0
-        self.stamps = [t0]
-        self.sources = [("", "", "")]
+        self.count, self.last_stamp = 1, t0
+        self.sources = {0: ("", "", "")}
         self._aiding(0, t0, g)
         return NewFactors(g, v, {0: t0})
 
     def add(self, step: Step, previous_estimate: gtsam.Pose3 | None = None) -> NewFactors:
         """Factors and the initial value of the node that ends ``step``.  ``previous_estimate``: the
         smoother's current value of the previous node (streaming); else the running initial guess."""
-        if not self.stamps:
+        if not self.count:
             raise RuntimeError("GraphEmitter.start() first")
         cfg = self.cfg
-        j = len(self.stamps)
+        j = self.count
         i = j - 1
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         s = step.sonar
@@ -143,8 +149,9 @@ class GraphEmitter:
         init = self._anchored(base.compose(pose3(step.initial())), step.t1)
         v.insert(j, init)
         self._init_last = init
-        self.stamps.append(step.t1)
+        self.count += 1
+        self.last_stamp = step.t1
         cam = step.camera
-        self.sources.append((s.source, cam.source if cam else "none", cam.scale if cam else ""))
+        self.sources[j] = (s.source, cam.source if cam else "none", cam.scale if cam else "")
         self._aiding(j, step.t1, g)
         return NewFactors(g, v, {j: step.t1})

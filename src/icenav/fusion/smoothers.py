@@ -16,6 +16,7 @@ Covariances are 6x6 in GTSAM's Pose3 tangent order (rotation, then translation),
 from __future__ import annotations
 
 import math
+from array import array
 from collections import deque
 from dataclasses import dataclass
 from typing import Callable
@@ -194,7 +195,7 @@ class FixedLagSmoother:
         self.window: deque[tuple[int, float]] = deque()
         self.on_final = on_final
         self.finished: list[NodeEstimate] = []
-        self.update_times: list[float] = []
+        self.update_times = array("d")  # 8 bytes a node, for the benchmark's percentiles
 
     def _emit(self, key: int, t: float) -> None:
         T = self.smoother.calculateEstimatePose3(key).matrix()
