@@ -191,7 +191,9 @@ class FixedLagSmoother:
                  sigmas_every: int = 1, **_):
         self.lag = float(lag)
         self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~0.8 ms at 100 nodes in the window
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, _isam_params(0.05, 10))
+        params = _isam_params(0.05, 10)
+        params.findUnusedFactorSlots = True  # marginalised factors leave slots: reuse them (bounded memory)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
         self.window: deque[tuple[int, float]] = deque()
         self.on_final = on_final
         self.finished: list[NodeEstimate] = []
