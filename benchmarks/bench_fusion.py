@@ -96,36 +96,29 @@ def run_mode(mode: str, nodes: int):
 
 
 def run_fixed_lag_stream(hours: float, lag: float = 10.0):
-    """Arrival-ordered stream straight into the smoother, nodes written nowhere (counted), RSS sampled."""
-    from icenav.fusion.graph import GraphEmitter
-    from icenav.fusion.smoothers import FixedLagSmoother
-    from icenav.fusion.steps import StepBuilder
+    """The arrival-ordered stream straight through ``fuse_stream`` (nodes counted, not kept), RSS
+    sampled every half hour of mission time."""
+    from icenav.fusion import fuse_stream
 
     cfg = FusionConfig(smoother="fixed-lag", lag=lag, aiding={"depth": False})
-    builder, emitter = StepBuilder(cfg), GraphEmitter(cfg)
     count = [0]
-    def final(node):
-        emitter.pop_sources(node.key)
+    samples = []
+    next_sample = [0.0]
+
+    def arrivals():
+        for kind, m in stream(hours * 3600):
+            if m.t1 >= next_sample[0]:
+                samples.append((m.t1 / 3600, rss_mb(), count[0]))
+                next_sample[0] += 1800
+            yield ("sonar" if kind == "s" else "camera"), m
+
+    def on_node(node, src):
         count[0] += 1
 
-    smoother = FixedLagSmoother(lag, on_final=final)
-    samples = []
     t = time.perf_counter()
-    next_sample = 0
-    for kind, m in stream(hours * 3600):
-        (builder.add_sonar if kind == "s" else builder.add_camera)(m)
-        for st in builder.steps():
-            if not emitter.count:
-                smoother.add(emitter.start(st.t0))
-            smoother.add(emitter.add(st, smoother.estimate(emitter.count - 1)))
-        if m.t1 >= next_sample:
-            samples.append((m.t1 / 3600, rss_mb(), count[0]))
-            next_sample += 1800
-    for st in builder.steps(final=True):
-        smoother.add(emitter.add(st, smoother.estimate(emitter.count - 1)))
-    smoother.finish()
+    res = fuse_stream(arrivals(), cfg, on_node=on_node)
     wall = time.perf_counter() - t
-    return wall, count[0], samples, np.array(smoother.update_times) * 1000
+    return wall, count[0], samples, np.array(res.update_times) * 1000
 
 
 def main():

@@ -273,8 +273,8 @@ def test_streaming_arrival_equals_batch_and_late_motions_are_dropped():
 
     b = StepBuilder()
     got = []
-    for _, kind, _, m in _merged(son, cam):
-        (b.add_sonar if kind == 0 else b.add_camera)(m)
+    for kind, m in _merged(son, cam):
+        (b.add_sonar if kind == "sonar" else b.add_camera)(m)
         got += b.steps()
     b.add_camera(cam[2])  # long committed
     got += b.steps(final=True)

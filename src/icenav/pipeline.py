@@ -19,7 +19,7 @@ from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
 from .io.files import write_yaml
 from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, camera_row, sonar_row
-from .io.tum import write_tum
+from .io.tum import format_tum, read_tum, write_tum
 
 
 
@@ -233,9 +233,6 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
     nodes_part = nodes_final.with_name(nodes_final.name + ".partial")
     tum_part = tum_final.with_name(tum_final.name + ".partial")
     count = [0]
-    from .core.types import Trajectory
-    from .io.tum import format_tum
-
     with open(nodes_part, "w", newline="") as fn, open(tum_part, "w") as ft:
         w = csv.writer(fn, lineterminator="\n")
         w.writerow(FUSION_NODE_COLUMNS)
@@ -254,8 +251,6 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
         res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress)
     os.replace(nodes_part, nodes_final)
     os.replace(tum_part, tum_final)
-    from .io.tum import read_tum
-
     traj = read_tum(tum_final) if cfg.smoother == "fixed-lag" else res.trajectory
     summary = {"nodes": count[0], "seconds": round(res.seconds, 3), "nodes_per_s": round(count[0] / max(res.seconds, 1e-9), 1),
                "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations}

@@ -12,7 +12,7 @@ import heapq
 import time
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from .graph import GraphEmitter, NavSeries
 from .smoothers import NodeEstimate, make_smoother
 from .steps import StepBuilder
 
-__all__ = ["fuse", "FusionResult", "NavSeries", "node_sigmas"]
+__all__ = ["fuse", "fuse_stream", "FusionResult", "NavSeries", "node_sigmas"]
 
 
 @dataclass
@@ -49,16 +49,26 @@ def node_sigmas(node: NodeEstimate) -> np.ndarray:
     return np.sqrt(np.clip(np.concatenate([np.diag(ct), np.diag(node.cov[:3, :3])]), 0, None))
 
 
-def _merged(sonar: list[Motion], camera: list[Motion]):
+def _merged(sonar: list[Motion], camera: list[Motion]) -> Iterator[tuple[str, Motion]]:
     """Both streams by arrival time (t1), as a live system receives them."""
-    return heapq.merge(((m.t1, 0, i, m) for i, m in enumerate(sonar)), ((m.t1, 1, i, m) for i, m in enumerate(camera)))
+    both = heapq.merge(((m.t1, 0, i, m) for i, m in enumerate(sonar)), ((m.t1, 1, i, m) for i, m in enumerate(camera)))
+    return (("sonar" if kind == 0 else "camera", m) for _, kind, _, m in both)
 
 
 def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
          on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None,
          progress: Callable[[int, int], None] | None = None, covariances: bool = True) -> FusionResult:
-    """Fuse two odometry streams.  ``on_node`` (fixed-lag) receives each node as it leaves the window
-    (then the result holds no poses: they were streamed).  ``progress(done, total)`` counts motions."""
+    """Fuse two complete odometry streams (merged in arrival order); see :func:`fuse_stream`."""
+    return fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera))
+
+
+def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
+                on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None,
+                progress: Callable[[int, int], None] | None = None, covariances: bool = True,
+                total: int | None = None) -> FusionResult:
+    """Fuse motions as they arrive: ``arrivals`` yields ("sonar" | "camera", Motion) and may be an
+    endless generator.  ``on_node`` (fixed-lag) receives each node as it leaves the window (then the
+    result holds no poses: they were streamed).  ``progress(done, total)`` counts motions."""
     cfg = cfg or FusionConfig()
     t_start = time.perf_counter()
     builder = StepBuilder(cfg)
@@ -68,7 +78,6 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
         on_node(node, emitter.pop_sources(node.key))
 
     smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final if on_node else None, sigmas_every=cfg.sigmas_every)
-    total = len(sonar) + len(camera)
     streaming = cfg.smoother != "batch"
 
     def commit(steps):
@@ -78,12 +87,13 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
             prev = smoother.estimate(emitter.count - 1) if streaming else None
             smoother.add(emitter.add(st, prev))
 
-    for n, (_, kind, _, m) in enumerate(_merged(sonar, camera), 1):
-        (builder.add_sonar if kind == 0 else builder.add_camera)(m)
+    n = 0
+    for n, (kind, m) in enumerate(arrivals, 1):
+        (builder.add_sonar if kind == "sonar" else builder.add_camera)(m)
         if streaming:
             commit(builder.steps())
         if progress is not None and n % 200 == 0:
-            progress(n, total)
+            progress(n, total or n)
     commit(builder.steps(final=True))
     nodes = smoother.finish(covariances=covariances)
     sources_of = [emitter.sources.get(nd.key, ("", "", "")) for nd in nodes]
@@ -96,7 +106,7 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
     poses = [nd.T for nd in nodes]
     sig = np.array([node_sigmas(nd) for nd in nodes]).reshape(-1, 6)
     if progress is not None:
-        progress(total, total)
+        progress(n, total or n)
     return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
                         builder.dropped, time.perf_counter() - t_start, cfg.smoother,
                         getattr(smoother, "update_times", []), getattr(smoother, "iterations", 0))

@@ -16,6 +16,7 @@ Covariances are 6x6 in GTSAM's Pose3 tangent order (rotation, then translation),
 from __future__ import annotations
 
 import math
+import time
 from array import array
 from collections import deque
 from dataclasses import dataclass
@@ -149,8 +150,6 @@ class ISAM2Smoother:
         self.update_times: list[float] = []
 
     def add(self, new: NewFactors) -> None:
-        import time
-
         t = time.perf_counter()
         try:
             self.isam.update(new.graph, new.values)
@@ -212,8 +211,6 @@ class FixedLagSmoother:
             self.finished.append(node)
 
     def add(self, new: NewFactors) -> None:
-        import time
-
         t_now = max(new.stamps.values())
         while self.window and self.window[0][1] < t_now - self.lag:
             self._emit(*self.window.popleft())
