@@ -209,3 +209,75 @@ class FusionConfig(_Model):
     heave_walk: float = Field(0.1, gt=0, description="m/sqrt(s), same for z")
     aiding: AidingConfig = Field(default_factory=AidingConfig)
 
+
+
+class MappingConfig(_Model):
+    """Texture and anomaly mapping (dissertation chapter 6; constants of Table 13 as defaults)."""
+
+    # --- features (Shi-Tomasi + SIFT standing in for SURF) on the CLAHE image odometry uses --------
+    clahe_clip: float = Field(2.0, gt=0)
+    clahe_tiles: int = Field(8, ge=1)
+    max_features: int = Field(1000, ge=1, description="per detector, strongest first")
+    gftt_blur: float = Field(1.5, ge=0, description="px, Gaussian sigma before Shi-Tomasi (pixel noise is not texture)")
+    gftt_min_eigen: float = Field(2e-4, gt=0, description="absolute minimum-eigenvalue threshold of a Shi-Tomasi corner "
+                                                          "(OpenCV's qualityLevel is relative to the frame's strongest "
+                                                          "corner, which makes smooth ice look textured)")
+    gftt_min_distance: int = Field(7, ge=1, description="px")
+    sift_contrast: float = Field(0.04, gt=0, description="SIFT contrastThreshold")
+    # --- Table 13 -------------------------------------------------------------------------------
+    cover_radius: int = Field(20, ge=1, description="r, px: coverage circle of each feature (texture)")
+    n_cluster: int = Field(20, ge=1, description="N_cluster: k-means k = n / N_cluster (eq. 24)")
+    box: int = Field(30, ge=1, description="S, px: side of the box around each cluster mean")
+    t_cluster: float = Field(0.8, gt=0, le=1, description="T_cluster: share of a cluster's points inside its box")
+    cluster_min_points: int = Field(5, ge=1, description="smallest cluster that can be an anomaly (ours: a cluster "
+                                                         "of one point is trivially dense)")
+    blue_low: int = Field(82, ge=0, le=179, description="T_BL, OpenCV hue 0-179")
+    blue_high: int = Field(151, ge=0, le=179, description="T_BH")
+    hist_low: float = Field(0.0001, ge=0, le=1, description="T_HL: hue bins with fewer pixels (share) are noise")
+    hist_high: float = Field(0.1, ge=0, le=1, description="T_HH: hue bins with more pixels (share) are background")
+    min_area_pct: float = Field(0.03, gt=0, description="T_A, % of the image: smallest anomaly component")
+    morphology: int = Field(4, ge=0, description="dilations then erosions of the hue masks (Figures 67-68)")
+    # --- fused detector (our addition; sections 6.3.4 and 9.3) ---------------------------------------
+    colour_k: float = Field(6.0, gt=0, description="fused: colour anomaly threshold in robust sigmas of the chroma "
+                                                   "across the frame's ice hue")
+    colour_blur: float = Field(1.5, ge=0, description="px, Gaussian sigma before the colour cue")
+    contrast_k: float = Field(6.0, gt=0, description="fused: brightness anomaly threshold in robust local sigmas")
+    contrast_scale: float = Field(12.0, gt=0, description="px, sigma of the background the brightness is compared with")
+    noise_window: int = Field(41, ge=3, description="px, window of the local brightness noise")
+    noise_clip: float = Field(3.0, gt=1, description="cap, in frame medians, of a pixel's share of the local noise")
+    edge_px: int = Field(4, ge=0, description="px at the frame edge the brightness cue ignores")
+    edge_blob_min_area_px: int = Field(100, ge=1, description="px: smallest blob cut by the frame edge")
+    blob_max_px: int = Field(60, ge=1, description="px: a bright/dark component no longer than this is a blob")
+    line_elongation: float = Field(8.0, gt=1, description="principal-axis ratio from which a component is a line (crack)")
+    ring_max_px: int = Field(480, ge=1, description="px: largest closed outline taken for a deformation's rim")
+    flat_scale: int = Field(8, ge=1, description="downscaling of the frames the lamp pattern is learnt on")
+    flat_frames: int = Field(100, ge=2, description="frames the lamp pattern averages over")
+    region_k: float = Field(3.5, gt=0, description="large-scale brightness threshold, robust sigmas of the flattened frame")
+    region_min: float = Field(0.15, ge=0, description="and at least this ratio to the lamp pattern")
+    region_min_area_pct: float = Field(1.0, gt=0, description="% of the frame a brightness region must cover")
+    relief_window: float = Field(60.0, gt=0, description="s, centred window over which the fused detector judges "
+                                                         "whether the ice's own topography is all edges")
+    relief_share: float = Field(0.4, gt=0, le=1, description="share of frames with edges above which edges are the "
+                                                             "ice, not anomalies (multi-year cell walls)")
+    contrast_min_area_px: int = Field(25, ge=1, description="fused: smallest bright/dark blob (small animals are "
+                                                            "below T_A)")
+    texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
+                                                                 "feature clusters trusted")
+    # --- texture classes (Table 15): upper bounds of % point cover, smooth to rough -----------------
+    texture_classes: dict[str, float] = Field(
+        default_factory=lambda: {"first-year": 1.5, "multi-year": 10.0, "platelet": 80.0, "frazil": 100.0},
+        description="ice type -> upper bound of its % point cover, in increasing order")
+    # --- georeferencing and merging ----------------------------------------------------------------
+    merge_distance: float = Field(0.3, ge=0, description="m: detections nearer than this (plus their extents) on the "
+                                                         "ice are one mapped anomaly")
+    min_frames: int = Field(1, ge=1, description="frames a mapped anomaly must be seen in")
+    thumbnail_px: int = Field(96, ge=16)
+    top_frames: int = Field(50, ge=1, description="length of the frames-of-interest list")
+
+    @field_validator("blue_high")
+    @classmethod
+    def _band(cls, v, info):
+        lo = info.data.get("blue_low", 0)
+        if v <= lo:
+            raise ValueError(f"must be above blue_low ({lo})")
+        return v

@@ -96,3 +96,45 @@ class Trajectory:
     def relative(self, i: int, j: int) -> np.ndarray:
         """``T_body_i_body_j``."""
         return se3_inverse(self.poses[i]) @ self.poses[j]
+
+    def at(self, t: float, max_gap: float = np.inf) -> np.ndarray | None:
+        """Pose at time ``t``: positions linear, rotations by slerp between the neighbouring poses.
+        None outside the stamps or where the neighbours are more than ``max_gap`` s apart."""
+        s = self.stamps
+        if len(s) == 0 or t < s[0] or t > s[-1]:
+            return None
+        j = int(np.searchsorted(s, t))
+        if j < len(s) and s[j] == t:
+            return self.poses[j].copy()
+        i = j - 1
+        if s[j] - s[i] > max_gap:
+            return None
+        a = (t - s[i]) / (s[j] - s[i])
+        q0, q1 = matrix_to_quat(self.poses[i][:3, :3]), matrix_to_quat(self.poses[j][:3, :3])
+        if q0 @ q1 < 0:
+            q1 = -q1
+        d = float(np.clip(q0 @ q1, -1.0, 1.0))
+        th = np.arccos(d)
+        q = (1 - a) * q0 + a * q1 if th < 1e-6 else (np.sin((1 - a) * th) * q0 + np.sin(a * th) * q1) / np.sin(th)
+        T = np.eye(4)
+        T[:3, :3] = quat_to_matrix(q)
+        T[:3, 3] = (1 - a) * self.poses[i][:3, 3] + a * self.poses[j][:3, 3]
+        return T
+
+
+@dataclass
+class Detection:
+    """A candidate anomaly in one camera frame, in pixels.
+
+    ``bbox`` is ``(x, y, w, h)``; ``outline`` an (N, 2) pixel polygon around it (the component's convex
+    hull, or the box); ``area`` the pixels it covers; ``evidence`` which cues found it (``hue``,
+    ``bright``, ``dark``, ``features``) for the fused detector.
+    """
+
+    detector: str
+    bbox: tuple[int, int, int, int]
+    centroid: tuple[float, float]
+    area: float
+    outline: np.ndarray
+    score: float = 1.0
+    evidence: tuple[str, ...] = ()

@@ -1,0 +1,87 @@
+"""Mapping scores against the simulator's truth, in the terms of the dissertation's Tables 14-20.
+
+Per frame the scorer gets the frame's truth ice type, its texture, and each detector's boxes, plus the
+truth anomalies in view (``mapping_truth``).  A detection that touches no truth anomaly in view is
+false; an anomaly is *present* in a frame when at least ``present_px`` of it are visible, and *found*
+by a detector when some detection of that detector touches it in some frame.  A frame is correct for a
+detector when it has no false detection and every present anomaly is touched (Table 20's per-frame
+accuracy).  Texture consistency (Table 15): the frame's texture class is its truth ice type.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+from .mapping_truth import TruthAnomaly, TruthView, touches
+
+COLOURED = ("green-ice", "sponge")  # the kinds whose hue differs from the ice (the hue detectors' targets)
+
+
+class MappingScorer:
+    def __init__(self, anomalies: list[TruthAnomaly], detectors: tuple[str, ...], present_px: int = 30):
+        self.anoms = {a.id: a for a in anomalies}
+        self.detectors = detectors
+        self.present_px = present_px
+        self.visible: set[int] = set()  # anomalies present in at least one frame
+        self.found = {d: set() for d in detectors}
+        self.frames = 0
+        self.false_frames = {d: 0 for d in detectors}
+        self.correct = {d: defaultdict(int) for d in detectors}
+        self.by_ice = defaultdict(int)
+        self.texture = defaultdict(list)  # group -> values
+        self.consistent = defaultdict(lambda: [0, 0])
+
+    def add(self, ice_type: str, texture: float, ice_class: str, dets: dict[str, list], views: dict[int, TruthView]):
+        self.frames += 1
+        self.by_ice[ice_type] += 1
+        present = {i for i, v in views.items() if v.area >= self.present_px}
+        self.visible |= present
+        if np.isfinite(texture):
+            group = ice_type if not views else (ice_type + " with features" if present else None)
+            if group:
+                self.texture[group].append(texture)
+            c = self.consistent[ice_type]
+            c[0] += ice_class == ice_type
+            c[1] += 1
+        for d in self.detectors:
+            boxes = [x.bbox for x in dets.get(d, [])]
+            hit: set[int] = set()
+            false = False
+            for b in boxes:
+                ids = {i for i, v in views.items() if touches(b, v)}
+                if ids:
+                    hit |= ids
+                else:
+                    false = True
+            self.found[d] |= hit & present if present else set()
+            self.found[d] |= {i for i in hit if views[i].area >= self.present_px}
+            self.false_frames[d] += false
+            self.correct[d][ice_type] += (not false) and present <= hit
+
+    def summary(self) -> dict:
+        vis = sorted(self.visible)
+        kinds = defaultdict(list)
+        for i in vis:
+            kinds[self.anoms[i].kind].append(i)
+        coloured = [i for i in vis if self.anoms[i].kind in COLOURED]
+        out = {"frames": self.frames, "frames_by_ice": dict(self.by_ice), "anomalies_visible": len(vis),
+               "texture": {g: {"mean": float(np.mean(v)), "median": float(np.median(v)), "frames": len(v)}
+                           for g, v in sorted(self.texture.items())},
+               "texture_consistent_pct": {k: 100.0 * c[0] / c[1] for k, c in sorted(self.consistent.items()) if c[1]},
+               "detectors": {}}
+        tot = sum(c[1] for c in self.consistent.values())
+        out["texture_consistent_pct"]["all"] = 100.0 * sum(c[0] for c in self.consistent.values()) / tot if tot else None
+        for d in self.detectors:
+            f = self.found[d]
+            out["detectors"][d] = {
+                "found": len(f & set(vis)), "found_pct": 100.0 * len(f & set(vis)) / len(vis) if vis else None,
+                "coloured_found": len(f & set(coloured)), "coloured": len(coloured),
+                "found_by_kind": {k: f"{len(set(v) & f)}/{len(v)}" for k, v in sorted(kinds.items())},
+                "missed": sorted(set(vis) - f),
+                "false_frames": self.false_frames[d],
+                "false_frames_pct": 100.0 * self.false_frames[d] / self.frames if self.frames else None,
+                "frame_accuracy_pct": {k: 100.0 * self.correct[d][k] / n for k, n in sorted(self.by_ice.items())},
+            }
+        return out

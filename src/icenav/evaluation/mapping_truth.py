@@ -1,0 +1,108 @@
+"""Where each truth anomaly lies in each camera frame: its polygons (local metres, on the ice plane)
+projected through the truth pose, the calibration and the lens.  Numpy + OpenCV drawing, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..core.lens import CameraIntrinsics
+from ..mapping.georef import world_to_pixels
+
+
+@dataclass
+class TruthAnomaly:
+    id: int
+    kind: str
+    ice_type: str
+    centre: np.ndarray  # (north, east)
+    radius: float
+    rings: list[np.ndarray]  # each (N, 2) (north, east)
+
+
+@dataclass
+class TruthView:
+    id: int
+    area: int  # visible pixels
+    bbox: tuple[int, int, int, int]
+    mask: np.ndarray  # uint8 over bbox, dilated by the matching margin
+
+
+def truth_anomalies(geojson: dict) -> list[TruthAnomaly]:
+    out = []
+    for f in geojson.get("features", []):
+        g, p = f["geometry"], f["properties"]
+        polys = [g["coordinates"]] if g["type"] == "Polygon" else g["coordinates"]
+        rings = [np.asarray(poly[0], float)[:, ::-1] for poly in polys]  # [east, north] -> (north, east)
+        out.append(TruthAnomaly(int(p["id"]), p["kind"], p.get("ice_type", ""),
+                                np.array([p["center_north"], p["center_east"]], float), float(p["radius"]), rings))
+    return out
+
+
+class TruthProjector:
+    """``views(T_world_cam)`` -> {anomaly id: TruthView} of the anomalies in a frame."""
+
+    def __init__(self, anomalies: list[TruthAnomaly], K: CameraIntrinsics, z_ice: float,
+                 usable: np.ndarray | None = None, margin_px: int = 6, reach: float = 12.0):
+        self.anoms, self.K, self.z_ice = anomalies, K, z_ice
+        self.usable = usable
+        self.margin = margin_px
+        self.reach = reach
+        self.centres = np.array([a.centre for a in anomalies]).reshape(-1, 2)
+        self.radii = np.array([a.radius for a in anomalies])
+
+    def views(self, T_world_cam: np.ndarray) -> dict[int, TruthView]:
+        H, W = self.K.height, self.K.width
+        o = T_world_cam[:3, 3]
+        near = np.hypot(*(self.centres - o[:2]).T) < self.reach + self.radii if len(self.centres) else []
+        out = {}
+        for a, is_near in zip(self.anoms, near):
+            if not is_near:
+                continue
+            m = np.zeros((H, W), np.uint8)
+            drawn = False
+            for ring in a.rings:
+                # densify so straight edges stay close to the lens's curved image of them
+                P = _densify(ring, 0.02)
+                px, front = world_to_pixels(self.K, T_world_cam, np.column_stack([P, np.full(len(P), self.z_ice)]))
+                if not front.all():
+                    continue
+                if np.all(px[:, 0] < -W) or np.all(px[:, 0] > 2 * W) or np.all(px[:, 1] < -H) or np.all(px[:, 1] > 2 * H):
+                    continue
+                cv2.fillPoly(m, [np.round(np.clip(px, -4 * W, 4 * W)).astype(np.int32)], 1)
+                drawn = True
+            if not drawn:
+                continue
+            if self.usable is not None:
+                m &= self.usable
+            area = int(m.sum())
+            if area == 0:
+                continue
+            x, y, w, h = cv2.boundingRect(m)
+            g = self.margin
+            x0, y0, x1, y1 = max(x - g, 0), max(y - g, 0), min(x + w + g, W), min(y + h + g, H)
+            mm = cv2.dilate(m[y0:y1, x0:x1], np.ones((2 * g + 1, 2 * g + 1), np.uint8)) if g else m[y0:y1, x0:x1]
+            out[a.id] = TruthView(a.id, area, (x0, y0, x1 - x0, y1 - y0), mm)
+        return out
+
+
+def touches(bbox: tuple[int, int, int, int], v: TruthView) -> bool:
+    """Whether a detection's box covers any pixel of a truth view (with its margin)."""
+    x, y, w, h = bbox
+    vx, vy, vw, vh = v.bbox
+    x0, y0, x1, y1 = max(x, vx), max(y, vy), min(x + w, vx + vw), min(y + h, vy + vh)
+    if x0 >= x1 or y0 >= y1:
+        return False
+    return bool(v.mask[y0 - vy:y1 - vy, x0 - vx:x1 - vx].any())
+
+
+def _densify(ring: np.ndarray, step: float) -> np.ndarray:
+    out = []
+    for p, q in zip(ring[:-1], ring[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(q - p) / step)))
+        out.append(p + (q - p) * np.linspace(0, 1, n, endpoint=False)[:, None])
+    out.append(ring[-1:])
+    return np.vstack(out)

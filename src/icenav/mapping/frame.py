@@ -1,0 +1,136 @@
+"""Everything mapping computes for one camera frame, as one algorithm object (no I/O).
+
+``FrameMapper.process(image, features=None)`` -> :class:`FrameMap`: texture (% point cover), the texture
+class, non-ice colour (% non-blue), and the detections of each detector: ``features`` (k-means
+clusters), ``local-max`` and ``blue-threshold`` (hue) and ``fused``.  Features computed by odometry
+can be passed in; otherwise they are extracted here.  A frame that cannot be used gives
+``valid=False`` and a reason, never an exception.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..core.types import Detection
+from .clusters import dense_clusters
+from .features import FeatureExtractor, MapFeatures
+from .flatfield import FlatField, region_candidates
+from .fused import ReliefContext, decide, fused_candidates, is_relief
+from .hue import blue_threshold_detections, local_max_detections, non_blue_percent
+from .texture import point_cover, texture_class
+
+DETECTORS = ("features", "local-max", "blue-threshold", "fused")
+
+
+@dataclass
+class FrameMap:
+    valid: bool
+    reason: str = ""
+    texture: float = float("nan")
+    ice_class: str = ""
+    non_blue: float = float("nan")
+    n_features: int = 0
+    detections: dict[str, list[Detection]] = field(default_factory=dict)
+    #: the fused detector's candidates, before the relief context decides (``MappingStream``)
+    candidates: list[Detection] = field(default_factory=list)
+    shape: tuple[int, int] = (0, 0)
+
+    @property
+    def has_relief(self) -> bool:
+        return any(is_relief(d) for d in self.candidates)
+
+
+def is_grayscale(image: np.ndarray) -> bool:
+    """A single channel, or three identical channels (a mono camera saved as BGR)."""
+    if image.ndim == 2 or image.shape[2] == 1:
+        return True
+    s = image[::7, ::7]
+    return bool(np.array_equal(s[..., 0], s[..., 1]) and np.array_equal(s[..., 1], s[..., 2]))
+
+
+class FrameMapper:
+    """Frames must come in time order: the lamp's illumination pattern is learnt as they pass."""
+
+    def __init__(self, cfg, shape: tuple[int, int] | None = None, static_mask: np.ndarray | None = None):
+        """``shape`` (rows, cols) expected of every frame; ``static_mask``: nonzero = the vehicle's own
+        structure, never used."""
+        self.cfg = cfg
+        self.shape = shape
+        self.usable = None if static_mask is None else (static_mask == 0).astype(np.uint8)
+        self.clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(cfg.clahe_tiles, cfg.clahe_tiles))
+        self.extractor = FeatureExtractor(cfg)
+        self.flat = FlatField(cfg.flat_scale, cfg.flat_frames)
+
+    def prepare(self, image: np.ndarray) -> np.ndarray:
+        g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        return self.clahe.apply(g)
+
+    def check(self, image) -> str:
+        if image is None:
+            return "unreadable frame"
+        if image.ndim not in (2, 3) or image.dtype != np.uint8:
+            return f"unsupported image ({image.dtype}, {image.ndim} dims)"
+        if self.shape is not None and image.shape[:2] != tuple(self.shape):
+            return f"wrong size {image.shape[1]}x{image.shape[0]} (calibration: {self.shape[1]}x{self.shape[0]})"
+        m = float(image.mean())
+        if m < 3 or m > 252:
+            return "black or saturated frame"
+        return ""
+
+    def process(self, image: np.ndarray, features: MapFeatures | None = None) -> FrameMap:
+        why = self.check(image)
+        if why:
+            return FrameMap(False, why)
+        cfg, usable = self.cfg, self.usable
+        gray = self.prepare(image)
+        f = features if features is not None else self.extractor.extract(gray, usable)
+        pts = f.points
+        tex = point_cover(pts, gray.shape, cfg.cover_radius, usable)
+        dets: dict[str, list[Detection]] = {}
+        dets["features"] = dense_clusters(pts, cfg.n_cluster, cfg.box, cfg.t_cluster, cfg.cluster_min_points)
+        hsv = None
+        nb = float("nan")
+        if not is_grayscale(image):
+            hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
+            hue = hsv[..., 0]
+            nb = non_blue_percent(hue, cfg.blue_low, cfg.blue_high, usable)
+            dets["local-max"] = local_max_detections(hue, cfg, usable)
+            dets["blue-threshold"] = blue_threshold_detections(hue, cfg, usable)
+        raw = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        cands = fused_candidates(None if hsv is None else image, raw, tex, dets["features"], cfg, usable)
+        small = self.flat.small(raw if usable is None else np.where(usable > 0, raw, 0).astype(np.uint8))
+        ratio = self.flat.ratio(small)
+        if ratio is not None:
+            cands += region_candidates(ratio, self.flat.scale, cfg)
+        self.flat.update(small)
+        return FrameMap(True, "", tex, texture_class(tex, cfg.texture_classes), nb, len(f), dets, cands, gray.shape[:2])
+
+
+class MappingStream:
+    """Frames in time order in, finished frames out: ``FrameMapper`` plus the relief context the fused
+    detector needs (a centred window of ``relief_window`` s, so frames come out that much later).
+    ``push(index, t, image)`` and ``finish()`` return ``[(index, t, FrameMap)]`` with
+    ``detections["fused"]`` filled in."""
+
+    def __init__(self, mapper: FrameMapper):
+        self.mapper = mapper
+        c = mapper.cfg
+        self.context = ReliefContext(c.relief_window, c.relief_share)
+
+    def _done(self, decided):
+        out = []
+        for (i, t, fm), relief_ice in decided:
+            if fm.valid:
+                fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, self.mapper.cfg)
+            out.append((i, t, fm))
+        return out
+
+    def push(self, index: int, t: float, image, features: MapFeatures | None = None):
+        fm = self.mapper.process(image, features)
+        return self._done(self.context.push(t, fm.valid and fm.has_relief, (index, t, fm)))
+
+    def finish(self):
+        return self._done(self.context.finish())

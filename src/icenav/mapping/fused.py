@@ -1,0 +1,236 @@
+"""The fused anomaly detector the dissertation left open (sections 6.3.4 and 9.3).
+
+Three cues, weighed by the texture of the ice around them:
+
+- colour: pixels outside the blue band *and* saturated enough for their hue to mean something (the
+  hue of a dark or grey pixel is noise, which is what made frazil ice light up in Table 20);
+- brightness: pixels far brighter or darker than the local background (white anemones and sea stars,
+  black sea slugs and shrimp, cracks), in units of the frame's own robust residual spread, so textured
+  ice raises the bar by itself;
+- feature density: the dissertation's k-means clusters (``clusters``), trusted only where the point
+  cover says the ice is smooth; on platelet and frazil ice every patch is dense.
+
+Touching candidates from different cues become one detection that lists its evidence.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..core.types import Detection
+from .hue import close, components, min_area_px
+
+
+def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
+    """Pixels whose colour leaves the frame's own ice colour: the chroma component perpendicular to the
+    ice's mean chroma direction (in the opponent plane R-G, R+G-2B), beyond ``colour_k`` robust sigmas
+    (or chroma opposite to the ice's).  Unlike a fixed hue band
+    this measures colour in units of the noise: the hue of a dark or grey pixel (vignetted corners,
+    shadows) is noise, the cross-hue chroma of one is small."""
+    f = image.astype(np.float32)
+    if cfg.colour_blur > 0:
+        f = cv2.GaussianBlur(f, (0, 0), cfg.colour_blur)
+    B, G, R = f[..., 0], f[..., 1], f[..., 2]
+    # opponent chroma plane (linear in the pixel values, so no hue quantisation)
+    ca = (R - G) * np.float32(1 / np.sqrt(2))
+    cb = (R + G - 2 * B) * np.float32(1 / np.sqrt(6))
+    c = np.hypot(ca, cb)
+    sel = c > np.median(c) if usable is None else (c > np.median(c[usable > 0])) & (usable > 0)
+    u = np.array([ca[sel].sum(), cb[sel].sum()], float)
+    u /= max(np.linalg.norm(u), 1e-9)
+    cross = ca * np.float32(-u[1]) + cb * np.float32(u[0])
+    along = ca * np.float32(u[0]) + cb * np.float32(u[1])
+    s = cross.ravel()[:: max(1, cross.size // 20000)]
+    sigma = max(1.4826 * float(np.median(np.abs(s - np.median(s)))), 0.25)
+    m = ((np.abs(cross) > cfg.colour_k * sigma) | (along < -cfg.colour_k * sigma)).astype(np.uint8)
+    return m if usable is None else m & (usable > 0).astype(np.uint8)
+
+
+def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
+    """Each pixel's ratio to the local background (a Gaussian of ``contrast_scale`` px) minus one, less
+    its local robust mean, in local sigmas.  The sigma is the local mean absolute ratio over a wider window (each pixel's share
+    capped at ``noise_clip`` times the frame's median, so an object does not hide itself), so vignetted
+    corners (more relative noise) and textured ice (platelet ridges) raise the bar where they are."""
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.5)
+    # point-reflected padding continues the lamp's gradient past the frame edge; a mirror would fold it
+    # into a ridge and make every border look dark
+    pad = int(3 * cfg.contrast_scale) + 1
+    gp = np.pad(g, pad, mode="reflect", reflect_type="odd")
+    bg = cv2.GaussianBlur(gp, (0, 0), cfg.contrast_scale)[pad:-pad, pad:-pad]
+    r = g / np.maximum(bg, 1.0) - 1.0
+    step = max(1, r.size // 20000)
+    typical = float(np.median(np.abs(r.ravel()[::step] if usable is None else r[usable > 0][::step])))
+    cap = np.float32(cfg.noise_clip * typical)
+    win = (cfg.noise_window, cfg.noise_window)
+    # the Gaussian background misses the curvature of the lamp's falloff (vignetted corners come out
+    # dark): remove the residual's own slowly varying part, robustly
+    r -= cv2.blur(np.clip(r, -cap, cap), win)
+    local = cv2.blur(np.minimum(np.abs(r), cap), win)
+    z = r / (1.25 * np.maximum(local, np.float32(0.5 * typical)))
+    e = cfg.edge_px  # the outermost pixels are noisier (less blur support) and unreliable
+    if e > 0:
+        z[:e], z[-e:], z[:, :e], z[:, -e:] = 0, 0, 0, 0
+    if usable is not None:
+        z[usable == 0] = 0
+    return z
+
+
+def shape_of(comp: np.ndarray, bbox: tuple[int, int, int, int], image_shape, cfg) -> str:
+    """``blob`` (compact: an animal), ``line`` (long and straight: a crack), ``ring`` (a closed outline
+    inside the frame: the rim of a deformation) or ``open`` (a curved edge leaving the frame: the
+    topography of the ice itself, e.g. multi-year cell walls), for a component mask over ``bbox``."""
+    x, y, w, h = bbox
+    if max(w, h) <= cfg.blob_max_px:
+        return "blob"
+    ys, xs = np.nonzero(comp)
+    pts = np.column_stack([xs, ys]).astype(np.float64)
+    ev = np.linalg.eigvalsh(np.cov(pts.T))
+    if np.sqrt(ev[1] / max(ev[0], 1e-6)) >= cfg.line_elongation:
+        return "line"
+    H, W = image_shape[:2]
+    e = cfg.edge_px + 2
+    inside = x > e and y > e and x + w < W - e and y + h < H - e
+    hull = cv2.convexHull(pts.astype(np.float32))
+    if inside and max(w, h) <= cfg.ring_max_px and len(pts) < 0.5 * cv2.contourArea(hull):
+        return "ring"
+    return "open"
+
+
+def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
+    """Hysteresis on ``|z|`` (components of ``> contrast_k / 2`` holding a pixel ``> contrast_k``), then
+    kept when their shape is a blob, a line or a ring (``shape_of``)."""
+    out = []
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    for name, sign in (("bright", 1.0), ("dark", -1.0)):
+        zz = sign * z
+        low = cv2.morphologyEx((zz > 0.5 * cfg.contrast_k).astype(np.uint8), cv2.MORPH_OPEN, k)
+        n, lab, stats, cents = cv2.connectedComponentsWithStats(close(low, 2), connectivity=8)
+        if n <= 1:
+            continue
+        peak = np.zeros(n, np.float32)
+        np.maximum.at(peak, lab.ravel(), zz.ravel())
+        for j in range(1, n):
+            x, y, w, h, area = (int(v) for v in stats[j])
+            if peak[j] <= cfg.contrast_k or area < cfg.contrast_min_area_px:
+                continue
+            comp = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
+            shape = shape_of(comp, (x, y, w, h), z.shape, cfg)
+            cs, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y]
+            out.append(Detection("fused", (x, y, w, h), (float(cents[j][0]), float(cents[j][1])), float(area), hull,
+                                 score=float(peak[j]), evidence=(f"{name}-{shape}",)))
+    return out
+
+
+def _overlaps(a: Detection, b: Detection, pad: int = 2) -> bool:
+    ax, ay, aw, ah = a.bbox
+    bx, by, bw, bh = b.bbox
+    return ax - pad < bx + bw and bx - pad < ax + aw and ay - pad < by + bh and by - pad < ay + ah
+
+
+def merge_detections(dets: list[Detection], detector: str = "fused") -> list[Detection]:
+    """Union of overlapping boxes, evidence pooled."""
+    groups: list[list[Detection]] = []
+    for d in dets:
+        hit = [g for g in groups if any(_overlaps(d, e) for e in g)]
+        for g in hit:
+            groups.remove(g)
+        groups.append(sum(hit, []) + [d])
+    out = []
+    for g in groups:
+        x0 = min(d.bbox[0] for d in g)
+        y0 = min(d.bbox[1] for d in g)
+        x1 = max(d.bbox[0] + d.bbox[2] for d in g)
+        y1 = max(d.bbox[1] + d.bbox[3] for d in g)
+        area = sum(d.area for d in g)
+        cx = sum(d.centroid[0] * d.area for d in g) / area
+        cy = sum(d.centroid[1] * d.area for d in g) / area
+        outline = np.vstack([d.outline for d in g])
+        ev = tuple(sorted({e for d in g for e in d.evidence}))
+        out.append(Detection(detector, (x0, y0, x1 - x0, y1 - y0), (cx, cy), area, outline,
+                             score=float(len(ev)), evidence=ev))
+    return out
+
+
+RELIEF_SHAPES = ("line", "ring", "open", "region")
+
+
+def fused_candidates(image: np.ndarray | None, gray: np.ndarray, texture_pct: float, clusters: list[Detection],
+                     cfg, usable: np.ndarray | None = None) -> list[Detection]:
+    """Every cue's candidates in one frame, unmerged.  ``image``: the BGR frame, or None for a
+    grayscale camera (no colour cue)."""
+    cands: list[Detection] = []
+    if image is not None:
+        m = colour_mask(image, cfg, usable)
+        cands += components(close(m, cfg.morphology), min_area_px(gray.shape, cfg), "fused", ("colour",))
+    cands += brightness_candidates(brightness_z(gray, cfg, usable), cfg)
+    if texture_pct < cfg.texture_smooth:
+        cands += clusters
+    return cands
+
+
+def is_relief(d: Detection) -> bool:
+    """A bright/dark edge shaped like topography (line, ring or open curve), not a blob."""
+    return any(e.split("-")[-1] in RELIEF_SHAPES for e in d.evidence if e.startswith(("bright-", "dark-")))
+
+
+def at_edge(d: Detection, shape, margin: int) -> bool:
+    x, y, w, h = d.bbox
+    return x <= margin or y <= margin or x + w >= shape[1] - margin or y + h >= shape[0] - margin
+
+
+def decide(cands: list[Detection], relief_ice: bool, shape, cfg) -> list[Detection]:
+    """The fused detections of a frame from its candidates.  On ice whose own topography is all edges
+    (``relief_ice``: multi-year cell walls around most frames) an edge is no anomaly, nor is a blob cut
+    by the frame edge (a piece of a wall); elsewhere an open curve is the part of a deformation's rim
+    that is in view.  A blob cut by the frame edge must be ``edge_blob_min_area_px`` (the vignetted
+    corners are the noisiest pixels)."""
+    keep = []
+    m = cfg.edge_px + 2
+    for d in cands:
+        if is_relief(d):
+            if relief_ice:
+                continue
+        elif any(e.endswith("-blob") for e in d.evidence) and at_edge(d, shape, m):
+            if relief_ice or d.area < cfg.edge_blob_min_area_px:
+                continue
+        keep.append(d)
+    return merge_detections(keep)
+
+
+class ReliefContext:
+    """Whether the ice around a frame is relief-textured: the share of frames within ``window`` s
+    (centred) holding a relief-shaped edge exceeds ``share``.  Frames go in with ``push`` and come out,
+    decided, ``window / 2`` s later (or at ``finish``): ``(item, relief_ice)``."""
+
+    def __init__(self, window: float, share: float):
+        self.half, self.share = window / 2.0, share
+        self.buf: list[tuple[float, bool, object]] = []  # (t, has relief, item)
+        self.next = 0  # index in buf of the first undecided frame
+
+    def push(self, t: float, has_relief: bool, item) -> list[tuple[object, bool]]:
+        self.buf.append((t, has_relief, item))
+        return self._decide(final=False)
+
+    def finish(self) -> list[tuple[object, bool]]:
+        return self._decide(final=True)
+
+    def _decide(self, final: bool) -> list[tuple[object, bool]]:
+        out = []
+        t_last = self.buf[-1][0] if self.buf else 0.0
+        while self.next < len(self.buf):
+            t = self.buf[self.next][0]
+            if not final and t_last < t + self.half:
+                break
+            w = [r for (tt, r, _) in self.buf if abs(tt - t) <= self.half]
+            out.append((self.buf[self.next][2], sum(w) > self.share * len(w)))
+            self.next += 1
+        # forget what no undecided frame can still see
+        t_first = self.buf[self.next][0] if self.next < len(self.buf) else t_last
+        drop = 0
+        while drop < self.next and self.buf[drop][0] < t_first - self.half:
+            drop += 1
+        del self.buf[:drop]
+        self.next -= drop
+        return out

@@ -1,0 +1,102 @@
+"""Hue mapping and the two hue anomaly detectors (dissertation sections 6.2.3-6.2.4, Figures 64, 67, 68).
+
+Hue is OpenCV's 0-179 scale.  Under-ice images are mostly the blues of ice and water, the band
+``[T_BL, T_BH]``; what lies outside is candidate anomaly colour.  Hues 0 and 179 are where OpenCV puts
+greys, whites and blacks, which the local-maximum detector skips (and so misses white and black
+animals; the fused detector looks at brightness for those).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from ..core.types import Detection
+
+_KERNEL = np.ones((3, 3), np.uint8)
+
+
+def outside_band(hue: np.ndarray, low: int, high: int) -> np.ndarray:
+    """bool mask of pixels whose hue is outside the blue band [low, high]."""
+    return (hue < low) | (hue > high)
+
+
+def non_blue_percent(hue: np.ndarray, low: int, high: int, usable: np.ndarray | None = None) -> float:
+    """Figure 64: % of the (usable) pixels whose hue is outside the blue band."""
+    nb = outside_band(hue, low, high)
+    if usable is None:
+        return 100.0 * float(nb.mean())
+    u = usable > 0
+    n = int(u.sum())
+    return 100.0 * float(nb[u].sum()) / n if n else 0.0
+
+
+def close(mask: np.ndarray, times: int) -> np.ndarray:
+    """Dilate ``times`` then erode ``times`` (3x3), as Figures 67-68 do."""
+    m = mask.astype(np.uint8)
+    if times > 0:
+        m = cv2.erode(cv2.dilate(m, _KERNEL, iterations=times), _KERNEL, iterations=times)
+    return m
+
+
+def components(mask: np.ndarray, min_area: float, detector: str, evidence: tuple[str, ...] = ()) -> list[Detection]:
+    """Connected components (8-connected) of ``mask`` with more than ``min_area`` pixels."""
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    out = []
+    for j in range(1, n):
+        x, y, w, h, area = (int(v) for v in stats[j])
+        if area <= min_area:
+            continue
+        roi = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
+        cs, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y]
+        out.append(Detection(detector, (x, y, w, h), (float(cents[j][0]), float(cents[j][1])), float(area), hull,
+                             evidence=evidence or (detector,)))
+    return out
+
+
+def hue_histogram(hue: np.ndarray, usable: np.ndarray | None = None) -> np.ndarray:
+    h = hue if usable is None else hue[usable > 0]
+    return np.bincount(h.ravel(), minlength=180)[:180]
+
+
+def local_max_hues(hist: np.ndarray, low: int, high: int, share_low: float, share_high: float) -> list[int]:
+    """Figure 67's candidate hues: local maxima of the histogram outside the blue band and off 0 and
+    179, holding between ``share_low`` and ``share_high`` of the pixels."""
+    total = max(int(hist.sum()), 1)
+    out = []
+    for i in range(1, 179):
+        if low <= i <= high:
+            continue
+        share = hist[i] / total
+        if share < share_low or share > share_high:
+            continue
+        if hist[i] > hist[i - 1] and hist[i] > hist[i + 1]:
+            out.append(i)
+    return out
+
+
+def local_max_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None) -> list[Detection]:
+    """Figure 67: pixels of each candidate hue and its two neighbours, closed, components > T_A."""
+    hues = local_max_hues(hue_histogram(hue, usable), cfg.blue_low, cfg.blue_high, cfg.hist_low, cfg.hist_high)
+    if not hues:
+        return []
+    lut = np.zeros(256, np.uint8)
+    for i in hues:
+        lut[max(i - 1, 0):i + 2] = 1
+    mask = lut[hue]
+    if usable is not None:
+        mask &= (usable > 0).astype(np.uint8)
+    return components(close(mask, cfg.morphology), min_area_px(hue.shape, cfg), "local-max")
+
+
+def blue_threshold_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None) -> list[Detection]:
+    """Figure 68: every pixel outside the blue band, closed, components > T_A."""
+    mask = outside_band(hue, cfg.blue_low, cfg.blue_high).astype(np.uint8)
+    if usable is not None:
+        mask &= (usable > 0).astype(np.uint8)
+    return components(close(mask, cfg.morphology), min_area_px(hue.shape, cfg), "blue-threshold")
+
+
+def min_area_px(shape, cfg) -> float:
+    return cfg.min_area_pct / 100.0 * shape[0] * shape[1]
