@@ -425,6 +425,54 @@ def fuse_cmd(
     _truth_summary(res["trajectory"], res["dataset"])
 
 
+@app.command("map")
+def map_cmd(
+    run: Path = typer.Argument(..., help="run folder: results go to RUN/mapping (a fused trajectory is read from RUN/trajectories)"),
+    dataset: Path = typer.Option(..., "--dataset", "-d", help="dataset folder with the camera frames"),
+    trajectory: str = typer.Option("auto", help="auto (fused, else truth) | fused | truth | none | a run trajectory name | a .tum path"),
+    camera: Optional[str] = typer.Option(None, help="camera id, when the dataset has several"),
+    config: Optional[Path] = typer.Option(None, help="YAML with a 'mapping:' section (see MappingConfig; Table 13 defaults)"),
+    altitude: Optional[float] = typer.Option(None, help="m to the ice when the dataset has no nav/altitude.csv"),
+    every: int = typer.Option(1, min=1, help="map every n-th frame"),
+) -> None:
+    """Texture and anomaly mapping along the trajectory (dissertation chapter 6): mapping/frames.csv,
+    anomalies.geojson, detections.coco.json, frames_of_interest.csv, figures, and scores when the
+    dataset has truth."""
+    from pydantic import ValidationError
+
+    from .config import MappingConfig, format_validation_error
+    from .core.errors import IcenavError
+    from .map_run import run_mapping
+
+    base = {}
+    if config is not None:
+        from .io.files import read_yaml
+
+        try:
+            base = (read_yaml(config) or {}).get("mapping", {}) or {}
+        except IcenavError as e:
+            _fail(str(e))
+    try:
+        cfg = MappingConfig(**base)
+    except ValidationError as e:
+        _fail(format_validation_error(str(config) if config else "mapping options", e))
+    res = _with_progress("mapping", lambda cb: run_mapping(dataset, run, trajectory, cfg, camera, altitude, every, progress=cb))
+    for w in res["warnings"]:
+        typer.echo(f"warning: {w}", err=True)
+    skipped = sum(res["skipped"].values())
+    typer.echo(f"{res['valid']} of {res['frames']} frames mapped ({skipped} skipped); trajectory: {res['trajectory']}; "
+               f"mapped anomalies: " + ", ".join(f"{d} {n}" for d, n in res["mapped_anomalies"].items()) +
+               f"; wrote {res['dir']}")
+    if res.get("scores_full"):
+        sc = res["scores_full"]
+        for d, v in sc["detectors"].items():
+            typer.echo(f"  {d:15s} found {v['found']}/{sc['anomalies_visible']} ({v['found_pct']:.1f} %), "
+                       f"false frames {v['false_frames_pct']:.2f} %")
+        m = sc["mapped"]
+        if m["median_error_m"] is not None:
+            typer.echo(f"  mapped centroids: median error {m['median_error_m']:.3f} m, within 0.5 m {m['within_0_5_m_pct']:.1f} %")
+
+
 def main() -> None:
     app()
 

@@ -223,7 +223,11 @@ class MappingConfig(_Model):
                                                           "(OpenCV's qualityLevel is relative to the frame's strongest "
                                                           "corner, which makes smooth ice look textured)")
     gftt_min_distance: int = Field(7, ge=1, description="px")
-    sift_contrast: float = Field(0.04, gt=0, description="SIFT contrastThreshold")
+    sift_contrast: float = Field(0.03, gt=0, description="SIFT contrastThreshold")
+    sift_scale: int = Field(2, ge=1, description="SIFT runs on the frame downscaled by this (4x faster at 2; the blobs "
+                                                 "that make texture are not the finest)")
+    fused_scale: int = Field(2, ge=1, description="the fused detector's cues run on the frame downscaled by this; its "
+                                                  "pixel parameters below are at full resolution")
     # --- Table 13 -------------------------------------------------------------------------------
     cover_radius: int = Field(20, ge=1, description="r, px: coverage circle of each feature (texture)")
     n_cluster: int = Field(20, ge=1, description="N_cluster: k-means k = n / N_cluster (eq. 24)")

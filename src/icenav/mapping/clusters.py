@@ -16,8 +16,8 @@ from ..core.types import Detection
 def kmeans(points: np.ndarray, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(labels (N,), centres (k, 2)) of k-means++ on ``points``; deterministic in ``seed``."""
     cv2.setRNGSeed(seed)
-    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 30, 0.1)
-    _, labels, centres = cv2.kmeans(np.asarray(points, np.float32), k, None, crit, 2, cv2.KMEANS_PP_CENTERS)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.2)
+    _, labels, centres = cv2.kmeans(np.asarray(points, np.float32), k, None, crit, 1, cv2.KMEANS_PP_CENTERS)
     return labels.ravel(), centres
 
 
@@ -29,20 +29,18 @@ def dense_clusters(points: np.ndarray, n_cluster: int, box: int, t_cluster: floa
     if k < 1:
         return []
     labels, centres = kmeans(pts, k, seed) if k > 1 else (np.zeros(len(pts), int), pts.mean(0, keepdims=True))
-    out = []
+    labels = labels.astype(int)
     half = box / 2.0
-    for j in range(k):
+    inside = np.all(np.abs(pts - centres[labels]) <= half, axis=1)
+    size = np.bincount(labels, minlength=k)
+    share = np.bincount(labels, inside.astype(float), minlength=k) / np.maximum(size, 1)
+    out = []
+    for j in np.flatnonzero((size >= min_points) & (share > t_cluster)):
         mine = pts[labels == j]
-        if len(mine) < min_points:
-            continue
-        inside = np.all(np.abs(mine - centres[j]) <= half, axis=1)
-        share = float(inside.mean())
-        if share <= t_cluster:
-            continue
         x0, y0 = np.floor(mine.min(0)).astype(int)
         x1, y1 = np.ceil(mine.max(0)).astype(int)
         outline = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)
         out.append(Detection("features", (int(x0), int(y0), int(x1 - x0 + 1), int(y1 - y0 + 1)),
                              (float(centres[j][0]), float(centres[j][1])), float((x1 - x0 + 1) * (y1 - y0 + 1)),
-                             outline, score=share, evidence=("features",)))
+                             outline, score=float(share[j]), evidence=("features",)))
     return out

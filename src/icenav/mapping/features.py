@@ -56,6 +56,14 @@ class FeatureExtractor:
         c = self.cfg
         g = cv2.GaussianBlur(gray, (0, 0), c.gftt_blur) if c.gftt_blur > 0 else gray
         corners = strong_corners(g, c.gftt_min_eigen, c.max_features, c.gftt_min_distance, mask)
-        kp = self.sift.detect(gray, mask)
-        blobs = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
+        f = c.sift_scale
+        if f > 1:
+            h, w = gray.shape[:2]
+            small = cv2.resize(gray, (w // f, h // f), interpolation=cv2.INTER_AREA)
+            m = None if mask is None else cv2.resize(mask, (w // f, h // f), interpolation=cv2.INTER_NEAREST)
+            kp = self.sift.detect(small, m)
+            blobs = (np.array([k.pt for k in kp], np.float32).reshape(-1, 2) + 0.5) * f - 0.5
+        else:
+            kp = self.sift.detect(gray, mask)
+            blobs = np.array([k.pt for k in kp], np.float32).reshape(-1, 2)
         return MapFeatures(corners, blobs)

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from ..core.types import Detection
+from .hue import label
 
 
 class FlatField:
@@ -53,7 +54,10 @@ def region_candidates(ratio: np.ndarray, scale: int, cfg) -> list[Detection]:
     out = []
     min_area = cfg.region_min_area_pct / 100.0 * ratio.size
     for name, m in (("bright-region", ratio - med > thr), ("dark-region", med - ratio > thr)):
-        n, lab, stats, cents = cv2.connectedComponentsWithStats(m.astype(np.uint8), connectivity=8)
+        m = m.astype(np.uint8)
+        if cv2.countNonZero(m) < min_area:
+            continue
+        n, lab, stats, cents = label(m)
         for j in range(1, n):
             x, y, w, h, area = (int(v) for v in stats[j])
             if area < min_area:

@@ -18,8 +18,8 @@ from ..core.types import Detection
 from .clusters import dense_clusters
 from .features import FeatureExtractor, MapFeatures
 from .flatfield import FlatField, region_candidates
-from .fused import ReliefContext, decide, fused_candidates, is_relief
-from .hue import blue_threshold_detections, local_max_detections, non_blue_percent
+from .fused import ReliefContext, decide, fused_candidates, is_relief, scaled_config
+from .hue import blue_threshold_detections, local_max_detections, non_blue_percent, outside_band
 from .texture import point_cover, texture_class
 
 DETECTORS = ("features", "local-max", "blue-threshold", "fused")
@@ -63,6 +63,7 @@ class FrameMapper:
         self.clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(cfg.clahe_tiles, cfg.clahe_tiles))
         self.extractor = FeatureExtractor(cfg)
         self.flat = FlatField(cfg.flat_scale, cfg.flat_frames)
+        self.small_cfg = scaled_config(cfg, cfg.fused_scale)
 
     def prepare(self, image: np.ndarray) -> np.ndarray:
         g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -85,10 +86,10 @@ class FrameMapper:
         if why:
             return FrameMap(False, why)
         cfg, usable = self.cfg, self.usable
-        gray = self.prepare(image)
-        f = features if features is not None else self.extractor.extract(gray, usable)
+        raw = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        f = features if features is not None else self.extractor.extract(self.clahe.apply(raw), usable)
         pts = f.points
-        tex = point_cover(pts, gray.shape, cfg.cover_radius, usable)
+        tex = point_cover(pts, raw.shape, cfg.cover_radius, usable)
         dets: dict[str, list[Detection]] = {}
         dets["features"] = dense_clusters(pts, cfg.n_cluster, cfg.box, cfg.t_cluster, cfg.cluster_min_points)
         hsv = None
@@ -96,17 +97,17 @@ class FrameMapper:
         if not is_grayscale(image):
             hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
             hue = hsv[..., 0]
-            nb = non_blue_percent(hue, cfg.blue_low, cfg.blue_high, usable)
+            outside = outside_band(hue, cfg.blue_low, cfg.blue_high)
+            nb = non_blue_percent(hue, cfg.blue_low, cfg.blue_high, usable, outside)
             dets["local-max"] = local_max_detections(hue, cfg, usable)
-            dets["blue-threshold"] = blue_threshold_detections(hue, cfg, usable)
-        raw = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        cands = fused_candidates(None if hsv is None else image, raw, tex, dets["features"], cfg, usable)
+            dets["blue-threshold"] = blue_threshold_detections(hue, cfg, usable, outside)
+        cands = fused_candidates(None if hsv is None else image, raw, tex, dets["features"], cfg, usable, self.small_cfg)
         small = self.flat.small(raw if usable is None else np.where(usable > 0, raw, 0).astype(np.uint8))
         ratio = self.flat.ratio(small)
         if ratio is not None:
             cands += region_candidates(ratio, self.flat.scale, cfg)
         self.flat.update(small)
-        return FrameMap(True, "", tex, texture_class(tex, cfg.texture_classes), nb, len(f), dets, cands, gray.shape[:2])
+        return FrameMap(True, "", tex, texture_class(tex, cfg.texture_classes), nb, len(f), dets, cands, raw.shape[:2])
 
 
 class MappingStream:
@@ -128,8 +129,9 @@ class MappingStream:
             out.append((i, t, fm))
         return out
 
-    def push(self, index: int, t: float, image, features: MapFeatures | None = None):
-        fm = self.mapper.process(image, features)
+    def push(self, index: int, t: float, image, features: MapFeatures | None = None, reason: str = ""):
+        """``reason``: the frame could not be read (it is passed through, rejected, in order)."""
+        fm = FrameMap(False, reason) if reason else self.mapper.process(image, features)
         return self._done(self.context.push(t, fm.valid and fm.has_relief, (index, t, fm)))
 
     def finish(self):

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ..core.types import Detection
-from .hue import close, components, min_area_px
+from .hue import close, components, label, min_area_px
 
 
 def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
@@ -36,7 +36,9 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     ca = (R - G) * np.float32(1 / np.sqrt(2))
     cb = (R + G - 2 * B) * np.float32(1 / np.sqrt(6))
     c = np.hypot(ca, cb)
-    sel = c > np.median(c) if usable is None else (c > np.median(c[usable > 0])) & (usable > 0)
+    step = max(1, c.size // 20000)
+    med = float(np.median(c.ravel()[::step] if usable is None else c[usable > 0][::step]))
+    sel = c > med if usable is None else (c > med) & (usable > 0)
     u = np.array([ca[sel].sum(), cb[sel].sum()], float)
     u /= max(np.linalg.norm(u), 1e-9)
     cross = ca * np.float32(-u[1]) + cb * np.float32(u[0])
@@ -105,7 +107,9 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
     for name, sign in (("bright", 1.0), ("dark", -1.0)):
         zz = sign * z
         low = cv2.morphologyEx((zz > 0.5 * cfg.contrast_k).astype(np.uint8), cv2.MORPH_OPEN, k)
-        n, lab, stats, cents = cv2.connectedComponentsWithStats(close(low, 2), connectivity=8)
+        if cv2.countNonZero(low) < cfg.contrast_min_area_px:
+            continue
+        n, lab, stats, cents = label(close(low, 2))
         if n <= 1:
             continue
         peak = np.zeros(n, np.float32)
@@ -156,15 +160,50 @@ def merge_detections(dets: list[Detection], detector: str = "fused") -> list[Det
 RELIEF_SHAPES = ("line", "ring", "open", "region")
 
 
+#: the fused detector's parameters in pixels (lengths) and square pixels (areas), rescaled with the frame
+_LENGTHS = ("contrast_scale", "noise_window", "edge_px", "blob_max_px", "ring_max_px", "colour_blur")
+_AREAS = ("contrast_min_area_px", "edge_blob_min_area_px")
+
+
+def scaled_config(cfg, f: int):
+    """``cfg`` with the fused detector's pixel parameters divided by the downscaling ``f``."""
+    if f <= 1:
+        return cfg
+    up = {k: (max(1, int(round(getattr(cfg, k) / f))) if isinstance(getattr(cfg, k), int) else getattr(cfg, k) / f)
+          for k in _LENGTHS}
+    up["noise_window"] = up["noise_window"] | 1
+    up["edge_px"] = max(1, cfg.edge_px // f)
+    up.update({k: max(1, int(round(getattr(cfg, k) / f ** 2))) for k in _AREAS})
+    up["morphology"] = max(1, cfg.morphology // f)
+    return cfg.model_copy(update=up)
+
+
+def _upscale(d: Detection, f: int) -> Detection:
+    x, y, w, h = d.bbox
+    return Detection(d.detector, (x * f, y * f, w * f, h * f), ((d.centroid[0] + 0.5) * f - 0.5, (d.centroid[1] + 0.5) * f - 0.5),
+                     d.area * f * f, (d.outline + 0.5) * f - 0.5, d.score, d.evidence)
+
+
 def fused_candidates(image: np.ndarray | None, gray: np.ndarray, texture_pct: float, clusters: list[Detection],
-                     cfg, usable: np.ndarray | None = None) -> list[Detection]:
-    """Every cue's candidates in one frame, unmerged.  ``image``: the BGR frame, or None for a
-    grayscale camera (no colour cue)."""
+                     cfg, usable: np.ndarray | None = None, small_cfg=None) -> list[Detection]:
+    """Every cue's candidates in one frame, unmerged, in full-resolution pixels.  ``image``: the BGR
+    frame, or None for a grayscale camera (no colour cue).  The cues run at ``1/cfg.fused_scale``
+    with ``small_cfg`` (``scaled_config``)."""
+    f = cfg.fused_scale
+    sc = small_cfg or scaled_config(cfg, f)
+    if f > 1:
+        h, w = gray.shape[:2]
+        size = (w // f, h // f)
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+        image = None if image is None else cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        usable = None if usable is None else cv2.resize(usable, size, interpolation=cv2.INTER_NEAREST)
     cands: list[Detection] = []
     if image is not None:
-        m = colour_mask(image, cfg, usable)
-        cands += components(close(m, cfg.morphology), min_area_px(gray.shape, cfg), "fused", ("colour",))
-    cands += brightness_candidates(brightness_z(gray, cfg, usable), cfg)
+        m = colour_mask(image, sc, usable)
+        cands += components(close(m, sc.morphology), min_area_px(gray.shape, sc), "fused", ("colour",))
+    cands += brightness_candidates(brightness_z(gray, sc, usable), sc)
+    if f > 1:
+        cands = [_upscale(d, f) for d in cands]
     if texture_pct < cfg.texture_smooth:
         cands += clusters
     return cands

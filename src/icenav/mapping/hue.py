@@ -21,9 +21,11 @@ def outside_band(hue: np.ndarray, low: int, high: int) -> np.ndarray:
     return (hue < low) | (hue > high)
 
 
-def non_blue_percent(hue: np.ndarray, low: int, high: int, usable: np.ndarray | None = None) -> float:
-    """Figure 64: % of the (usable) pixels whose hue is outside the blue band."""
-    nb = outside_band(hue, low, high)
+def non_blue_percent(hue: np.ndarray, low: int, high: int, usable: np.ndarray | None = None,
+                     outside: np.ndarray | None = None) -> float:
+    """Figure 64: % of the (usable) pixels whose hue is outside the blue band (``outside``: that mask,
+    when already computed)."""
+    nb = outside_band(hue, low, high) if outside is None else outside
     if usable is None:
         return 100.0 * float(nb.mean())
     u = usable > 0
@@ -39,9 +41,18 @@ def close(mask: np.ndarray, times: int) -> np.ndarray:
     return m
 
 
+def label(mask: np.ndarray):
+    """(n, labels, stats, centroids) of the 8-connected components of a uint8 mask.  BBDT: the same
+    components as OpenCV's default, computed with statistics about 3x faster on one core."""
+    return cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+
+
 def components(mask: np.ndarray, min_area: float, detector: str, evidence: tuple[str, ...] = ()) -> list[Detection]:
     """Connected components (8-connected) of ``mask`` with more than ``min_area`` pixels."""
-    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    mask = mask.astype(np.uint8)
+    if cv2.countNonZero(mask) <= min_area:
+        return []
+    n, lab, stats, cents = label(mask)
     out = []
     for j in range(1, n):
         x, y, w, h, area = (int(v) for v in stats[j])
@@ -90,9 +101,10 @@ def local_max_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None)
     return components(close(mask, cfg.morphology), min_area_px(hue.shape, cfg), "local-max")
 
 
-def blue_threshold_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None) -> list[Detection]:
+def blue_threshold_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None,
+                              outside: np.ndarray | None = None) -> list[Detection]:
     """Figure 68: every pixel outside the blue band, closed, components > T_A."""
-    mask = outside_band(hue, cfg.blue_low, cfg.blue_high).astype(np.uint8)
+    mask = (outside_band(hue, cfg.blue_low, cfg.blue_high) if outside is None else outside).astype(np.uint8)
     if usable is not None:
         mask &= (usable > 0).astype(np.uint8)
     return components(close(mask, cfg.morphology), min_area_px(hue.shape, cfg), "blue-threshold")

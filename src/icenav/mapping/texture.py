@@ -12,11 +12,21 @@ import numpy as np
 
 
 def coverage_mask(points: np.ndarray, shape: tuple[int, int], radius: int) -> np.ndarray:
-    """uint8 mask (1 inside any feature's disc) of an image of ``shape`` (rows, cols)."""
-    m = np.zeros(shape[:2], np.uint8)
-    for x, y in np.round(np.asarray(points, float).reshape(-1, 2)).astype(int):
-        cv2.circle(m, (int(x), int(y)), int(radius), 1, -1)
-    return m
+    """uint8 mask (1 inside any feature's disc) of an image of ``shape`` (rows, cols): pixels whose
+    Euclidean distance to the nearest feature (rounded to its pixel) is at most ``radius``.  Many
+    features go through a distance transform, which costs the same for 800 or 8000."""
+    h, w = shape[:2]
+    p = np.round(np.asarray(points, float).reshape(-1, 2)).astype(int)
+    p = p[(p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)]
+    if len(p) <= 800:  # drawing is cheaper than the transform for few features; same pixels
+        m = np.zeros((h, w), np.uint8)
+        for x, y in p:
+            cv2.circle(m, (int(x), int(y)), int(radius), 1, -1)
+        return m
+    seeds = np.full((h, w), 255, np.uint8)
+    seeds[p[:, 1], p[:, 0]] = 0
+    d = cv2.distanceTransform(seeds, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return (d <= radius).astype(np.uint8)
 
 
 def point_cover(points: np.ndarray, shape: tuple[int, int], radius: int, usable: np.ndarray | None = None) -> float:
