@@ -67,7 +67,8 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
     from .mapping.georef import AnomalyMerger, pixels_to_ice
 
     cfg = cfg or MappingConfig()
-    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    # frames are checked one by one as they are read: a bad one is a skipped row, not a failed run
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset, check_images=False)
     s = _pick_sensor(ds, "camera", camera, "camera")
     K, T_bc = s.calibration, s.T_body_sensor
     out = Path(out)

@@ -23,7 +23,8 @@ def kmeans(points: np.ndarray, k: int, seed: int = 0) -> tuple[np.ndarray, np.nd
 
 def dense_clusters(points: np.ndarray, n_cluster: int, box: int, t_cluster: float, min_points: int = 5,
                    seed: int = 0) -> list[Detection]:
-    """The clusters that are anomalies, as detections (box = the cluster's points' bounding box)."""
+    """The clusters that are anomalies, as detections (box: around the cluster's points inside its
+    S x S box)."""
     pts = np.asarray(points, np.float32).reshape(-1, 2)
     k = len(pts) // n_cluster
     if k < 1:
@@ -36,7 +37,7 @@ def dense_clusters(points: np.ndarray, n_cluster: int, box: int, t_cluster: floa
     share = np.bincount(labels, inside.astype(float), minlength=k) / np.maximum(size, 1)
     out = []
     for j in np.flatnonzero((size >= min_points) & (share > t_cluster)):
-        mine = pts[labels == j]
+        mine = pts[(labels == j) & inside]  # the knot itself, not the cluster's stragglers
         x0, y0 = np.floor(mine.min(0)).astype(int)
         x1, y1 = np.ceil(mine.max(0)).astype(int)
         outline = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)

@@ -111,6 +111,10 @@ class AnomalyMerger:
         return done
 
 
+def _cross(a, b) -> float:
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def _hull(pts: np.ndarray) -> np.ndarray:
     """Convex hull (monotone chain) of 2-D points."""
     pts = np.unique(np.round(pts, 4), axis=0)
@@ -121,7 +125,7 @@ def _hull(pts: np.ndarray) -> np.ndarray:
     def half(seq):
         h: list = []
         for p in seq:
-            while len(h) >= 2 and np.cross(h[-1] - h[-2], p - h[-2]) <= 0:
+            while len(h) >= 2 and _cross(h[-1] - h[-2], p - h[-2]) <= 0:
                 h.pop()
             h.append(p)
         return h[:-1]

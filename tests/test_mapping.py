@@ -1,0 +1,249 @@
+"""Mapping (dissertation chapter 6): each algorithm against a case whose answer is known."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from icenav.config import MappingConfig
+from icenav.core.lens import CameraIntrinsics
+from icenav.mapping.clusters import dense_clusters
+from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
+from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
+from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
+from icenav.mapping.hue import (blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
+from icenav.mapping.texture import coverage_mask, point_cover, texture_class
+
+H, W = 480, 640
+CFG = MappingConfig()
+
+
+def ice_image(seed=0, hue_deg=190.0, noise=2.0, vignette=True) -> np.ndarray:
+    """Smooth blue ice: one hue, a lamp falloff, sensor noise (BGR uint8)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:H, 0:W]
+    r2 = ((xx - W / 2) ** 2 + (yy - H / 2) ** 2) / (W / 2) ** 2
+    v = 150 * (1 - 0.45 * r2) if vignette else np.full((H, W), 150.0)
+    hsv = np.zeros((H, W, 3), np.uint8)
+    hsv[..., 0] = int(hue_deg / 2)
+    hsv[..., 1] = 170
+    hsv[..., 2] = np.clip(v, 0, 255).astype(np.uint8)
+    img = cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR).astype(np.float32)
+    img += rng.normal(0, noise, img.shape).astype(np.float32)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def disc(img, centre, radius, bgr):
+    out = img.copy()
+    cv2.circle(out, centre, radius, bgr, -1)
+    return out
+
+
+# --- texture (section 6.2.1: the three cases) ----------------------------------------------------
+def test_point_cover_of_the_three_cases():
+    # many, evenly spread: discs of r = 20 on a 41 px grid do not overlap: n discs
+    xs, ys = np.meshgrid(np.arange(20, W - 20, 41), np.arange(20, H - 20, 41))
+    grid = np.column_stack([xs.ravel(), ys.ravel()])
+    even = point_cover(grid, (H, W), 20)
+    disc_px = int(coverage_mask([[100, 100]], (H, W), 20).sum())
+    assert even == pytest.approx(100 * disc_px * len(grid) / (H * W), rel=1e-6)  # no overlap on this grid
+    assert even > 60
+    # as many, packed around one object: at most the 30 px box grown by r on each side
+    rng = np.random.default_rng(0)
+    packed = point_cover(rng.uniform(300, 330, (len(grid), 2)), (H, W), 20)
+    assert packed <= 100 * 70 * 70 / (H * W)
+    # few and spread: n discs without overlap
+    few = point_cover([[100, 100], [300, 100], [500, 100], [100, 380], [500, 380]], (H, W), 20)
+    assert few == pytest.approx(100 * 5 * disc_px / (H * W), rel=1e-9)
+    assert even > 10 * few and even > 10 * packed
+
+
+def test_coverage_mask_distance_transform_equals_drawing():
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 600, (1500, 2))
+    drawn = np.zeros((H, W), np.uint8)
+    for x, y in np.round(pts).astype(int):
+        if x < W and y < H:
+            cv2.circle(drawn, (int(x), int(y)), 20, 1, -1)
+    assert np.array_equal(coverage_mask(pts, (H, W), 20), drawn)
+
+
+def test_point_cover_ignores_the_static_mask_area():
+    usable = np.ones((H, W), np.uint8)
+    usable[:, : W // 2] = 0
+    pts = [[W * 3 // 4, H // 2]]
+    full = point_cover(pts, (H, W), 20)
+    assert point_cover(pts, (H, W), 20, usable) == pytest.approx(2 * full)
+
+
+def test_texture_class_bounds():
+    classes = {"first-year": 1.5, "multi-year": 10.0, "platelet": 80.0, "frazil": 100.0}
+    assert [texture_class(v, classes) for v in (0.2, 5, 50, 95, 100)] == ["first-year", "multi-year", "platelet", "frazil", "frazil"]
+
+
+# --- point-feature anomalies (section 6.2.2) --------------------------------------------------------
+@pytest.mark.parametrize("seed", range(4))
+def test_dense_knot_of_features_is_an_anomaly_and_even_texture_is_not(seed):
+    rng = np.random.default_rng(seed)
+    # sparse features on the left of the frame, a 20 px knot of 48 on the right: k = 3 isolates it
+    spread = rng.uniform([0, 0], [250, H], (12, 2))
+    knot = rng.uniform([400, 200], [420, 220], (48, 2))
+    dets = dense_clusters(np.vstack([spread, knot]), 20, 30, 0.8)
+    assert len(dets) == 1
+    x, y, w, h = dets[0].bbox
+    assert 400 <= x <= 402 and 200 <= y <= 202 and w <= 21 and h <= 21 and dets[0].score == 1.0
+    assert dense_clusters(rng.uniform([0, 0], [W, H], (400, 2)), 20, 30, 0.8) == []  # even texture
+    assert dense_clusters(knot[:15], 20, 30, 0.8) == []  # k = n / N_cluster < 1: nothing to cluster
+
+
+# --- hue (sections 6.2.3-6.2.4) ----------------------------------------------------------------------
+def test_pure_ice_hues_give_zero_non_blue_and_no_detection():
+    img = ice_image()
+    hue = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 0]
+    assert non_blue_percent(hue, 82, 151) == 0.0
+    assert local_max_detections(hue, CFG) == []
+    assert blue_threshold_detections(hue, CFG) == []
+    fm = FrameMapper(CFG, (H, W))
+    r = fm.process(img)
+    assert r.valid and r.non_blue == 0.0 and r.detections["local-max"] == [] and r.candidates == []
+
+
+@pytest.mark.parametrize("bgr", [(40, 200, 200), (40, 160, 60)])  # yellow sponge, green ice
+def test_non_blue_blob_of_known_size_is_found_with_its_area(bgr):
+    img = disc(ice_image(), (300, 240), 25, bgr)
+    area = int(coverage_mask([[300, 240]], (H, W), 25).sum())
+    hue = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 0]
+    assert non_blue_percent(hue, 82, 151) == pytest.approx(100 * area / (H * W), rel=0.02)
+    for dets in (local_max_detections(hue, CFG), blue_threshold_detections(hue, CFG)):
+        assert len(dets) == 1
+        assert dets[0].area == pytest.approx(area, rel=0.03)
+        assert dets[0].centroid == pytest.approx((300, 240), abs=1.0)
+
+
+def test_local_max_hues_skip_band_grey_and_background():
+    hist = np.zeros(180)
+    hist[95] = 90000      # ice: inside the band
+    hist[30] = 500        # a yellow peak
+    hist[29] = hist[31] = 200
+    hist[0] = hist[179] = 5000  # greys
+    hist[60] = 1          # noise: below T_HL
+    hist[10] = 40000      # background: above T_HH
+    assert local_max_hues(hist, 82, 151, 0.0001, 0.1) == [30]
+
+
+def test_grayscale_camera_keeps_texture_and_drops_hue():
+    g = cv2.cvtColor(ice_image(), cv2.COLOR_BGR2GRAY)
+    assert is_grayscale(g) and is_grayscale(cv2.cvtColor(g, cv2.COLOR_GRAY2BGR))
+    r = FrameMapper(CFG, (H, W)).process(disc(g, (300, 240), 12, 255))
+    assert r.valid and np.isfinite(r.texture) and np.isnan(r.non_blue)
+    assert "local-max" not in r.detections and "blue-threshold" not in r.detections
+    assert any("bright-blob" in d.evidence for d in r.candidates)
+
+
+# --- fused detector --------------------------------------------------------------------------------
+@pytest.mark.parametrize("bgr,cue", [((235, 235, 235), "bright-blob"), ((10, 10, 10), "dark-blob")])
+def test_white_and_black_animals_found_by_brightness_and_not_by_hue(bgr, cue):
+    img = disc(ice_image(seed=2), (200, 300), 7, bgr)  # ~150 px: below T_A (92 px is 0.03 %)... and hue-less
+    hue = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 0]
+    assert local_max_detections(hue, CFG) == []
+    r = FrameMapper(CFG, (H, W)).process(img)
+    found = [d for d in r.candidates if cue in d.evidence]
+    assert len(found) == 1 and found[0].centroid == pytest.approx((200, 300), abs=2.0)
+    fused = decide(r.candidates, False, (H, W), CFG)
+    assert len(fused) == 1
+
+
+def test_colour_cue_finds_a_purple_sponge_inside_the_blue_band():
+    # hue 120 (OpenCV) is inside [82, 151]: the dissertation's band misses it; its chroma leaves the ice's
+    hsv = np.uint8([[[120, 150, 170]]])
+    bgr = tuple(int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+    img = disc(ice_image(seed=4), (320, 200), 20, bgr)
+    hue = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 0]
+    assert blue_threshold_detections(hue, CFG) == []
+    m = colour_mask(img, CFG)
+    inside = coverage_mask([[320, 200]], (H, W), 17).astype(bool)
+    assert m[inside].mean() > 0.9 and m[~coverage_mask([[320, 200]], (H, W), 24).astype(bool)].mean() < 1e-4
+
+
+def test_noise_and_vignetting_alone_give_no_fused_candidate():
+    for seed in range(3):
+        z = brightness_z(cv2.cvtColor(ice_image(seed=seed, noise=4.0), cv2.COLOR_BGR2GRAY), CFG)
+        assert brightness_candidates(z, CFG) == []
+        assert abs(float(np.median(z[:8]))) < 0.5  # the frame edges are not dark
+
+
+def test_relief_context_decides_by_the_share_of_frames_with_edges():
+    ctx = ReliefContext(window=10.0, share=0.4)
+    out = []
+    # 0-20 s: an isolated edge at 5 s; 20-40 s: edges in 3 frames of 4 (multi-year walls)
+    for k in range(401):
+        t = k * 0.1
+        has = (abs(t - 5.0) < 0.25) or (t >= 20 and k % 4 != 0)
+        out += ctx.push(t, has, k)
+    out += ctx.finish()
+    assert [k for k, _ in out] == list(range(401))
+    flag = dict(out)
+    assert not flag[50] and all(flag[k] for k in range(260, 401))
+
+
+# --- georeferencing ----------------------------------------------------------------------------------
+def up_camera_pose(x=10.0, y=-3.0, z=5.5, yaw=0.3):
+    from icenav.core.geometry import rot_z, rotation_body_camera, se3
+
+    T_wb = se3(rot_z(yaw), [x, y, z])
+    T_bc = se3(rotation_body_camera(np.pi / 2), [0.4, 0.0, -0.1])
+    return T_wb, T_bc
+
+
+def test_pixels_to_ice_and_back_round_trip_through_the_lens():
+    K = CameraIntrinsics.from_fov(W, H, 70.0, "radtan", (-0.15, 0.05, 0.001, -0.0008, 0.0))
+    T_wb, T_bc = up_camera_pose()
+    T_wc = T_wb @ T_bc
+    px = np.array([[0.0, 0.0], [639, 479], [320, 240], [100, 400]])
+    P = pixels_to_ice(K, T_wc, px, 3.0)
+    assert np.allclose(P[:, 2], 3.0)
+    back, front = world_to_pixels(K, T_wc, P)
+    assert front.all() and np.allclose(back, px, atol=1e-3)
+    # the principal point looks straight up: the ice point right above the camera
+    c = pixels_to_ice(K, T_wc, [[K.cx, K.cy]], 3.0)[0]
+    assert np.allclose(c[:2], T_wc[:2, 3], atol=1e-9)
+
+
+def test_merger_joins_one_object_across_frames_and_keeps_two_apart():
+    m = AnomalyMerger(margin=0.3, window=5)
+    ring = lambda c, r: np.array(c) + r * np.column_stack([np.cos(np.linspace(0, 6.28, 12)), np.sin(np.linspace(0, 6.28, 12))])  # noqa: E731
+    for f in range(10):
+        m.add(f, f * 0.1, [5.0 + 0.01 * f, 2.0], ring([5.0, 2.0], 0.1), 200, (0, 0, 10, 10), {"dark-blob"})
+        m.add(f, f * 0.1, [9.0, 2.0], ring([9.0, 2.0], 0.1), 100, (0, 0, 10, 10), {"colour"})
+    final = m.pop_final(20) + m.finish()
+    assert len(final) == 2
+    a = min(final, key=lambda a: a.position[0])
+    assert a.frames == list(range(10)) and np.allclose(a.position, [5.045, 2.0], atol=1e-3)
+
+
+def test_wgs84_of_a_degree_of_latitude():
+    from icenav.io.geo import local_to_wgs84
+
+    lat, lon = local_to_wgs84(111132.954, 0.0, 45.0, 0.0)  # one degree of latitude at 45 deg is 111 132.954 m
+    assert lat == pytest.approx(46.0, abs=2e-3) and lon == 0.0
+    lat, lon = local_to_wgs84(0.0, 1000.0, -77.85, 166.67)
+    assert lat == -77.85 and lon == pytest.approx(166.67 + 1000 / (6378137 * np.cos(np.radians(77.85)) / (1 - 0.00669438 * np.sin(np.radians(77.85)) ** 2) ** 0.5) * 180 / np.pi, rel=1e-9)
+
+
+def test_stream_returns_every_frame_in_order_with_bad_ones_rejected():
+    fm = FrameMapper(CFG.model_copy(update={"relief_window": 1.0}), (H, W))
+    s = MappingStream(fm)
+    out = []
+    imgs = [ice_image(seed=k) for k in range(4)]
+    for k, img in enumerate(imgs):
+        out += s.push(k, 0.1 * k, img)
+    out += s.push(4, 0.4, np.zeros((100, 100, 3), np.uint8))
+    out += s.push(5, 0.5, None, reason="missing or unreadable image")
+    out += s.push(6, 0.6, np.zeros((H, W, 3), np.uint8))
+    out += s.finish()
+    assert [i for i, _, _ in out] == list(range(7))
+    reasons = {i: fm_.reason for i, _, fm_ in out if not fm_.valid}
+    assert reasons == {4: "wrong size 100x100 (calibration: 640x480)", 5: "missing or unreadable image",
+                       6: "black or saturated frame"}
+    assert all("fused" in fm_.detections for _, _, fm_ in out if fm_.valid)
