@@ -13,7 +13,7 @@ from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
 from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
 from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
 from icenav.mapping.hue import (blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
-from icenav.mapping.texture import coverage_mask, point_cover, texture_class
+from icenav.mapping.texture import coverage_mask, ice_class, point_cover
 
 H, W = 480, 640
 CFG = MappingConfig()
@@ -77,9 +77,11 @@ def test_point_cover_ignores_the_static_mask_area():
     assert point_cover(pts, (H, W), 20, usable) == pytest.approx(2 * full)
 
 
-def test_texture_class_bounds():
-    classes = {"first-year": 1.5, "multi-year": 10.0, "platelet": 80.0, "frazil": 100.0}
-    assert [texture_class(v, classes) for v in (0.2, 5, 50, 95, 100)] == ["first-year", "multi-year", "platelet", "frazil", "frazil"]
+def test_ice_class_from_cover_count_and_relief():
+    assert ice_class(0.4, 2, False, CFG) == "first-year"
+    assert ice_class(3.0, 10, True, CFG) == "multi-year"
+    assert ice_class(75.0, 800, False, CFG) == "platelet"
+    assert ice_class(75.0, 2000, True, CFG) == "frazil"
 
 
 # --- point-feature anomalies (section 6.2.2) --------------------------------------------------------

@@ -267,10 +267,12 @@ class MappingConfig(_Model):
                                                             "below T_A)")
     texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
                                                                  "feature clusters trusted")
-    # --- texture classes (Table 15): upper bounds of % point cover, smooth to rough -----------------
-    texture_classes: dict[str, float] = Field(
-        default_factory=lambda: {"first-year": 1.5, "multi-year": 10.0, "platelet": 80.0, "frazil": 100.0},
-        description="ice type -> upper bound of its % point cover, in increasing order")
+    # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate) --
+    smooth_cover_max: float = Field(40.0, gt=0, le=100, description="% point cover below which the ice is smooth "
+                                                                     "(first-year, or multi-year when its own relief "
+                                                                     "shows edges around most frames)")
+    frazil_features: int = Field(1800, ge=1, description="features per frame from which rough ice is frazil (point "
+                                                         "cover saturates on platelet and frazil alike; the count does not)")
     # --- georeferencing and merging ----------------------------------------------------------------
     merge_distance: float = Field(0.3, ge=0, description="m: detections nearer than this (plus their extents) on the "
                                                          "ice are one mapped anomaly")

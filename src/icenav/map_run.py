@@ -22,7 +22,7 @@ from .io.dataset import Dataset
 from .io.files import read_image, write_yaml
 from .pipeline import _pick_sensor
 
-FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "non_blue_pct", "features",
+FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_ice", "non_blue_pct", "features",
                  "features_det", "local_max_det", "blue_threshold_det", "fused_det", "fused_evidence", "x", "y"]
 DET_COLUMN = {"features": "features_det", "local-max": "local_max_det", "blue-threshold": "blue_threshold_det",
               "fused": "fused_det"}
@@ -125,7 +125,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
                 x, y = float(T_wb[0, 3]), float(T_wb[1, 3])
             if not fm.valid:
                 counts["skipped"][fm.reason] = counts["skipped"].get(fm.reason, 0) + 1
-                w.writerow([i, f"{t:.9f}", 0, fm.reason, "", "", "", "", "", "", "", "", "", f"{x:.4f}", f"{y:.4f}"])
+                w.writerow([i, f"{t:.9f}", 0, fm.reason, *[""] * (len(FRAME_COLUMNS) - 6), f"{x:.4f}", f"{y:.4f}"])
                 continue
             counts["valid"] += 1
             if "local-max" not in fm.detections and not grey_warned:
@@ -133,7 +133,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
                 grey_warned = True
             n = {d: len(fm.detections.get(d, [])) for d in DETECTORS}
             ev = sorted({e for d in fm.detections["fused"] for e in d.evidence})
-            w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class,
+            w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class, int(fm.relief_ice),
                         "" if not np.isfinite(fm.non_blue) else f"{fm.non_blue:.5f}", fm.n_features,
                         *["" if d not in fm.detections else n[d] for d in DETECTORS], ";".join(ev), f"{x:.4f}", f"{y:.4f}"])
             per_frame.append((i, t, fm.texture, fm.non_blue, n, x, y))

@@ -1,7 +1,7 @@
 """Everything mapping computes for one camera frame, as one algorithm object (no I/O).
 
-``FrameMapper.process(image, features=None)`` -> :class:`FrameMap`: texture (% point cover), the texture
-class, non-ice colour (% non-blue), and the detections of each detector: ``features`` (k-means
+``FrameMapper.process(image, features=None)`` -> :class:`FrameMap`: texture (% point cover), the ice
+class it points to, non-ice colour (% non-blue), and the detections of each detector: ``features`` (k-means
 clusters), ``local-max`` and ``blue-threshold`` (hue) and ``fused``.  Features computed by odometry
 can be passed in; otherwise they are extracted here.  A frame that cannot be used gives
 ``valid=False`` and a reason, never an exception.
@@ -20,7 +20,7 @@ from .features import FeatureExtractor, MapFeatures
 from .flatfield import FlatField, region_candidates
 from .fused import ReliefContext, decide, fused_candidates, is_relief, scaled_config
 from .hue import blue_threshold_detections, local_max_detections, non_blue_percent, outside_band
-from .texture import point_cover, texture_class
+from .texture import ice_class, point_cover
 
 DETECTORS = ("features", "local-max", "blue-threshold", "fused")
 
@@ -37,6 +37,8 @@ class FrameMap:
     #: the fused detector's candidates, before the relief context decides (``MappingStream``)
     candidates: list[Detection] = field(default_factory=list)
     shape: tuple[int, int] = (0, 0)
+    #: whether the ice around the frame shows its own relief as edges (set by ``MappingStream``)
+    relief_ice: bool = False
 
     @property
     def has_relief(self) -> bool:
@@ -107,7 +109,7 @@ class FrameMapper:
         if ratio is not None:
             cands += region_candidates(ratio, self.flat.scale, cfg)
         self.flat.update(small)
-        return FrameMap(True, "", tex, texture_class(tex, cfg.texture_classes), nb, len(f), dets, cands, raw.shape[:2])
+        return FrameMap(True, "", tex, ice_class(tex, len(f), False, cfg), nb, len(f), dets, cands, raw.shape[:2])
 
 
 class MappingStream:
@@ -125,7 +127,10 @@ class MappingStream:
         out = []
         for (i, t, fm), relief_ice in decided:
             if fm.valid:
-                fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, self.mapper.cfg)
+                cfg = self.mapper.cfg
+                fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, cfg)
+                fm.relief_ice = relief_ice
+                fm.ice_class = ice_class(fm.texture, fm.n_features, relief_ice, cfg)
             out.append((i, t, fm))
         return out
 

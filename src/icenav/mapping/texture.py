@@ -39,9 +39,11 @@ def point_cover(points: np.ndarray, shape: tuple[int, int], radius: int, usable:
     return 100.0 * float(m[u].sum()) / n if n else 0.0
 
 
-def texture_class(cover_pct: float, classes: dict[str, float]) -> str:
-    """The first class (ordered smooth to rough) whose upper bound is above ``cover_pct``."""
-    for name, upper in classes.items():
-        if cover_pct < upper:
-            return name
-    return list(classes)[-1]
+def ice_class(cover_pct: float, n_features: int, relief_ice: bool, cfg) -> str:
+    """The ice type a frame's texture points to (Table 15): smooth ice (point cover below
+    ``smooth_cover_max``) is first-year, or multi-year when its relief shows edges around most frames
+    (``relief_ice``, from the fused detector's context); rough ice is platelet, or frazil from
+    ``frazil_features`` features on."""
+    if cover_pct < cfg.smooth_cover_max:
+        return "multi-year" if relief_ice else "first-year"
+    return "frazil" if n_features >= cfg.frazil_features else "platelet"
