@@ -249,3 +249,18 @@ def test_stream_returns_every_frame_in_order_with_bad_ones_rejected():
     assert reasons == {4: "wrong size 100x100 (calibration: 640x480)", 5: "missing or unreadable image",
                        6: "black or saturated frame"}
     assert all("fused" in fm_.detections for _, _, fm_ in out if fm_.valid)
+
+
+def test_static_mask_hides_the_vehicle_structure():
+    img = ice_image(seed=5)
+    cv2.rectangle(img, (0, 400), (W - 1, 440), (40, 40, 40), -1)  # a dark strut across the view
+    cv2.rectangle(img, (100, 100), (130, 130), (40, 200, 220), -1)  # and a yellow object
+    mask = np.zeros((H, W), np.uint8)
+    mask[395:446] = 255
+    bare = FrameMapper(CFG, (H, W)).process(img)
+    masked = FrameMapper(CFG, (H, W), static_mask=mask).process(img)
+    in_strut = lambda dets: [d for d in dets if d.bbox[1] + d.bbox[3] > 390]  # noqa: E731
+    assert in_strut(bare.candidates) and in_strut(bare.detections["blue-threshold"])
+    assert not in_strut(masked.candidates) and not in_strut(masked.detections["blue-threshold"])
+    (c,) = [d.centroid for d in masked.detections["blue-threshold"]]
+    assert c == pytest.approx((115, 115), abs=1.0)

@@ -94,7 +94,7 @@ def frames_of_interest(fused_anoms, per_frame, top: int) -> list[list]:
 
 
 def write_products(out: Path, ds, s, cfg, mapped, coco_images, coco_anns, per_frame, traj, traj_name, scorer,
-                   warnings, counts) -> dict:
+                   warnings, counts, ice_of: dict | None = None) -> dict:
     from .mapping.frame import DETECTORS
 
     mdir = out / "mapping"
@@ -144,7 +144,7 @@ def write_products(out: Path, ds, s, cfg, mapped, coco_images, coco_anns, per_fr
     from .mapping.figures import map_figures
 
     figs = map_figures(mdir / "figures", per_frame, {d: [(_apply(align, a.position)[0], a.radius) for a in mapped[d]]
-                                                     for d in DETECTORS}, truth_map, traj is not None, align)
+                                                     for d in DETECTORS}, truth_map, traj is not None, align, ice_of)
     summary = {"frames": counts["frames"], "valid": counts["valid"], "skipped": counts["skipped"],
                "trajectory": traj_name, "mapped_anomalies": {d: len(mapped[d]) for d in DETECTORS},
                "frames_of_interest": len(foi), "warnings": warnings, "figures": [str(f.name) for f in figs]}

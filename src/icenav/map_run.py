@@ -187,5 +187,5 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
     from .map_products import write_products
 
     summary = write_products(out, ds, s, cfg, mapped, coco_images, coco_anns, per_frame, traj, traj_name,
-                             scorer, warnings, counts)
+                             scorer, warnings, counts, labels or {})
     return summary

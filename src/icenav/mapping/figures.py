@@ -36,11 +36,25 @@ def _truth(ax, truth):
         ax.annotate(str(a.id), (a.centre[1], a.centre[0]), fontsize=5, color="0.4", ha="center", va="center")
 
 
+ICE_COLOURS = {"first-year": "#9ecae1", "multi-year": "#c6dbef", "platelet": "#fdd0a2", "frazil": "#d9d9d9"}
+
+
+def _ice_band(ax, ne, idx, ice_of):
+    """The truth ice type under the trajectory as a broad pale band (Figure 69's truth map)."""
+    if not ice_of:
+        return
+    kinds = np.array([ice_of.get(int(i), "") for i in idx])
+    for k, col in ICE_COLOURS.items():
+        sel = kinds == k
+        if sel.any():
+            ax.scatter(ne[sel, 1], ne[sel, 0], s=60, color=col, alpha=0.35, linewidths=0, label=f"truth: {k}")
+
+
 def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tuple]], truth: dict | None,
-                have_positions: bool, align: np.ndarray) -> list[Path]:
+                have_positions: bool, align: np.ndarray, ice_of: dict | None = None) -> list[Path]:
     """``per_frame``: (index, t, texture %, non-blue %, {detector: count}, x, y) in the trajectory's frame;
     ``mapped``: detector -> [(north, east), radius] already in the truth's frame; ``align`` takes
-    trajectory positions there."""
+    trajectory positions there; ``ice_of``: frame index -> truth ice type, when known."""
     plt = _plt()
     out = []
     if not per_frame:
@@ -73,9 +87,12 @@ def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tup
             continue
         fig, ax = plt.subplots(figsize=(8, 7))
         ax.set_facecolor("#1c3550")
+        _ice_band(ax, ne, idx, ice_of)
         _truth(ax, truth)
         sc = ax.scatter(ne[:, 1], ne[:, 0], c=val, cmap=cmap, s=6, vmin=0, vmax=np.nanpercentile(val, 99.5) or 1)
         fig.colorbar(sc, ax=ax, label=label)
+        if ice_of:
+            ax.legend(loc="upper right", fontsize=7, markerscale=0.5)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
@@ -89,6 +106,7 @@ def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tup
     fig, axes = plt.subplots(rows, cols, figsize=(13, 6 * rows), squeeze=False)
     for ax, d in zip(axes.ravel(), dets):
         hit = np.array([p[4].get(d, 0) > 0 for p in per_frame])
+        _ice_band(ax, ne, idx, ice_of)
         _truth(ax, truth)
         ax.scatter(ne[~hit, 1], ne[~hit, 0], s=2, color="tab:red", label="nothing detected")
         ax.scatter(ne[hit, 1], ne[hit, 0], s=2, color="tab:green", label="detection")

@@ -54,21 +54,36 @@ def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     its local robust mean, in local sigmas.  The sigma is the local mean absolute ratio over a wider window (each pixel's share
     capped at ``noise_clip`` times the frame's median, so an object does not hide itself), so vignetted
     corners (more relative noise) and textured ice (platelet ridges) raise the bar where they are."""
-    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.5)
+    g = gray.astype(np.float32)
+    u = None if usable is None else (usable > 0).astype(np.float32)
+    # masked pixels (the vehicle's structure) take no part: normalised convolution
+    g = cv2.GaussianBlur(g, (0, 0), 1.5) if u is None else \
+        cv2.GaussianBlur(g * u, (0, 0), 1.5) / np.maximum(cv2.GaussianBlur(u, (0, 0), 1.5), 1e-3)
     # point-reflected padding continues the lamp's gradient past the frame edge; a mirror would fold it
     # into a ridge and make every border look dark
     pad = int(3 * cfg.contrast_scale) + 1
-    gp = np.pad(g, pad, mode="reflect", reflect_type="odd")
-    bg = cv2.GaussianBlur(gp, (0, 0), cfg.contrast_scale)[pad:-pad, pad:-pad]
+    if u is None:
+        bg = cv2.GaussianBlur(np.pad(g, pad, mode="reflect", reflect_type="odd"), (0, 0), cfg.contrast_scale)[pad:-pad, pad:-pad]
+    else:
+        up = np.pad(u, pad, mode="reflect")
+        num = cv2.GaussianBlur(np.pad(g, pad, mode="reflect", reflect_type="odd") * up, (0, 0), cfg.contrast_scale)
+        bg = (num / np.maximum(cv2.GaussianBlur(up, (0, 0), cfg.contrast_scale), 1e-3))[pad:-pad, pad:-pad]
     r = g / np.maximum(bg, 1.0) - 1.0
+    if u is not None:
+        r *= u
     step = max(1, r.size // 20000)
     typical = float(np.median(np.abs(r.ravel()[::step] if usable is None else r[usable > 0][::step])))
     cap = np.float32(cfg.noise_clip * typical)
     win = (cfg.noise_window, cfg.noise_window)
     # the Gaussian background misses the curvature of the lamp's falloff (vignetted corners come out
     # dark): remove the residual's own slowly varying part, robustly
-    r -= cv2.blur(np.clip(r, -cap, cap), win)
-    local = cv2.blur(np.minimum(np.abs(r), cap), win)
+    def mean(x):  # local mean over the usable pixels only
+        if u is None:
+            return cv2.blur(x, win)
+        return cv2.blur(x * u, win) / np.maximum(cv2.blur(u, win), 1e-3)
+
+    r -= mean(np.clip(r, -cap, cap))
+    local = mean(np.minimum(np.abs(r), cap))
     z = r / (1.25 * np.maximum(local, np.float32(0.5 * typical)))
     e = cfg.edge_px  # the outermost pixels are noisier (less blur support) and unreliable
     if e > 0:

@@ -1,0 +1,147 @@
+"""Mapping on the dissertation's upward all-ice mission (rectangle, 600 m, all four ice types, 12 000
+frames at 10 Hz), against the simulator's labels, beside Tables 14-20: with the truth trajectory and
+with the fused one (sonar + camera, factor graph).  Uses the fusion benchmarks' cached datasets and
+odometry (``fusion_data.py`` makes them).
+
+    .venv/bin/python benchmarks/mapping_reference.py [--mission rectangle-all-up] [--every N] [--calibrate]
+
+``--calibrate`` prints the texture statistics of the surge-all-up mission that the ice-class
+thresholds (``smooth_cover_max``, ``frazil_features``) were chosen on, so they are not fitted to the
+mission they are scored on.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fusion_data import DATA, prepare  # noqa: E402
+
+OUT = DATA / "mapping"
+
+
+def map_one(args):
+    import cv2
+
+    from icenav.map_run import run_mapping
+
+    cv2.setNumThreads(1)
+    ds, run, trajectory, every = args
+    t = time.perf_counter()
+    res = run_mapping(ds, run, trajectory, every=every)
+    return trajectory, res["scores_full"], time.perf_counter() - t, res["frames"]
+
+
+def fused_run(name: str) -> Path:
+    """The fusion reference's odometry run, fused (covariance noise), in a mapping run folder."""
+    import shutil
+
+    from icenav.config import FusionConfig
+    from icenav.pipeline import run_fusion
+
+    ds, run = prepare(name)
+    dst = OUT / f"{name}-fused"
+    if not (dst / "trajectories" / "fused.tum").exists():
+        shutil.rmtree(dst, ignore_errors=True)
+        shutil.copytree(run, dst)
+        run_fusion(dst, ds, FusionConfig(noise="covariance"))
+    return dst
+
+
+def calibrate(every: int) -> None:
+    import cv2
+
+    from icenav.config import MappingConfig
+    from icenav.io.dataset import Dataset
+    from icenav.mapping.frame import FrameMapper
+    from icenav.mapping.texture import point_cover
+
+    ds_path, _ = prepare("surge-all-up")
+    ds = Dataset(ds_path, check_images=False)
+    s = ds.sensors["cam_up"]
+    lab = {int(r[1]): r[3] for r in ds.truth_labels()[1]}
+    fm = FrameMapper(MappingConfig(), (s.height, s.width))
+    vals: dict[str, list] = {}
+    for i in range(0, len(s), every):
+        g = fm.clahe.apply(cv2.cvtColor(s.read(i), cv2.COLOR_BGR2GRAY))
+        F = fm.extractor.extract(g)
+        vals.setdefault(lab[i], []).append((point_cover(F.points, g.shape, 20), len(F)))
+    print(f"\ntexture on surge-all-up, every {every}th frame\n")
+    print("| ice | frames | point cover % p5 / p50 / p95 | features p1 / p50 / p99 |")
+    print("|---|---|---|---|")
+    for k, v in vals.items():
+        v = np.array(v, float)
+        c, n = np.percentile(v[:, 0], [5, 50, 95]), np.percentile(v[:, 1], [1, 50, 99])
+        print(f"| {k} | {len(v)} | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
+
+
+def table(results: dict) -> str:
+    from icenav.map_products import DISSERTATION
+
+    L = []
+    truth = results.get("truth")
+    if truth:
+        L.append("\n| Table 14: texture % (median) | icenav | dissertation |\n|---|---|---|")
+        for g, v in truth["texture"].items():
+            L.append(f"| {g} | {v['median']:.2f} (mean {v['mean']:.2f}, {v['frames']} frames) | {DISSERTATION['texture_pct'].get(g, '-')} |")
+        L.append("\n| Table 15: ice class consistent with the ice type, % | icenav | dissertation |\n|---|---|---|")
+        for g, v in truth["texture_consistent_pct"].items():
+            L.append(f"| {g} | {v:.1f} | {DISSERTATION['texture_consistent_pct'].get(g, '-')} |")
+        L.append("\n| detector | found | coloured found | false frames % | frame accuracy % FY / MY / platelet / frazil | dissertation |\n|---|---|---|---|---|---|")
+        for d, v in truth["detectors"].items():
+            acc = " / ".join(f"{v['frame_accuracy_pct'].get(k, float('nan')):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))
+            ref = DISSERTATION.get(d, {})
+            ra = DISSERTATION["frame_accuracy_pct"].get(d)
+            ref_s = f"found {ref.get('found_pct', '-')} %, false {ref.get('false_frames_pct', '-')} %" + (
+                f", accuracy {' / '.join(str(ra[k]) for k in ('first-year', 'multi-year', 'platelet', 'frazil'))}" if ra else "")
+            L.append(f"| {d} | {v['found']}/{truth['anomalies_visible']} ({v['found_pct']:.1f} %) | {v['coloured_found']}/{v['coloured']} | "
+                     f"{v['false_frames_pct']:.2f} | {acc} | {ref_s} |")
+        L.append("\nfound by kind (fused): " + ", ".join(f"{k} {n}" for k, n in truth["detectors"]["fused"]["found_by_kind"].items()))
+    L.append("\n| trajectory | truth anomalies matched | centroid error median / p90 / max (m) | within 0.5 m |\n|---|---|---|---|")
+    for name, sc in results.items():
+        m = sc["mapped"]
+        if m["median_error_m"] is None:
+            continue
+        L.append(f"| {name} | {m['matched']}/{m['truth_visible']} | {m['median_error_m']:.3f} / {m['p90_error_m']:.3f} / "
+                 f"{m['max_error_m']:.3f} | {m['within_0_5_m_pct']:.1f} % |")
+    return "\n".join(L)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--mission", default="rectangle-all-up")
+    ap.add_argument("--every", type=int, default=1)
+    ap.add_argument("--calibrate", action="store_true")
+    ap.add_argument("--no-fused", action="store_true")
+    a = ap.parse_args()
+    if a.calibrate:
+        calibrate(10)
+        return
+    OUT.mkdir(parents=True, exist_ok=True)
+    ds, _ = prepare(a.mission)
+    jobs = [(ds, OUT / f"{a.mission}-truth", "truth", a.every)]
+    if not a.no_fused:
+        jobs.append((ds, fused_run(a.mission), "fused", a.every))
+    results, timing = {}, {}
+    with ProcessPoolExecutor(max_workers=2) as ex:
+        for traj, sc, dt, n in ex.map(map_one, jobs):
+            results[traj] = sc
+            timing[traj] = (dt, n)
+    (OUT / f"{a.mission}.json").write_text(json.dumps(results, indent=1))
+    print(f"\nmapping reference: {a.mission}, every {a.every} frame(s)")
+    for k, (dt, n) in timing.items():
+        print(f"  {k}: {n} frames in {dt:.0f} s ({n / dt:.1f} frames/s, one core each)")
+    print(table(results))
+
+
+if __name__ == "__main__":
+    main()
