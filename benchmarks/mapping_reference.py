@@ -96,6 +96,10 @@ def table(results: dict) -> str:
         L.append("\n| Table 15: ice class consistent with the ice type, % | icenav | dissertation |\n|---|---|---|")
         for g, v in truth["texture_consistent_pct"].items():
             L.append(f"| {g} | {v:.1f} | {DISSERTATION['texture_consistent_pct'].get(g, '-')} |")
+        st = truth.get("texture_consistent_steady_pct") or {}
+        if st:
+            L.append(f"\naway from ice-type transitions ({st['frames_excluded']} frames within 2.5 m of one left out): " +
+                     ", ".join(f"{k} {v:.1f} %" for k, v in st.items() if k != "frames_excluded" and v is not None))
         L.append("\n| detector | found | coloured found | false frames % | frame accuracy % FY / MY / platelet / frazil | dissertation |\n|---|---|---|---|---|---|")
         for d, v in truth["detectors"].items():
             acc = " / ".join(f"{v['frame_accuracy_pct'].get(k, float('nan')):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))

@@ -193,6 +193,10 @@ def scores_markdown(sc: dict) -> str:
     L += ["", "## Texture consistent with the ice type (Table 15), % of frames", "", "| ice | icenav | dissertation |", "|---|---|---|"]
     for g, v in sc["texture_consistent_pct"].items():
         L.append(f"| {g} | {v:.1f} | {D['texture_consistent_pct'].get(g, '')} |")
+    st = sc.get("texture_consistent_steady_pct") or {}
+    if st:
+        L += ["", f"Away from ice-type transitions ({st['frames_excluded']} frames within 2.5 m of one left out): " +
+              ", ".join(f"{k} {v:.1f} %" for k, v in st.items() if k != "frames_excluded" and v is not None)]
     L += ["", "## Detectors (Tables 17 and 20)", "",
           "| detector | anomalies found | coloured found | false frames % | frame accuracy % (FY / MY / platelet / frazil) | dissertation found / false % |",
           "|---|---|---|---|---|---|"]

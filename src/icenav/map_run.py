@@ -104,6 +104,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
         tl = ds.truth_labels()
         labels = {int(r[1]): r[3] for r in tl[1] if r[0] == s.id} if tl else {}
         truth_poses = ds.truth_poses()
+        truth_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(truth_poses.positions[:, :2], axis=0), axis=1))])
 
     mergers = {d: AnomalyMerger(cfg.merge_distance, window=max(50, int(2 * cfg.relief_window * max(s.rate, 1) / every)))
                for d in DETECTORS}
@@ -158,7 +159,8 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
             if scorer is not None:
                 Tt = truth_poses.at(t)
                 views = projector.views(Tt @ T_bc) if Tt is not None else {}
-                scorer.add(labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views)
+                along = float(np.interp(t, truth_poses.stamps, truth_along))
+                scorer.add(labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views, along)
             for d in DETECTORS:
                 mapped[d] += mergers[d].pop_final(i)
 

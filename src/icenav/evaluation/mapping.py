@@ -20,7 +20,8 @@ COLOURED = ("green-ice", "sponge")  # the kinds whose hue differs from the ice (
 
 
 class MappingScorer:
-    def __init__(self, anomalies: list[TruthAnomaly], detectors: tuple[str, ...], present_px: int = 30):
+    def __init__(self, anomalies: list[TruthAnomaly], detectors: tuple[str, ...], present_px: int = 30,
+                 transition_m: float = 2.5):
         self.anoms = {a.id: a for a in anomalies}
         self.detectors = detectors
         self.present_px = present_px
@@ -32,8 +33,12 @@ class MappingScorer:
         self.by_ice = defaultdict(int)
         self.texture = defaultdict(list)  # group -> values
         self.consistent = defaultdict(lambda: [0, 0])
+        self.transition_m = transition_m
+        self.classes: list[tuple[str, str, float]] = []  # (truth ice, class, distance along the path)
 
-    def add(self, ice_type: str, texture: float, ice_class: str, dets: dict[str, list], views: dict[int, TruthView]):
+    def add(self, ice_type: str, texture: float, ice_class: str, dets: dict[str, list], views: dict[int, TruthView],
+            along: float = float("nan")):
+        """``along``: the frame's distance along the truth path (m), to tell ice-type transitions."""
         self.frames += 1
         self.by_ice[ice_type] += 1
         present = {i for i, v in views.items() if v.area >= self.present_px}
@@ -45,6 +50,7 @@ class MappingScorer:
             c = self.consistent[ice_type]
             c[0] += ice_class == ice_type
             c[1] += 1
+            self.classes.append((ice_type, ice_class, along))
         for d in self.detectors:
             boxes = [x.bbox for x in dets.get(d, [])]
             hit: set[int] = set()
@@ -60,6 +66,26 @@ class MappingScorer:
             self.false_frames[d] += false
             self.correct[d][ice_type] += (not false) and present <= hit
 
+    def _steady(self) -> dict:
+        """Texture consistency away from ice-type transitions: frames more than ``transition_m`` along
+        the path from a change of the truth ice type (the footprint straddles two types there, and the
+        texture moves linearly between them, as the dissertation notes)."""
+        if not self.classes:
+            return {}
+        ice = np.array([c[0] for c in self.classes])
+        cls = np.array([c[1] for c in self.classes])
+        s = np.array([c[2] for c in self.classes], float)
+        if not np.isfinite(s).all():
+            return {}
+        change = s[1:][ice[1:] != ice[:-1]]
+        near = np.zeros(len(s), bool)
+        for c in change:
+            near |= np.abs(s - c) < self.transition_m
+        out = {k: 100.0 * float((cls[(ice == k) & ~near] == k).mean()) for k in sorted(set(ice)) if ((ice == k) & ~near).any()}
+        out["all"] = 100.0 * float((cls[~near] == ice[~near]).mean()) if (~near).any() else None
+        out["frames_excluded"] = int(near.sum())
+        return out
+
     def summary(self) -> dict:
         vis = sorted(self.visible)
         kinds = defaultdict(list)
@@ -73,6 +99,7 @@ class MappingScorer:
                "detectors": {}}
         tot = sum(c[1] for c in self.consistent.values())
         out["texture_consistent_pct"]["all"] = 100.0 * sum(c[0] for c in self.consistent.values()) / tot if tot else None
+        out["texture_consistent_steady_pct"] = self._steady()
         for d in self.detectors:
             f = self.found[d]
             out["detectors"][d] = {
