@@ -264,3 +264,28 @@ def test_static_mask_hides_the_vehicle_structure():
     assert not in_strut(masked.candidates) and not in_strut(masked.detections["blue-threshold"])
     (c,) = [d.centroid for d in masked.detections["blue-threshold"]]
     assert c == pytest.approx((115, 115), abs=1.0)
+
+
+def test_scorer_counts_found_false_and_frame_accuracy():
+    from icenav.core.types import Detection
+    from icenav.evaluation.mapping import MappingScorer
+    from icenav.evaluation.mapping_truth import TruthAnomaly, TruthView, touches
+
+    a = TruthAnomaly(1, "sponge", "first-year", np.array([0.0, 0.0]), 0.1, [np.zeros((4, 2))])
+    b = TruthAnomaly(2, "sea-slug", "first-year", np.array([5.0, 0.0]), 0.1, [np.zeros((4, 2))])
+    view = lambda i, x: TruthView(i, 400, (x, 100, 20, 20), np.ones((20, 20), np.uint8))  # noqa: E731
+    det = lambda x: Detection("fused", (x, 100, 10, 10), (x + 5.0, 105.0), 100.0, np.zeros((0, 2)))  # noqa: E731
+    assert touches((105, 105, 5, 5), view(1, 100)) and not touches((125, 100, 5, 5), view(1, 100))
+    sc = MappingScorer([a, b], ("fused",))
+    sc.add("first-year", 1.0, "first-year", {"fused": [det(100)]}, {1: view(1, 100)}, 0.0)       # hit: correct
+    sc.add("first-year", 1.0, "first-year", {"fused": []}, {2: view(2, 300)}, 1.0)                # miss
+    sc.add("first-year", 1.0, "first-year", {"fused": [det(500)]}, {}, 2.0)                        # false
+    sc.add("platelet", 80.0, "platelet", {"fused": []}, {}, 3.0)                                   # correct
+    s = sc.summary()
+    d = s["detectors"]["fused"]
+    assert s["anomalies_visible"] == 2 and d["found"] == 1 and d["missed"] == [2]
+    assert d["false_frames"] == 1 and d["false_frames_pct"] == 25.0
+    assert d["frame_accuracy_pct"] == {"first-year": pytest.approx(100 / 3), "platelet": 100.0}
+    assert s["texture"]["first-year"]["frames"] == 1  # frames with nothing in view
+    assert s["texture"]["first-year with features"]["frames"] == 2
+    assert s["texture_consistent_pct"]["all"] == 100.0
