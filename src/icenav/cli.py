@@ -219,8 +219,9 @@ def preview(
 @app.command()
 def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="folder for the demo's dataset and preview"),
          distance: float = typer.Option(30.0, help="m of the all-ice s-curve to simulate")) -> None:
-    """Simulate a short all-ice s-curve mission (both cameras + sonar), run sonar and camera odometry
-    and the fusion on it, and write its preview and the trajectories against the truth."""
+    """Simulate a short all-ice s-curve mission (both cameras + sonar), run sonar and camera odometry,
+    the fusion and the mapping on it, and write its preview, the trajectories against the truth and
+    the maps."""
     import time
 
     from .core.errors import IcenavError
@@ -264,6 +265,16 @@ def _demo_navigation(ds_path: Path, out: Path) -> None:
     fig = trajectory_figure({"truth": ds.truth_poses(), "sonar": son["trajectory"], "camera": cam["trajectory"],
                              "fused": fus["trajectory"]}, out / "trajectories.png", f"{ds.name}: odometry and fusion")
     typer.echo(f"trajectories: {fig}")
+    from .map_run import run_mapping
+
+    mp = _with_progress("mapping (cam_up, fused trajectory)", lambda cb: run_mapping(ds_path, run, "fused", camera="cam_up", progress=cb))
+    sc = mp.get("scores_full") or {}
+    f = sc.get("detectors", {}).get("fused", {})
+    m = sc.get("mapped", {})
+    typer.echo(f"mapping: {mp['dir']}  ({mp['mapped_anomalies']['fused']} mapped anomalies"
+               + (f"; {f['found']}/{sc['anomalies_visible']} truth anomalies found, false frames {f['false_frames_pct']:.1f} %" if f else "")
+               + (f"; centroid error median {m['median_error_m']:.2f} m on the fused trajectory" if m.get("median_error_m") is not None else "")
+               + ")")
 
 
 @app.command()
