@@ -122,29 +122,34 @@ def table(results: dict) -> str:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--mission", default="rectangle-all-up")
+    ap.add_argument("--mission", nargs="+", default=["rectangle-all-up", "surge-all-up"])
     ap.add_argument("--every", type=int, default=1)
     ap.add_argument("--calibrate", action="store_true")
-    ap.add_argument("--no-fused", action="store_true")
+    ap.add_argument("--fused", nargs="*", default=["rectangle-all-up"], help="missions also mapped on the fused trajectory")
     a = ap.parse_args()
     if a.calibrate:
         calibrate(10)
         return
     OUT.mkdir(parents=True, exist_ok=True)
-    ds, _ = prepare(a.mission)
-    jobs = [(ds, OUT / f"{a.mission}-truth", "truth", a.every)]
-    if not a.no_fused:
-        jobs.append((ds, fused_run(a.mission), "fused", a.every))
-    results, timing = {}, {}
+    jobs = []
+    for m in a.mission:
+        ds, _ = prepare(m)
+        jobs.append((m, (ds, OUT / f"{m}-truth", "truth", a.every)))
+        if m in (a.fused or []):
+            jobs.append((m, (ds, fused_run(m), "fused", a.every)))
+    results: dict = {}
+    timing = {}
     with ProcessPoolExecutor(max_workers=2) as ex:
-        for traj, sc, dt, n in ex.map(map_one, jobs):
-            results[traj] = sc
-            timing[traj] = (dt, n)
-    (OUT / f"{a.mission}.json").write_text(json.dumps(results, indent=1))
-    print(f"\nmapping reference: {a.mission}, every {a.every} frame(s)")
-    for k, (dt, n) in timing.items():
-        print(f"  {k}: {n} frames in {dt:.0f} s ({n / dt:.1f} frames/s, one core each)")
-    print(table(results))
+        for (m, _), (traj, sc, dt, n) in zip(jobs, ex.map(map_one, [j for _, j in jobs])):
+            results.setdefault(m, {})[traj] = sc
+            timing[(m, traj)] = (dt, n)
+    for m, res in results.items():
+        (OUT / f"{m}.json").write_text(json.dumps(res, indent=1))
+        print(f"\n## mapping reference: {m}, every {a.every} frame(s)")
+        for (mm, k), (dt, n) in timing.items():
+            if mm == m:
+                print(f"  {k}: {n} frames in {dt:.0f} s ({n / dt:.1f} frames/s, one core each)")
+        print(table(res))
 
 
 if __name__ == "__main__":

@@ -78,10 +78,11 @@ def test_point_cover_ignores_the_static_mask_area():
 
 
 def test_ice_class_from_cover_count_and_relief():
-    assert ice_class(0.4, 2, False, CFG) == "first-year"
-    assert ice_class(3.0, 10, True, CFG) == "multi-year"
-    assert ice_class(75.0, 800, False, CFG) == "platelet"
-    assert ice_class(75.0, 2000, True, CFG) == "frazil"
+    assert ice_class(0.4, 2, 0.008, CFG) == "first-year"
+    assert ice_class(0.4, 2, float("nan"), CFG) == "first-year"
+    assert ice_class(3.0, 10, 0.05, CFG) == "multi-year"
+    assert ice_class(75.0, 800, 0.045, CFG) == "platelet"
+    assert ice_class(75.0, 2000, 0.03, CFG) == "frazil"
 
 
 # --- point-feature anomalies (section 6.2.2) --------------------------------------------------------

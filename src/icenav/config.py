@@ -268,9 +268,10 @@ class MappingConfig(_Model):
     texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
                                                                  "feature clusters trusted")
     # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate) --
-    smooth_cover_max: float = Field(40.0, gt=0, le=100, description="% point cover below which the ice is smooth "
-                                                                     "(first-year, or multi-year when its own relief "
-                                                                     "shows edges around most frames)")
+    smooth_cover_max: float = Field(40.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
+                                                                     "first-year, or multi-year by its relief")
+    multiyear_relief: float = Field(0.022, gt=0, description="robust spread of a smooth frame's brightness over the lamp "
+                                                              "pattern above which it is multi-year (domes 0.45 m high)")
     frazil_features: int = Field(1800, ge=1, description="features per frame from which rough ice is frazil (point "
                                                          "cover saturates on platelet and frazil alike; the count does not)")
     # --- georeferencing and merging ----------------------------------------------------------------

@@ -22,7 +22,7 @@ from .io.dataset import Dataset
 from .io.files import read_image, write_yaml
 from .pipeline import _pick_sensor
 
-FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_ice", "non_blue_pct", "features",
+FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_sigma", "relief_ice", "non_blue_pct", "features",
                  "features_det", "local_max_det", "blue_threshold_det", "fused_det", "fused_evidence", "x", "y"]
 DET_COLUMN = {"features": "features_det", "local-max": "local_max_det", "blue-threshold": "blue_threshold_det",
               "fused": "fused_det"}
@@ -134,7 +134,8 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
                 grey_warned = True
             n = {d: len(fm.detections.get(d, [])) for d in DETECTORS}
             ev = sorted({e for d in fm.detections["fused"] for e in d.evidence})
-            w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class, int(fm.relief_ice),
+            w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class,
+                        "" if not np.isfinite(fm.relief_sigma) else f"{fm.relief_sigma:.5f}", int(fm.relief_ice),
                         "" if not np.isfinite(fm.non_blue) else f"{fm.non_blue:.5f}", fm.n_features,
                         *["" if d not in fm.detections else n[d] for d in DETECTORS], ";".join(ev), f"{x:.4f}", f"{y:.4f}"])
             per_frame.append((i, t, fm.texture, fm.non_blue, n, x, y))

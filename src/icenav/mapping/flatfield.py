@@ -45,15 +45,25 @@ class FlatField:
         return cv2.GaussianBlur(small, (0, 0), 1.0) / np.maximum(cv2.GaussianBlur(self.flat, (0, 0), 1.0), 1.0) - 1.0
 
 
-def region_candidates(ratio: np.ndarray, scale: int, cfg) -> list[Detection]:
+def spread(ratio: np.ndarray, usable: np.ndarray | None = None) -> tuple[float, float]:
+    """(median, robust sigma) of the flattened frame: how much the ice's own relief varies the
+    brightness at large scale (multi-year domes: ~0.05; first-year: ~0.01; platelet dunes: ~0.045)."""
+    v = ratio if usable is None else ratio[usable > 0]
+    if v.size == 0:
+        return 0.0, float("nan")
+    med = float(np.median(v))
+    return med, 1.4826 * float(np.median(np.abs(v - med)))
+
+
+def region_candidates(ratio: np.ndarray, scale: int, cfg, usable: np.ndarray | None = None) -> list[Detection]:
     """Bright and dark regions of the flattened frame: beyond ``region_k`` robust sigmas of the frame's
     own spread and at least ``region_min`` in ratio, covering at least ``region_min_area_pct`` of it."""
-    med = float(np.median(ratio))
-    sig = 1.4826 * float(np.median(np.abs(ratio - med)))
+    med, sig = spread(ratio, usable)
     thr = max(cfg.region_k * sig, cfg.region_min)
     out = []
     min_area = cfg.region_min_area_pct / 100.0 * ratio.size
-    for name, m in (("bright-region", ratio - med > thr), ("dark-region", med - ratio > thr)):
+    ok = np.ones(ratio.shape, bool) if usable is None else usable > 0
+    for name, m in (("bright-region", (ratio - med > thr) & ok), ("dark-region", (med - ratio > thr) & ok)):
         m = m.astype(np.uint8)
         if cv2.countNonZero(m) < min_area:
             continue

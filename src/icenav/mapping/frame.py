@@ -17,7 +17,7 @@ import numpy as np
 from ..core.types import Detection
 from .clusters import dense_clusters
 from .features import FeatureExtractor, MapFeatures
-from .flatfield import FlatField, region_candidates
+from .flatfield import FlatField, region_candidates, spread
 from .fused import ReliefContext, decide, fused_candidates, is_relief, scaled_config
 from .hue import blue_threshold_detections, local_max_detections, non_blue_percent, outside_band
 from .texture import ice_class, point_cover
@@ -39,6 +39,8 @@ class FrameMap:
     shape: tuple[int, int] = (0, 0)
     #: whether the ice around the frame shows its own relief as edges (set by ``MappingStream``)
     relief_ice: bool = False
+    #: robust spread of the frame's brightness over the lamp pattern (the ice's large-scale relief)
+    relief_sigma: float = float("nan")
 
     @property
     def has_relief(self) -> bool:
@@ -106,10 +108,18 @@ class FrameMapper:
         cands = fused_candidates(None if hsv is None else image, raw, tex, dets["features"], cfg, usable, self.small_cfg)
         small = self.flat.small(raw if usable is None else np.where(usable > 0, raw, 0).astype(np.uint8))
         ratio = self.flat.ratio(small)
+        relief = float("nan")
         if ratio is not None:
-            cands += region_candidates(ratio, self.flat.scale, cfg)
-        self.flat.update(small)
-        return FrameMap(True, "", tex, ice_class(tex, len(f), False, cfg), nb, len(f), dets, cands, raw.shape[:2])
+            u = None if usable is None else cv2.resize(usable, small.shape[::-1], interpolation=cv2.INTER_NEAREST)
+            cands += region_candidates(ratio, self.flat.scale, cfg, u)
+            relief = spread(ratio, u)[1]
+        if usable is None:
+            self.flat.update(small)
+        else:  # the structure's pixels keep the pattern they had
+            self.flat.update(np.where(cv2.resize(usable, small.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0, small,
+                                      self.flat.flat if self.flat.flat is not None else small))
+        return FrameMap(True, "", tex, ice_class(tex, len(f), relief, cfg), nb, len(f), dets, cands, raw.shape[:2],
+                        relief_sigma=relief)
 
 
 class MappingStream:
@@ -130,7 +140,6 @@ class MappingStream:
                 cfg = self.mapper.cfg
                 fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, cfg)
                 fm.relief_ice = relief_ice
-                fm.ice_class = ice_class(fm.texture, fm.n_features, relief_ice, cfg)
             out.append((i, t, fm))
         return out
 

@@ -254,8 +254,10 @@ def decide(cands: list[Detection], relief_ice: bool, shape, cfg) -> list[Detecti
 
 
 class ReliefContext:
-    """Whether the ice around a frame is relief-textured: the share of frames within ``window`` s
-    (centred) holding a relief-shaped edge exceeds ``share``.  Frames go in with ``push`` and come out,
+    """Whether the ice around a frame is relief-textured: the share of frames holding a relief-shaped
+    edge exceeds ``share`` over the ``window / 2`` s before the frame or over the ``window / 2`` s after
+    it (so the last frames of a multi-year field are judged by the field, not by the smooth ice
+    beyond).  Frames go in with ``push`` and come out,
     decided, ``window / 2`` s later (or at ``finish``): ``(item, relief_ice)``."""
 
     def __init__(self, window: float, share: float):
@@ -277,8 +279,10 @@ class ReliefContext:
             t = self.buf[self.next][0]
             if not final and t_last < t + self.half:
                 break
-            w = [r for (tt, r, _) in self.buf if abs(tt - t) <= self.half]
-            out.append((self.buf[self.next][2], sum(w) > self.share * len(w)))
+            past = [r for (tt, r, _) in self.buf if t - self.half <= tt <= t]
+            future = [r for (tt, r, _) in self.buf if t <= tt <= t + self.half]
+            # either side: at the edge of a multi-year field, the side inside it decides
+            out.append((self.buf[self.next][2], max(sum(past) / len(past), sum(future) / len(future)) > self.share))
             self.next += 1
         # forget what no undecided frame can still see
         t_first = self.buf[self.next][0] if self.next < len(self.buf) else t_last

@@ -39,11 +39,12 @@ def point_cover(points: np.ndarray, shape: tuple[int, int], radius: int, usable:
     return 100.0 * float(m[u].sum()) / n if n else 0.0
 
 
-def ice_class(cover_pct: float, n_features: int, relief_ice: bool, cfg) -> str:
+def ice_class(cover_pct: float, n_features: int, relief_sigma: float, cfg) -> str:
     """The ice type a frame's texture points to (Table 15): smooth ice (point cover below
-    ``smooth_cover_max``) is first-year, or multi-year when its relief shows edges around most frames
-    (``relief_ice``, from the fused detector's context); rough ice is platelet, or frazil from
+    ``smooth_cover_max``) is first-year, or multi-year when its large-scale relief varies the
+    brightness by more than ``multiyear_relief`` (robust sigma of the frame over the lamp pattern;
+    NaN while the pattern is learnt counts as first-year); rough ice is platelet, or frazil from
     ``frazil_features`` features on."""
     if cover_pct < cfg.smooth_cover_max:
-        return "multi-year" if relief_ice else "first-year"
+        return "multi-year" if relief_sigma > cfg.multiyear_relief else "first-year"
     return "frazil" if n_features >= cfg.frazil_features else "platelet"
