@@ -84,6 +84,45 @@ def calibrate(every: int) -> None:
         print(f"| {k} | {len(v)} | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
 
 
+def fused_map_errors(mission: str, run: Path, gate_m: float = 5.0) -> dict:
+    """The fused run's mapped anomalies against the truth, from its files: nearest within ``gate_m``,
+    after aligning the fused trajectory to the truth at its first pose; and the fused trajectory's own
+    position error at each matched anomaly's best view (the map can be no better than the navigation)."""
+    from types import SimpleNamespace
+
+    from icenav.evaluation.mapping_truth import truth_anomalies
+    from icenav.io.dataset import Dataset
+    from icenav.io.tum import read_tum
+    from icenav.map_products import _align, _apply, match_errors
+
+    ds_path, _ = prepare(mission)
+    ds = Dataset(ds_path, check_images=False)
+    truth = ds.truth_poses()
+    traj = read_tum(run / "trajectories" / "fused.tum")
+    A = _align(traj, truth)
+    fc = json.loads((run / "mapping" / "anomalies.geojson").read_text())
+    feats = fc["features"]
+    pos = np.array([_apply(A, [f["properties"]["north"], f["properties"]["east"]])[0] for f in feats]).reshape(-1, 2)
+    rad = np.array([f["properties"]["radius_m"] for f in feats])
+    anoms = {a.id: a for a in truth_anomalies(ds.truth_anomalies())}
+    sc = json.loads((OUT / f"{mission}-truth" / "mapping" / "scores.json").read_text())
+    visible = set(anoms) - set()  # every truth anomaly the truth run saw
+    visible = {i for i in anoms if i not in sc["detectors"]["fused"]["missed"]} if sc else visible
+    out = match_errors(pos, rad, [f["id"] for f in feats], SimpleNamespace(visible=visible, anoms=anoms), gate_m)
+    best = {f["id"]: f["properties"]["best_frame"] for f in feats}
+    stamps = ds.sensors["cam_up"].stamps
+    nav = []
+    for r in out["per_anomaly"]:
+        if r["mapped"] is None:
+            continue
+        t = float(stamps[best[r["mapped"]]])
+        Te, Tt = traj.at(t), truth.at(t)
+        if Te is not None and Tt is not None:
+            nav.append(float(np.linalg.norm((A @ Te)[:2, 3] - Tt[:2, 3])))
+    out["fused_position_error_at_best_view_m"] = {"median": float(np.median(nav)), "max": float(np.max(nav))} if nav else None
+    return out
+
+
 def table(results: dict) -> str:
     from icenav.map_products import DISSERTATION
 
@@ -115,8 +154,10 @@ def table(results: dict) -> str:
         m = sc["mapped"]
         if m["median_error_m"] is None:
             continue
-        L.append(f"| {name} | {m['matched']}/{m['truth_visible']} | {m['median_error_m']:.3f} / {m['p90_error_m']:.3f} / "
-                 f"{m['max_error_m']:.3f} | {m['within_0_5_m_pct']:.1f} % |")
+        nav = m.get("fused_position_error_at_best_view_m")
+        L.append(f"| {name} (gate {m.get('gate_m', 0.5)} m) | {m['matched']}/{m['truth_visible']} | {m['median_error_m']:.3f} / {m['p90_error_m']:.3f} / "
+                 f"{m['max_error_m']:.3f} | {m['within_0_5_m_pct']:.1f} % |"
+                 + (f" navigation error at those views: median {nav['median']:.3f} m, max {nav['max']:.3f} m" if nav else ""))
     return "\n".join(L)
 
 
@@ -144,6 +185,8 @@ def main():
             results.setdefault(m, {})[traj] = sc
             timing[(m, traj)] = (dt, n)
     for m, res in results.items():
+        if "fused" in res:
+            res["fused"]["mapped"] = fused_map_errors(m, OUT / f"{m}-fused")
         (OUT / f"{m}.json").write_text(json.dumps(res, indent=1))
         print(f"\n## mapping reference: {m}, every {a.every} frame(s)")
         for (mm, k), (dt, n) in timing.items():

@@ -135,7 +135,7 @@ def write_products(out: Path, ds, s, cfg, mapped, coco_images, coco_anns, per_fr
         if traj is not None and traj_name != "truth":
             align = _align(traj, truth)
         scores = scorer.summary()
-        scores["mapped"] = centroid_errors(mapped["fused"], scorer, align)
+        scores["mapped"] = centroid_errors(mapped["fused"], scorer, align, 0.5 if traj_name == "truth" else 5.0)
         scores["trajectory"] = traj_name
         scores["dissertation"] = DISSERTATION
         atomic_write_text(mdir / "scores.json", json.dumps(scores, indent=1))
@@ -157,10 +157,15 @@ def write_products(out: Path, ds, s, cfg, mapped, coco_images, coco_anns, per_fr
     return {**summary, "scores_full": scores, "dir": mdir}
 
 
-def centroid_errors(fused, scorer, align) -> dict:
-    """Each visible truth anomaly against the nearest mapped anomaly whose extent reaches it."""
+def centroid_errors(fused, scorer, align, gate_m: float = 0.5) -> dict:
+    """Each visible truth anomaly against the nearest mapped anomaly whose extent comes within
+    ``gate_m`` of its own (0.5 m on the truth trajectory; a few metres on an estimated one, whose drift
+    moves the whole map)."""
     pos = np.array([_apply(align, a.position)[0] for a in fused]).reshape(-1, 2)
-    rad = np.array([a.radius for a in fused])
+    return match_errors(pos, np.array([a.radius for a in fused]), [a.id for a in fused], scorer, gate_m)
+
+
+def match_errors(pos: np.ndarray, rad: np.ndarray, ids: list, scorer, gate_m: float) -> dict:
     used = set()
     errs, rows = [], []
     for i in sorted(scorer.visible):
@@ -169,19 +174,23 @@ def centroid_errors(fused, scorer, align) -> dict:
             break
         d = np.linalg.norm(pos - t.centre, axis=1)
         j = int(np.argmin(d - rad))
-        if d[j] <= t.radius + rad[j] + 0.5:
+        if d[j] <= t.radius + rad[j] + gate_m:
             errs.append(float(d[j]))
             used.add(j)
-            rows.append({"truth": i, "kind": t.kind, "mapped": fused[j].id, "error_m": round(float(d[j]), 3)})
+            rows.append({"truth": i, "kind": t.kind, "mapped": ids[j], "error_m": round(float(d[j]), 3)})
         else:
             rows.append({"truth": i, "kind": t.kind, "mapped": None, "error_m": None})
     e = np.array(errs)
-    return {"matched": len(errs), "truth_visible": len(scorer.visible), "mapped": len(fused),
-            "unmatched_mapped": len(fused) - len(used),
+    return {"gate_m": gate_m, "matched": len(errs), "truth_visible": len(scorer.visible), "mapped": len(pos),
+            "unmatched_mapped": len(pos) - len(used),
             "median_error_m": float(np.median(e)) if len(e) else None,
             "p90_error_m": float(np.percentile(e, 90)) if len(e) else None,
             "max_error_m": float(e.max()) if len(e) else None,
             "within_0_5_m_pct": 100.0 * float((e <= 0.5).mean()) if len(e) else None, "per_anomaly": rows}
+
+
+def _f(v, nd: int = 3) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
 
 
 def scores_markdown(sc: dict) -> str:
@@ -210,7 +219,7 @@ def scores_markdown(sc: dict) -> str:
         L.append(f"- {d}: " + ", ".join(f"{k} {n}" for k, n in v["found_by_kind"].items()))
     m = sc["mapped"]
     L += ["", "## Mapped anomalies (fused detector)", "",
-          f"{m['matched']} of {m['truth_visible']} truth anomalies matched by {m['mapped']} mapped ones "
-          f"({m['unmatched_mapped']} unmatched); centroid error median {m['median_error_m']} m, p90 {m['p90_error_m']} m, "
-          f"max {m['max_error_m']} m; within 0.5 m: {m['within_0_5_m_pct']} %.", ""]
+          f"{m['matched']} of {m['truth_visible']} truth anomalies matched (within {m['gate_m']} m of their extent) by {m['mapped']} mapped ones "
+          f"({m['unmatched_mapped']} unmatched); centroid error median {_f(m['median_error_m'])} m, p90 {_f(m['p90_error_m'])} m, "
+          f"max {_f(m['max_error_m'])} m; within 0.5 m: {_f(m['within_0_5_m_pct'], 1)} %.", ""]
     return "\n".join(L)
