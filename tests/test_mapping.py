@@ -290,3 +290,17 @@ def test_scorer_counts_found_false_and_frame_accuracy():
     assert s["texture"]["first-year"]["frames"] == 1  # frames with nothing in view
     assert s["texture"]["first-year with features"]["frames"] == 2
     assert s["texture_consistent_pct"]["all"] == 100.0
+
+
+def test_relief_context_needs_the_ice_own_relief_too():
+    """Edges in most frames on ice whose large-scale relief is flat (first-year dense with cracks) are
+    anomalies, not multi-year cell walls."""
+    flat, domes = ReliefContext(10.0, 0.4, 0.022), ReliefContext(10.0, 0.4, 0.022)
+    a, b = [], []
+    for k in range(200):
+        t = 0.1 * k
+        a += flat.push(t, k % 4 != 0, k, 0.008)
+        b += domes.push(t, k % 4 != 0, k, 0.05)
+    a += flat.finish()
+    b += domes.finish()
+    assert not any(f for _, f in a) and all(f for _, f in b)

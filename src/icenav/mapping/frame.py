@@ -131,7 +131,7 @@ class MappingStream:
     def __init__(self, mapper: FrameMapper):
         self.mapper = mapper
         c = mapper.cfg
-        self.context = ReliefContext(c.relief_window, c.relief_share)
+        self.context = ReliefContext(c.relief_window, c.relief_share, c.multiyear_relief)
 
     def _done(self, decided):
         out = []
@@ -146,7 +146,8 @@ class MappingStream:
     def push(self, index: int, t: float, image, features: MapFeatures | None = None, reason: str = ""):
         """``reason``: the frame could not be read (it is passed through, rejected, in order)."""
         fm = FrameMap(False, reason) if reason else self.mapper.process(image, features)
-        return self._done(self.context.push(t, fm.valid and fm.has_relief, (index, t, fm)))
+        return self._done(self.context.push(t, fm.valid and fm.has_relief, (index, t, fm),
+                                            fm.relief_sigma if fm.valid else float("nan")))
 
     def finish(self):
         return self._done(self.context.finish())

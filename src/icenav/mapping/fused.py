@@ -254,23 +254,31 @@ def decide(cands: list[Detection], relief_ice: bool, shape, cfg) -> list[Detecti
 
 
 class ReliefContext:
-    """Whether the ice around a frame is relief-textured: the share of frames holding a relief-shaped
-    edge exceeds ``share`` over the ``window / 2`` s before the frame or over the ``window / 2`` s after
-    it (so the last frames of a multi-year field are judged by the field, not by the smooth ice
-    beyond).  Frames go in with ``push`` and come out,
-    decided, ``window / 2`` s later (or at ``finish``): ``(item, relief_ice)``."""
+    """Whether the ice around a frame is relief-textured, judged over the ``window / 2`` s before the
+    frame or over the ``window / 2`` s after it (so the last frames of a multi-year field are judged by
+    the field, not by the smooth ice beyond): more than ``share`` of the frames hold a relief-shaped
+    edge *and* the median large-scale relief (``FrameMap.relief_sigma``) exceeds ``sigma``.  The second
+    test keeps smooth ice dense with cracks and deformations from passing for multi-year ice.  Frames
+    go in with ``push`` and come out, decided, ``window / 2`` s later (or at ``finish``):
+    ``(item, relief_ice)``."""
 
-    def __init__(self, window: float, share: float):
-        self.half, self.share = window / 2.0, share
-        self.buf: list[tuple[float, bool, object]] = []  # (t, has relief, item)
+    def __init__(self, window: float, share: float, sigma: float = 0.0):
+        self.half, self.share, self.sigma = window / 2.0, share, sigma
+        self.buf: list[tuple[float, bool, float, object]] = []  # (t, has relief, relief sigma, item)
         self.next = 0  # index in buf of the first undecided frame
 
-    def push(self, t: float, has_relief: bool, item) -> list[tuple[object, bool]]:
-        self.buf.append((t, has_relief, item))
+    def push(self, t: float, has_relief: bool, item, relief_sigma: float = float("inf")) -> list[tuple[object, bool]]:
+        self.buf.append((t, has_relief, relief_sigma, item))
         return self._decide(final=False)
 
     def finish(self) -> list[tuple[object, bool]]:
         return self._decide(final=True)
+
+    def _side(self, rows) -> bool:
+        if not rows:
+            return False
+        sig = [s for _, _, s, _ in rows if np.isfinite(s)] or [float("inf")]
+        return sum(r for _, r, _, _ in rows) / len(rows) > self.share and float(np.median(sig)) > self.sigma
 
     def _decide(self, final: bool) -> list[tuple[object, bool]]:
         out = []
@@ -279,10 +287,9 @@ class ReliefContext:
             t = self.buf[self.next][0]
             if not final and t_last < t + self.half:
                 break
-            past = [r for (tt, r, _) in self.buf if t - self.half <= tt <= t]
-            future = [r for (tt, r, _) in self.buf if t <= tt <= t + self.half]
-            # either side: at the edge of a multi-year field, the side inside it decides
-            out.append((self.buf[self.next][2], max(sum(past) / len(past), sum(future) / len(future)) > self.share))
+            past = [b for b in self.buf if t - self.half <= b[0] <= t]
+            future = [b for b in self.buf if t <= b[0] <= t + self.half]
+            out.append((self.buf[self.next][3], self._side(past) or self._side(future)))
             self.next += 1
         # forget what no undecided frame can still see
         t_first = self.buf[self.next][0] if self.next < len(self.buf) else t_last
