@@ -261,7 +261,11 @@ def _demo_navigation(ds_path: Path, out: Path) -> None:
     ds = Dataset(ds_path, check_images=False)
     for label, res in (("sonar", son), ("camera", cam), ("fused", fus)):
         typer.echo(f"{label}: {res['tum']}")
-        _truth_summary(res["trajectory"], ds)
+        if res.get("scale_known", True):
+            _truth_summary(res["trajectory"], ds)
+        else:  # unit translations chained: not metres, so not compared in metres
+            typer.echo("  (some camera steps have no metric scale: its trajectory is not compared with the truth; "
+                       "the fusion gives them the sonar's)")
     fig = trajectory_figure({"truth": ds.truth_poses(), "sonar": son["trajectory"], "camera": cam["trajectory"],
                              "fused": fus["trajectory"]}, out / "trajectories.png", f"{ds.name}: odometry and fusion")
     typer.echo(f"trajectories: {fig}")
