@@ -88,8 +88,12 @@ def frames_of_interest(fused_anoms, per_frame, top: int) -> list[list]:
                     rows.append([int(arr[k, 0]), float(arr[k, 1]), round(float((v[k] - base[k]) / max(floor, 6 * mad)), 3),
                                  f"{what} peak {v[k]:.2f} % (baseline {base[k]:.2f} %)"])
     t_of = {int(i): t for i, t, *_ in per_frame}
-    rows = [[i, t if t is not None else t_of.get(int(i), float("nan")), sc, why] for i, t, sc, why in rows]
-    rows.sort(key=lambda r: -r[2])
+    by_frame: dict[int, list] = {}
+    for i, t, sc, why in rows:  # one row per frame: the best score, every reason
+        r = by_frame.setdefault(int(i), [int(i), t if t is not None else t_of.get(int(i), float("nan")), sc, why])
+        if r[3] != why:
+            r[2], r[3] = max(r[2], sc), f"{r[3]}; {why}" if sc <= r[2] else f"{why}; {r[3]}"
+    rows = sorted(by_frame.values(), key=lambda r: -r[2])
     return [[k + 1, *r] for k, r in enumerate(rows[:top])]
 
 
