@@ -62,7 +62,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
                 progress: Callable[[int, int], None] | None = None) -> dict:
     from .config import MappingConfig
     from .evaluation.mapping import MappingScorer
-    from .evaluation.mapping_truth import TruthProjector, truth_anomalies
+    from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
     from .mapping.frame import DETECTORS, FrameMapper, MappingStream, is_grayscale
     from .mapping.georef import AnomalyMerger, pixels_to_ice
 
@@ -99,7 +99,8 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
     if ds.has_truth and ds.truth_anomalies() is not None and ds.truth_world() is not None:
         truths = truth_anomalies(ds.truth_anomalies())
         projector = TruthProjector(truths, K, float(ds.truth_world()["ice_draft"]),
-                                   None if mask is None else (mask == 0).astype(np.uint8))
+                                   None if mask is None else (mask == 0).astype(np.uint8),
+                                   relief=simulated_relief(ds.path / "truth"))
         scorer = MappingScorer(truths, DETECTORS)
         tl = ds.truth_labels()
         labels = {int(r[1]): r[3] for r in tl[1] if r[0] == s.id} if tl else {}

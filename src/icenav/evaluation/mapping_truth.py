@@ -46,13 +46,23 @@ class TruthProjector:
     """``views(T_world_cam)`` -> {anomaly id: TruthView} of the anomalies in a frame."""
 
     def __init__(self, anomalies: list[TruthAnomaly], K: CameraIntrinsics, z_ice: float,
-                 usable: np.ndarray | None = None, margin_px: int = 6, reach: float = 12.0):
+                 usable: np.ndarray | None = None, margin_px: int = 6, reach: float = 12.0, relief=None):
+        """``relief(north, east)``: how far the ice hangs below ``z_ice`` there (m, + toward the vehicle),
+        when known (the simulator's world); on multi-year domes 0.45 m moves an object by up to ~50 px."""
         self.anoms, self.K, self.z_ice = anomalies, K, z_ice
         self.usable = usable
         self.margin = margin_px
         self.reach = reach
         self.centres = np.array([a.centre for a in anomalies]).reshape(-1, 2)
         self.radii = np.array([a.radius for a in anomalies])
+        self.rings = {}
+        for a in anomalies:
+            rr = []
+            for ring in a.rings:
+                P = _densify(ring, 0.02)  # so straight edges stay close to the lens's curved image of them
+                z = np.full(len(P), z_ice) if relief is None else z_ice + np.asarray(relief(P[:, 0], P[:, 1]), float)
+                rr.append(np.column_stack([P, z]))
+            self.rings[a.id] = rr
 
     def views(self, T_world_cam: np.ndarray) -> dict[int, TruthView]:
         H, W = self.K.height, self.K.width
@@ -64,10 +74,8 @@ class TruthProjector:
                 continue
             m = np.zeros((H, W), np.uint8)
             drawn = False
-            for ring in a.rings:
-                # densify so straight edges stay close to the lens's curved image of them
-                P = _densify(ring, 0.02)
-                px, front = world_to_pixels(self.K, T_world_cam, np.column_stack([P, np.full(len(P), self.z_ice)]))
+            for P3 in self.rings[a.id]:
+                px, front = world_to_pixels(self.K, T_world_cam, P3)
                 if not front.all():
                     continue
                 if np.all(px[:, 0] < -W) or np.all(px[:, 0] > 2 * W) or np.all(px[:, 1] < -H) or np.all(px[:, 1] > 2 * H):
@@ -106,3 +114,21 @@ def _densify(ring: np.ndarray, step: float) -> np.ndarray:
         out.append(p + (q - p) * np.linspace(0, 1, n, endpoint=False)[:, None])
     out.append(ring[-1:])
     return np.vstack(out)
+
+
+def simulated_relief(truth_dir):
+    """``relief(north, east)`` of a simulated dataset's ice (from ``truth/simulation.yaml``), or None."""
+    from pathlib import Path
+
+    p = Path(truth_dir) / "simulation.yaml"
+    if not p.is_file():
+        return None
+    from ..config import SimulationConfig
+    from ..io.files import read_yaml
+    from ..sim.mission import build
+
+    try:
+        world = build(SimulationConfig(**read_yaml(p))).world
+    except Exception:  # a truth folder we cannot rebuild is scored on the flat plane
+        return None
+    return lambda n, e: world.relief_at(np.asarray(n, float), np.asarray(e, float))
