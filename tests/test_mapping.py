@@ -221,6 +221,12 @@ def test_merger_joins_one_object_across_frames_and_keeps_two_apart():
         m.add(f, f * 0.1, [9.0, 2.0], ring([9.0, 2.0], 0.1), 100, (0, 0, 10, 10), {"colour"})
     final = m.pop_final(20) + m.finish()
     assert len(final) == 2
+    # a run of detections along a track does not chain into one object metres long
+    chain = AnomalyMerger(margin=0.3, window=5, max_radius=1.5)
+    for f in range(60):
+        chain.add(f, f * 0.1, [0.1 * f, 0.0], ring([0.1 * f, 0.0], 0.1), 50, (0, 0, 5, 5), {"features"})
+    parts = chain.finish()
+    assert len(parts) >= 2 and max(p.radius for p in parts) <= 1.5 + 1e-9
     a = min(final, key=lambda a: a.position[0])
     assert a.frames == list(range(10)) and np.allclose(a.position, [5.045, 2.0], atol=1e-3)
 

@@ -277,6 +277,8 @@ class MappingConfig(_Model):
     # --- georeferencing and merging ----------------------------------------------------------------
     merge_distance: float = Field(0.3, ge=0, description="m: detections nearer than this (plus their extents) on the "
                                                          "ice are one mapped anomaly")
+    max_anomaly_radius: float = Field(1.5, gt=0, description="m: a mapped anomaly grows no larger by merging (the "
+                                                             "largest simulated ones, cracks, are 2.5 m long)")
     min_frames: int = Field(1, ge=1, description="frames a mapped anomaly must be seen in")
     thumbnail_px: int = Field(96, ge=16)
     top_frames: int = Field(50, ge=1, description="length of the frames-of-interest list")

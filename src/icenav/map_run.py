@@ -107,7 +107,8 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
         truth_poses = ds.truth_poses()
         truth_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(truth_poses.positions[:, :2], axis=0), axis=1))])
 
-    mergers = {d: AnomalyMerger(cfg.merge_distance, window=max(50, int(2 * cfg.relief_window * max(s.rate, 1) / every)))
+    mergers = {d: AnomalyMerger(cfg.merge_distance, window=max(50, int(2 * cfg.relief_window * max(s.rate, 1) / every)),
+                                max_radius=cfg.max_anomaly_radius)
                for d in DETECTORS}
     mapped: dict[str, list] = {d: [] for d in DETECTORS}
     coco_images, coco_anns = [], []

@@ -65,11 +65,13 @@ class MappedAnomaly:
 
 class AnomalyMerger:
     """Incremental merging: a georeferenced detection joins the mapped anomaly whose extent it touches
-    (within ``margin`` m), else starts a new one.  Anomalies whose last sighting is more than ``window``
+    (within ``margin`` m) and which it would not stretch beyond ``max_radius``, else starts a new one.  Anomalies whose last sighting is more than ``window``
     frames old are final (``pop_final``) and are never touched again."""
 
-    def __init__(self, margin: float = 0.3, window: int = 50):
-        self.margin, self.window = margin, window
+    def __init__(self, margin: float = 0.3, window: int = 50, max_radius: float = 1.5):
+        """``max_radius``: a mapped anomaly does not grow beyond this by joining (a run of false
+        detections along a track would otherwise chain into one object metres long)."""
+        self.margin, self.window, self.max_radius = margin, window, max_radius
         self.active: list[MappedAnomaly] = []
         self.next_id = 1
 
@@ -80,8 +82,9 @@ class AnomalyMerger:
         r = float(np.max(np.linalg.norm(outline - centre, axis=1))) if len(outline) else 0.0
         best, best_d = None, np.inf
         for a in self.active:
-            d = float(np.linalg.norm(a.position - centre)) - a.radius - r
-            if d < self.margin and d < best_d:
+            c = float(np.linalg.norm(a.position - centre))
+            d = c - a.radius - r
+            if d < self.margin and d < best_d and c + r <= max(self.max_radius, a.radius):
                 best, best_d = a, d
         if best is None:
             best = MappedAnomaly(self.next_id, centre.copy(), r)
