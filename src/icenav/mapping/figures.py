@@ -39,15 +39,21 @@ def _truth(ax, truth):
 ICE_COLOURS = {"first-year": "#9ecae1", "multi-year": "#c6dbef", "platelet": "#fdd0a2", "frazil": "#d9d9d9"}
 
 
-def _ice_band(ax, ne, idx, ice_of):
-    """The truth ice type under the trajectory as a broad pale band (Figure 69's truth map)."""
+def _ice_band(ax, ne, idx, ice_of) -> list:
+    """The truth ice type under the trajectory as a broad pale band (Figure 69's truth map); returns
+    legend handles."""
+    from matplotlib.lines import Line2D
+
     if not ice_of:
-        return
+        return []
     kinds = np.array([ice_of.get(int(i), "") for i in idx])
+    out = []
     for k, col in ICE_COLOURS.items():
         sel = kinds == k
         if sel.any():
-            ax.scatter(ne[sel, 1], ne[sel, 0], s=60, color=col, alpha=0.35, linewidths=0, label=f"truth: {k}")
+            ax.scatter(ne[sel, 1], ne[sel, 0], s=60, color=col, alpha=0.35, linewidths=0)
+            out.append(Line2D([], [], marker="o", ls="", color=col, markersize=8, label=f"truth: {k}"))
+    return out
 
 
 def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tuple]], truth: dict | None,
@@ -87,12 +93,12 @@ def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tup
             continue
         fig, ax = plt.subplots(figsize=(8, 7))
         ax.set_facecolor("#1c3550")
-        _ice_band(ax, ne, idx, ice_of)
+        bands = _ice_band(ax, ne, idx, ice_of)
         _truth(ax, truth)
         sc = ax.scatter(ne[:, 1], ne[:, 0], c=val, cmap=cmap, s=6, vmin=0, vmax=np.nanpercentile(val, 99.5) or 1)
         fig.colorbar(sc, ax=ax, label=label)
-        if ice_of:
-            ax.legend(loc="upper right", fontsize=7, markerscale=0.5)
+        if bands:
+            ax.legend(handles=bands, loc="upper right", fontsize=7)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
@@ -105,18 +111,22 @@ def map_figures(folder: Path, per_frame: list[tuple], mapped: dict[str, list[tup
     rows = (n + 1) // 2
     fig, axes = plt.subplots(rows, cols, figsize=(13, 6 * rows), squeeze=False)
     for ax, d in zip(axes.ravel(), dets):
+        from matplotlib.lines import Line2D
+
         hit = np.array([p[4].get(d, 0) > 0 for p in per_frame])
-        _ice_band(ax, ne, idx, ice_of)
+        bands = _ice_band(ax, ne, idx, ice_of)
         _truth(ax, truth)
-        ax.scatter(ne[~hit, 1], ne[~hit, 0], s=2, color="tab:red", label="nothing detected")
-        ax.scatter(ne[hit, 1], ne[hit, 0], s=2, color="tab:green", label="detection")
+        ax.scatter(ne[~hit, 1], ne[~hit, 0], s=2, color="tab:red")
+        ax.scatter(ne[hit, 1], ne[hit, 0], s=2, color="tab:green")
+        marks = [Line2D([], [], marker="o", ls="", color=c, markersize=5, label=lab)
+                 for c, lab in (("tab:red", "nothing detected"), ("tab:green", "detection"), ("tab:blue", "mapped anomaly"))]
         for (pn, pe), r in mapped.get(d, []):
             ax.add_patch(plt.Circle((pe, pn), max(r, 0.15), color="tab:blue", alpha=0.55))
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(f"{d}: {len(mapped.get(d, []))} mapped anomalies")
         ax.set_xlabel("east (m)")
         ax.set_ylabel("north (m)")
-        ax.legend(loc="upper right", fontsize=7, markerscale=4)
+        ax.legend(handles=bands + marks, loc="upper right", fontsize=7)
     for ax in axes.ravel()[n:]:
         ax.axis("off")
     fig.suptitle("Mapped anomalies (blue) per detector over the truth (grey outlines) (Figures 74, 78)")
