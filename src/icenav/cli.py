@@ -395,6 +395,31 @@ def odometry_camera(
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
 
 
+def _config_section(config: Optional[Path], section: str) -> dict:
+    """The ``section:`` mapping of a YAML config file ({} without a file); a bad file is one line."""
+    if config is None:
+        return {}
+    from .core.errors import IcenavError
+    from .io.files import read_yaml
+
+    try:
+        return (read_yaml(config) or {}).get(section, {}) or {}
+    except IcenavError as e:
+        _fail(str(e))
+
+
+def _validated(model, values: dict, config: Optional[Path], what: str):
+    """``model(**values)``; a validation error is one line naming the file (or the options) and field."""
+    from pydantic import ValidationError
+
+    from .config import format_validation_error
+
+    try:
+        return model(**values)
+    except ValidationError as e:
+        _fail(format_validation_error(str(config) if config else what, e))
+
+
 @app.command("fuse")
 def fuse_cmd(
     run: Path = typer.Argument(..., help="run folder with odometry/<sonar>.csv and/or odometry/<camera>.csv"),
@@ -411,28 +436,15 @@ def fuse_cmd(
     altitude: Optional[bool] = typer.Option(None, "--altitude/--no-altitude", help="altitude-change aiding"),
 ) -> None:
     """Factor-graph fusion of a run's odometry: trajectories/fused.tum and fusion/nodes.csv."""
-    from pydantic import ValidationError
-
-    from .config import FusionConfig, format_validation_error
+    from .config import FusionConfig
     from .pipeline import run_fusion
 
-    try:
-        base = {}
-        if config is not None:
-            from .io.files import read_yaml
-            from .core.errors import IcenavError
-
-            try:
-                base = (read_yaml(config) or {}).get("fusion", {}) or {}
-            except IcenavError as e:
-                _fail(str(e))
-        over = {k: v for k, v in dict(smoother=smoother, noise=noise, robust=robust, lag=lag).items() if v is not None}
-        aid = {k: v for k, v in dict(depth=depth, heading=heading, altitude=altitude).items() if v is not None}
-        if aid:
-            over["aiding"] = {**base.get("aiding", {}), **aid}
-        cfg = FusionConfig(**{**base, **over})
-    except ValidationError as e:
-        _fail(format_validation_error(str(config) if config else "fusion options", e))
+    base = _config_section(config, "fusion")
+    over = {k: v for k, v in dict(smoother=smoother, noise=noise, robust=robust, lag=lag).items() if v is not None}
+    aid = {k: v for k, v in dict(depth=depth, heading=heading, altitude=altitude).items() if v is not None}
+    if aid:
+        over["aiding"] = {**base.get("aiding", {}), **aid}
+    cfg = _validated(FusionConfig, {**base, **over}, config, "fusion options")
     res = _with_progress(f"fusion ({cfg.smoother})", lambda cb: run_fusion(run, dataset, cfg, sonar, camera, progress=cb))
     dropped = ", ".join(f"{v} {k}" for k, v in res["dropped"].items())
     typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s); wrote {res['tum']} "
@@ -453,24 +465,10 @@ def map_cmd(
     """Texture and anomaly mapping along the trajectory (dissertation chapter 6): mapping/frames.csv,
     anomalies.geojson, detections.coco.json, frames_of_interest.csv, figures, and scores when the
     dataset has truth."""
-    from pydantic import ValidationError
-
-    from .config import MappingConfig, format_validation_error
-    from .core.errors import IcenavError
+    from .config import MappingConfig
     from .map_run import run_mapping
 
-    base = {}
-    if config is not None:
-        from .io.files import read_yaml
-
-        try:
-            base = (read_yaml(config) or {}).get("mapping", {}) or {}
-        except IcenavError as e:
-            _fail(str(e))
-    try:
-        cfg = MappingConfig(**base)
-    except ValidationError as e:
-        _fail(format_validation_error(str(config) if config else "mapping options", e))
+    cfg = _validated(MappingConfig, _config_section(config, "mapping"), config, "mapping options")
     res = _with_progress("mapping", lambda cb: run_mapping(dataset, run, trajectory, cfg, camera, altitude, every, progress=cb))
     for w in res["warnings"]:
         typer.echo(f"warning: {w}", err=True)

@@ -20,7 +20,7 @@ from .core.errors import DatasetError, FileFormatError
 from .core.types import Trajectory
 from .io.dataset import Dataset
 from .io.files import read_image, write_yaml
-from .pipeline import _pick_sensor
+from .pipeline import _altitude_series, _pick_sensor
 
 FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_sigma", "relief_ice", "non_blue_pct", "features",
                  "features_det", "local_max_det", "blue_threshold_det", "fused_det", "fused_evidence", "x", "y"]
@@ -75,15 +75,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
     mdir = out / "mapping"
     (mdir / "thumbnails").mkdir(parents=True, exist_ok=True)
     traj, traj_name = resolve_trajectory(out, ds, trajectory)
-    alt_nav = ds.nav("altitude")
-    if alt_nav is not None and len(alt_nav["t"]):
-        def alt_at(t):
-            return float(np.interp(t, alt_nav["t"], alt_nav["altitude"]))
-    elif altitude is not None:
-        def alt_at(t):
-            return float(altitude)
-    else:
-        alt_at = None
+    alt_at = _altitude_series(ds, altitude, required=False)
     warnings: list[str] = []
     if traj is not None and alt_at is None:
         warnings.append("no altitude (nav/altitude.csv or --altitude): detections are not georeferenced")

@@ -47,11 +47,15 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True)
     return Trajectory(stamps, poses)
 
 
-def _altitude_series(ds: Dataset, default: float | None):
+def _altitude_series(ds: Dataset, default: float | None, required: bool = True):
+    """Altitude to the ice at time t: nav/altitude.csv, else ``default``; else an error (or None when
+    not ``required``)."""
     nav = ds.nav("altitude")
     if nav is not None and len(nav["t"]) >= 1:
         return lambda t: float(np.interp(t, nav["t"], nav["altitude"]))
     if default is None:
+        if not required:
+            return None
         raise DatasetError(ds.path / "nav" / "altitude.csv", "missing, and no --altitude given")
     return lambda t: float(default)
 

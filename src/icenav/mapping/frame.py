@@ -64,14 +64,19 @@ class FrameMapper:
         self.cfg = cfg
         self.shape = shape
         self.usable = None if static_mask is None else (static_mask == 0).astype(np.uint8)
+        self._u_small: np.ndarray | None = None
         self.clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(cfg.clahe_tiles, cfg.clahe_tiles))
         self.extractor = FeatureExtractor(cfg)
         self.flat = FlatField(cfg.flat_scale, cfg.flat_frames)
         self.small_cfg = scaled_config(cfg, cfg.fused_scale)
 
-    def prepare(self, image: np.ndarray) -> np.ndarray:
-        g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        return self.clahe.apply(g)
+    def _usable_small(self, shape):
+        """The static mask at the lamp pattern's size (computed once)."""
+        if self.usable is None:
+            return None
+        if self._u_small is None or self._u_small.shape != shape:
+            self._u_small = cv2.resize(self.usable, shape[::-1], interpolation=cv2.INTER_NEAREST)
+        return self._u_small
 
     def check(self, image) -> str:
         if image is None:
@@ -107,17 +112,16 @@ class FrameMapper:
             dets["blue-threshold"] = blue_threshold_detections(hue, cfg, usable, outside)
         cands = fused_candidates(None if hsv is None else image, raw, tex, dets["features"], cfg, usable, self.small_cfg)
         small = self.flat.small(raw if usable is None else np.where(usable > 0, raw, 0).astype(np.uint8))
+        u = self._usable_small(small.shape)
         ratio = self.flat.ratio(small)
         relief = float("nan")
         if ratio is not None:
-            u = None if usable is None else cv2.resize(usable, small.shape[::-1], interpolation=cv2.INTER_NEAREST)
             cands += region_candidates(ratio, self.flat.scale, cfg, u)
             relief = spread(ratio, u)[1]
-        if usable is None:
+        if u is None or self.flat.flat is None:
             self.flat.update(small)
         else:  # the structure's pixels keep the pattern they had
-            self.flat.update(np.where(cv2.resize(usable, small.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0, small,
-                                      self.flat.flat if self.flat.flat is not None else small))
+            self.flat.update(np.where(u > 0, small, self.flat.flat))
         return FrameMap(True, "", tex, ice_class(tex, len(f), relief, cfg), nb, len(f), dets, cands, raw.shape[:2],
                         relief_sigma=relief)
 
