@@ -57,132 +57,177 @@ def resolve_trajectory(run: Path, ds: Dataset, name: str) -> tuple[Trajectory | 
     raise DatasetError(run / "trajectories", f"no trajectory {name!r} (have: {', '.join(have) or 'none'}; or truth, none, a .tum path)")
 
 
+class MapRecorder:
+    """The files of one camera's mapping, frame by frame: ``add(index, t, frame_map, T_world_body)``
+    streams a row to ``mapping/frames.csv.partial`` and feeds the georeferencing, the COCO list and the
+    scorer; ``close(trajectory)`` writes the products.  Picklable between frames (the run's checkpoint):
+    the open file is dropped and reopened at the same byte, so a resumed run continues the same file."""
+
+    def __init__(self, out: Path, ds: Dataset, sensor, cfg, traj_name: str, every: int, alt_at, georef: bool):
+        from .evaluation.mapping import MappingScorer
+        from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
+        from .mapping.frame import DETECTORS
+        from .mapping.georef import AnomalyMerger
+
+        self.out, self.ds_path, self.sensor_id, self.cfg, self.traj_name = Path(out), ds.path, sensor.id, cfg, traj_name
+        self.K, self.T_bc, self.alt_at, self.georef = sensor.calibration, sensor.T_body_sensor, alt_at, georef
+        self.mdir = self.out / "mapping"
+        (self.mdir / "thumbnails").mkdir(parents=True, exist_ok=True)
+        self.warnings: list[str] = []
+        if traj_name != "none" and alt_at is None:
+            self.warnings.append("no altitude (nav/altitude.csv or --altitude): detections are not georeferenced")
+        mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
+        write_yaml(self.mdir / "config.yaml", {"mapping": cfg.model_dump(), "dataset": str(ds.path), "camera": sensor.id,
+                                               "trajectory": traj_name, "every": every})
+        self.scorer = self.projector = None
+        self.labels: dict = {}
+        if ds.has_truth and ds.truth_anomalies() is not None and ds.truth_world() is not None:
+            truths = truth_anomalies(ds.truth_anomalies())
+            self.projector = TruthProjector(truths, self.K, float(ds.truth_world()["ice_draft"]),
+                                            None if mask is None else (mask == 0).astype(np.uint8),
+                                            relief=simulated_relief(ds.path / "truth"))
+            self.scorer = MappingScorer(truths, DETECTORS)
+            tl = ds.truth_labels()
+            self.labels = {int(r[1]): r[3] for r in tl[1] if r[0] == sensor.id} if tl else {}
+            self.truth_poses = ds.truth_poses()
+            self.truth_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.truth_poses.positions[:, :2], axis=0), axis=1))])
+        window = max(50, int(2 * cfg.relief_window * max(sensor.rate, 1) / every))
+        self.mergers = {d: AnomalyMerger(cfg.merge_distance, window=window, max_radius=cfg.max_anomaly_radius)
+                        for d in DETECTORS}
+        self.mapped: dict[str, list] = {d: [] for d in DETECTORS}
+        self.coco_images: list = []
+        self.coco_anns: list = []
+        self.per_frame: list[tuple] = []  # (index, t, texture, non_blue, detections per detector, x, y) for the figures
+        self.final = self.mdir / "frames.csv"
+        self.part = self.final.with_name(self.final.name + ".partial")
+        self.counts = {"frames": 0, "valid": 0, "skipped": {}}
+        self._grey_warned = False
+        self._fh = open(self.part, "w", newline="")
+        self._w = csv.writer(self._fh, lineterminator="\n")
+        self._w.writerow(FRAME_COLUMNS)
+
+    # --- checkpoint support --------------------------------------------------------------------
+    def __getstate__(self):
+        self._fh.flush()
+        st = self.__dict__.copy()
+        st["_offset"] = self._fh.tell()
+        del st["_fh"], st["_w"]
+        return st
+
+    def __setstate__(self, st):
+        offset = st.pop("_offset")
+        self.__dict__.update(st)
+        self._fh = open(self.part, "r+", newline="")
+        self._fh.truncate(offset)
+        self._fh.seek(offset)
+        self._w = csv.writer(self._fh, lineterminator="\n")
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    # --- frames --------------------------------------------------------------------------------
+    def add(self, i: int, t: float, fm, T_wb: np.ndarray | None) -> None:
+        from .mapping.frame import DETECTORS
+        from .mapping.georef import pixels_to_ice
+
+        w, K = self._w, self.K
+        self.counts["frames"] += 1
+        x = y = float("nan")
+        if T_wb is not None:
+            x, y = float(T_wb[0, 3]), float(T_wb[1, 3])
+        if not fm.valid:
+            self.counts["skipped"][fm.reason] = self.counts["skipped"].get(fm.reason, 0) + 1
+            w.writerow([i, f"{t:.9f}", 0, fm.reason, *[""] * (len(FRAME_COLUMNS) - 6), f"{x:.4f}", f"{y:.4f}"])
+            return
+        self.counts["valid"] += 1
+        if "local-max" not in fm.detections and not self._grey_warned:
+            self.warnings.append("grayscale camera: the hue detectors (local-max, blue-threshold) and the colour cue are off")
+            self._grey_warned = True
+        n = {d: len(fm.detections.get(d, [])) for d in DETECTORS}
+        ev = sorted({e for d in fm.detections["fused"] for e in d.evidence})
+        w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class,
+                    "" if not np.isfinite(fm.relief_sigma) else f"{fm.relief_sigma:.5f}", int(fm.relief_ice),
+                    "" if not np.isfinite(fm.non_blue) else f"{fm.non_blue:.5f}", fm.n_features,
+                    *["" if d not in fm.detections else n[d] for d in DETECTORS], ";".join(ev), f"{x:.4f}", f"{y:.4f}"])
+        self.per_frame.append((i, t, fm.texture, fm.non_blue, n, x, y))
+        self.coco_images.append({"id": i + 1, "file_name": f"{self.sensor_id}/{i:06d}.png", "width": K.width,
+                                 "height": K.height, "t": round(t, 9)})
+        for d, dets in fm.detections.items():
+            for det in dets:
+                seg = [round(float(v), 1) for v in det.outline.ravel()] if len(det.outline) >= 3 else []
+                self.coco_anns.append({"image_id": i + 1, "category": d, "bbox": det.bbox, "area": det.area,
+                                       "segmentation": seg, "score": det.score,
+                                       "attributes": {"evidence": list(det.evidence)}})
+        if self.georef and T_wb is not None:
+            T_wc = T_wb @ self.T_bc
+            z_ice = T_wb[2, 3] - self.alt_at(t)
+            for d, dets in fm.detections.items():
+                for det in dets:
+                    P = pixels_to_ice(K, T_wc, np.vstack([det.centroid, det.outline]), z_ice)
+                    ok = np.isfinite(P[:, 0])
+                    if not ok[0]:
+                        continue
+                    self.mergers[d].add(i, t, P[0, :2], P[1:][ok[1:], :2], det.area, det.bbox, set(det.evidence))
+        if self.scorer is not None:
+            Tt = self.truth_poses.at(t)
+            views = self.projector.views(Tt @ self.T_bc) if Tt is not None else {}
+            along = float(np.interp(t, self.truth_poses.stamps, self.truth_along))
+            self.scorer.add(self.labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views, along)
+        for d in DETECTORS:
+            self.mapped[d] += self.mergers[d].pop_final(i)
+
+    def close(self, traj: Trajectory | None) -> dict:
+        """Rename the frame table and write the products; ``traj`` is the trajectory the positions came from."""
+        from .map_products import write_products
+        from .mapping.frame import DETECTORS
+
+        self._fh.close()
+        os.replace(self.part, self.final)
+        for d in DETECTORS:
+            self.mapped[d] += self.mergers[d].finish()
+            self.mapped[d] = [a for a in self.mapped[d] if len(a.frames) >= self.cfg.min_frames]
+        ds = Dataset(self.ds_path, check_images=False)
+        s = _pick_sensor(ds, "camera", self.sensor_id, "camera")
+        return write_products(self.out, ds, s, self.cfg, self.mapped, self.coco_images, self.coco_anns, self.per_frame,
+                              traj, self.traj_name, self.scorer, self.warnings, self.counts, self.labels)
+
+
+def read_frame(sensor, i: int):
+    """(image, "") or (None, why): a frame that cannot be read is a rejected frame, not a failed run."""
+    try:
+        return sensor.read(i), ""
+    except FileFormatError as e:
+        return None, e.problem
+
+
 def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", cfg=None, camera: str | None = None,
                 altitude: float | None = None, every: int = 1,
                 progress: Callable[[int, int], None] | None = None) -> dict:
     from .config import MappingConfig
-    from .evaluation.mapping import MappingScorer
-    from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
-    from .mapping.frame import DETECTORS, FrameMapper, MappingStream, is_grayscale
-    from .mapping.georef import AnomalyMerger, pixels_to_ice
+    from .mapping.frame import FrameMapper, MappingStream
 
     cfg = cfg or MappingConfig()
     # frames are checked one by one as they are read: a bad one is a skipped row, not a failed run
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset, check_images=False)
     s = _pick_sensor(ds, "camera", camera, "camera")
-    K, T_bc = s.calibration, s.T_body_sensor
     out = Path(out)
-    mdir = out / "mapping"
-    (mdir / "thumbnails").mkdir(parents=True, exist_ok=True)
     traj, traj_name = resolve_trajectory(out, ds, trajectory)
     alt_at = _altitude_series(ds, altitude, required=False)
-    warnings: list[str] = []
-    if traj is not None and alt_at is None:
-        warnings.append("no altitude (nav/altitude.csv or --altitude): detections are not georeferenced")
-    georef = traj is not None and alt_at is not None
+    rec = MapRecorder(out, ds, s, cfg, traj_name, every, alt_at, georef=traj is not None and alt_at is not None)
     mask = read_image(s.static_mask, 0) if s.static_mask is not None else None
-    mapper = FrameMapper(cfg, (K.height, K.width), mask)
-    stream = MappingStream(mapper)
-    write_yaml(mdir / "config.yaml", {"mapping": cfg.model_dump(), "dataset": str(ds.path), "camera": s.id,
-                                      "trajectory": traj_name, "every": every})
+    stream = MappingStream(FrameMapper(cfg, (s.calibration.height, s.calibration.width), mask))
 
-    # truth, for the scores
-    scorer = projector = labels = None
-    if ds.has_truth and ds.truth_anomalies() is not None and ds.truth_world() is not None:
-        truths = truth_anomalies(ds.truth_anomalies())
-        projector = TruthProjector(truths, K, float(ds.truth_world()["ice_draft"]),
-                                   None if mask is None else (mask == 0).astype(np.uint8),
-                                   relief=simulated_relief(ds.path / "truth"))
-        scorer = MappingScorer(truths, DETECTORS)
-        tl = ds.truth_labels()
-        labels = {int(r[1]): r[3] for r in tl[1] if r[0] == s.id} if tl else {}
-        truth_poses = ds.truth_poses()
-        truth_along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(truth_poses.positions[:, :2], axis=0), axis=1))])
-
-    mergers = {d: AnomalyMerger(cfg.merge_distance, window=max(50, int(2 * cfg.relief_window * max(s.rate, 1) / every)),
-                                max_radius=cfg.max_anomaly_radius)
-               for d in DETECTORS}
-    mapped: dict[str, list] = {d: [] for d in DETECTORS}
-    coco_images, coco_anns = [], []
-    per_frame: list[tuple] = []  # (index, t, texture, non_blue, detections per detector, x, y) for the figures
-    final = mdir / "frames.csv"
-    part = final.with_name(final.name + ".partial")
-    counts = {"frames": 0, "valid": 0, "skipped": {}}
-    grey_warned = False
-
-    def handle(done, w):
-        nonlocal grey_warned
+    def handle(done):
         for i, t, fm in done:
-            counts["frames"] += 1
-            T_wb = traj.at(t) if traj is not None else None
-            x = y = float("nan")
-            if T_wb is not None:
-                x, y = float(T_wb[0, 3]), float(T_wb[1, 3])
-            if not fm.valid:
-                counts["skipped"][fm.reason] = counts["skipped"].get(fm.reason, 0) + 1
-                w.writerow([i, f"{t:.9f}", 0, fm.reason, *[""] * (len(FRAME_COLUMNS) - 6), f"{x:.4f}", f"{y:.4f}"])
-                continue
-            counts["valid"] += 1
-            if "local-max" not in fm.detections and not grey_warned:
-                warnings.append("grayscale camera: the hue detectors (local-max, blue-threshold) and the colour cue are off")
-                grey_warned = True
-            n = {d: len(fm.detections.get(d, [])) for d in DETECTORS}
-            ev = sorted({e for d in fm.detections["fused"] for e in d.evidence})
-            w.writerow([i, f"{t:.9f}", 1, "", f"{fm.texture:.4f}", fm.ice_class,
-                        "" if not np.isfinite(fm.relief_sigma) else f"{fm.relief_sigma:.5f}", int(fm.relief_ice),
-                        "" if not np.isfinite(fm.non_blue) else f"{fm.non_blue:.5f}", fm.n_features,
-                        *["" if d not in fm.detections else n[d] for d in DETECTORS], ";".join(ev), f"{x:.4f}", f"{y:.4f}"])
-            per_frame.append((i, t, fm.texture, fm.non_blue, n, x, y))
-            coco_images.append({"id": i + 1, "file_name": f"{s.id}/{i:06d}.png", "width": K.width, "height": K.height,
-                                "t": round(t, 9)})
-            for d, dets in fm.detections.items():
-                for det in dets:
-                    seg = [round(float(v), 1) for v in det.outline.ravel()] if len(det.outline) >= 3 else []
-                    coco_anns.append({"image_id": i + 1, "category": d, "bbox": det.bbox, "area": det.area,
-                                      "segmentation": seg, "score": det.score,
-                                      "attributes": {"evidence": list(det.evidence)}})
-            if georef and T_wb is not None:
-                T_wc = T_wb @ T_bc
-                z_ice = T_wb[2, 3] - alt_at(t)
-                for d, dets in fm.detections.items():
-                    for det in dets:
-                        P = pixels_to_ice(K, T_wc, np.vstack([det.centroid, det.outline]), z_ice)
-                        ok = np.isfinite(P[:, 0])
-                        if not ok[0]:
-                            continue
-                        mergers[d].add(i, t, P[0, :2], P[1:][ok[1:], :2], det.area, det.bbox, set(det.evidence))
-            if scorer is not None:
-                Tt = truth_poses.at(t)
-                views = projector.views(Tt @ T_bc) if Tt is not None else {}
-                along = float(np.interp(t, truth_poses.stamps, truth_along))
-                scorer.add(labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views, along)
-            for d in DETECTORS:
-                mapped[d] += mergers[d].pop_final(i)
+            rec.add(i, t, fm, traj.at(t) if traj is not None else None)
 
     idx = list(range(0, len(s), max(1, every)))
-    with open(part, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(FRAME_COLUMNS)
-        for k, i in enumerate(idx):
-            t = float(s.stamps[i])
-            try:
-                img = s.read(i)
-                why = ""
-            except FileFormatError as e:
-                img, why = None, e.problem
-            handle(stream.push(i, t, img, reason=why), w)
-            if k % 200 == 0:
-                fh.flush()
-            if progress:
-                progress(k + 1, len(idx))
-        handle(stream.finish(), w)
-    os.replace(part, final)
-    for d in DETECTORS:
-        mapped[d] += mergers[d].finish()
-        mapped[d] = [a for a in mapped[d] if len(a.frames) >= cfg.min_frames]
-
-    from .map_products import write_products
-
-    summary = write_products(out, ds, s, cfg, mapped, coco_images, coco_anns, per_frame, traj, traj_name,
-                             scorer, warnings, counts, labels or {})
-    return summary
+    for k, i in enumerate(idx):
+        img, why = read_frame(s, i)
+        handle(stream.push(i, float(s.stamps[i]), img, reason=why))
+        if k % 200 == 0:
+            rec.flush()
+        if progress:
+            progress(k + 1, len(idx))
+    handle(stream.finish())
+    return rec.close(traj)

@@ -22,7 +22,7 @@ from .graph import GraphEmitter, NavSeries
 from .smoothers import NodeEstimate, make_smoother
 from .steps import StepBuilder
 
-__all__ = ["fuse", "fuse_stream", "FusionResult", "NavSeries", "node_sigmas"]
+__all__ = ["fuse", "fuse_stream", "FusionStream", "FusionResult", "NavSeries", "node_sigmas"]
 
 
 @dataclass
@@ -62,6 +62,55 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
     return fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera))
 
 
+class FusionStream:
+    """Push-style fusion, for a loop that owns the sensor streams: ``push(kind, motion)`` as each motion
+    arrives ("sonar" | "camera"), ``finish()`` at the end.  ``on_node(node, sources)`` receives each node
+    once it is final: as it leaves the fixed-lag window, or at ``finish()`` for the other smoothers."""
+
+    def __init__(self, cfg: FusionConfig | None = None, nav: NavSeries | None = None,
+                 on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None):
+        self.cfg = cfg = cfg or FusionConfig()
+        self.t_start = time.perf_counter()
+        self.builder = StepBuilder(cfg)
+        self.emitter = GraphEmitter(cfg, nav)
+        self.on_node = on_node
+        final = (lambda node: on_node(node, self.emitter.pop_sources(node.key))) if on_node else None
+        self._final = final
+        self.smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final, sigmas_every=cfg.sigmas_every)
+        self.streaming = cfg.smoother != "batch"
+        self.pushed = 0
+
+    def _commit(self, steps) -> None:
+        for st in steps:
+            if not self.emitter.count:
+                self.smoother.add(self.emitter.start(st.t0))
+            prev = self.smoother.estimate(self.emitter.count - 1) if self.streaming else None
+            self.smoother.add(self.emitter.add(st, prev))
+
+    def push(self, kind: str, m: Motion) -> None:
+        (self.builder.add_sonar if kind == "sonar" else self.builder.add_camera)(m)
+        self.pushed += 1
+        if self.streaming:
+            self._commit(self.builder.steps())
+
+    def finish(self, covariances: bool = True) -> FusionResult:
+        cfg = self.cfg
+        self._commit(self.builder.steps(final=True))
+        nodes = self.smoother.finish(covariances=covariances)
+        sources_of = [self.emitter.sources.get(nd.key, ("", "", "")) for nd in nodes]
+        if self.on_node is not None and cfg.smoother == "fixed-lag":
+            nodes, sources_of = [], []
+        elif self.on_node is not None:
+            for node in nodes:
+                self._final(node)
+        stamps = [nd.t for nd in nodes]
+        poses = [nd.T for nd in nodes]
+        sig = np.array([node_sigmas(nd) for nd in nodes]).reshape(-1, 6)
+        return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
+                            self.builder.dropped, time.perf_counter() - self.t_start, cfg.smoother,
+                            getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0))
+
+
 def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
                 on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None,
                 progress: Callable[[int, int], None] | None = None, covariances: bool = True,
@@ -69,44 +118,13 @@ def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None
     """Fuse motions as they arrive: ``arrivals`` yields ("sonar" | "camera", Motion) and may be an
     endless generator.  ``on_node`` (fixed-lag) receives each node as it leaves the window (then the
     result holds no poses: they were streamed).  ``progress(done, total)`` counts motions."""
-    cfg = cfg or FusionConfig()
-    t_start = time.perf_counter()
-    builder = StepBuilder(cfg)
-    emitter = GraphEmitter(cfg, nav)
-
-    def final(node: NodeEstimate):
-        on_node(node, emitter.pop_sources(node.key))
-
-    smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final if on_node else None, sigmas_every=cfg.sigmas_every)
-    streaming = cfg.smoother != "batch"
-
-    def commit(steps):
-        for st in steps:
-            if not emitter.count:
-                smoother.add(emitter.start(st.t0))
-            prev = smoother.estimate(emitter.count - 1) if streaming else None
-            smoother.add(emitter.add(st, prev))
-
+    fs = FusionStream(cfg, nav, on_node)
     n = 0
     for n, (kind, m) in enumerate(arrivals, 1):
-        (builder.add_sonar if kind == "sonar" else builder.add_camera)(m)
-        if streaming:
-            commit(builder.steps())
+        fs.push(kind, m)
         if progress is not None and n % 200 == 0:
             progress(n, total or n)
-    commit(builder.steps(final=True))
-    nodes = smoother.finish(covariances=covariances)
-    sources_of = [emitter.sources.get(nd.key, ("", "", "")) for nd in nodes]
-    if on_node is not None and cfg.smoother == "fixed-lag":
-        nodes, sources_of = [], []
-    elif on_node is not None:
-        for node in nodes:
-            final(node)
-    stamps = [nd.t for nd in nodes]
-    poses = [nd.T for nd in nodes]
-    sig = np.array([node_sigmas(nd) for nd in nodes]).reshape(-1, 6)
+    res = fs.finish(covariances)
     if progress is not None:
         progress(n, total or n)
-    return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
-                        builder.dropped, time.perf_counter() - t_start, cfg.smoother,
-                        getattr(smoother, "update_times", []), getattr(smoother, "iterations", 0))
+    return res
