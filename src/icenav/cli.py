@@ -33,19 +33,21 @@ def _with_progress(label: str, run):
 
 
 def _progress(label: str):
-    """A rich progress bar on stderr (frames done, frames/s, time left) as a callback(done, total)."""
+    """A rich progress bar on stderr (frames done, frames/s, time left, and a status text when the
+    caller gives one) as a callback(done, total[, status])."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskProgressColumn, TextColumn, TimeRemainingColumn
 
     prog = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(), TaskProgressColumn(),
-                    TextColumn("{task.fields[fps]} frames/s"), TimeRemainingColumn(), console=Console(stderr=True))
-    task = prog.add_task(label, total=None, fps="-")
+                    TextColumn("{task.fields[fps]} frames/s"), TimeRemainingColumn(), TextColumn("{task.fields[status]}"),
+                    console=Console(stderr=True))
+    task = prog.add_task(label, total=None, fps="-", status="")
 
-    def cb(done: int, total: int) -> None:
+    def cb(done: int, total: int, status: str = "") -> None:
         if not prog.live.is_started:
             prog.start()
         speed = prog.tasks[0].speed
-        prog.update(task, completed=done, total=total, fps=f"{speed:.1f}" if speed else "-")
+        prog.update(task, completed=done, total=total, fps=f"{speed:.1f}" if speed else "-", status=status)
         if done >= total:
             prog.stop()
 
@@ -484,6 +486,55 @@ def map_cmd(
         m = sc["mapped"]
         if m["median_error_m"] is not None:
             typer.echo(f"  mapped centroids: median error {m['median_error_m']:.3f} m, within 0.5 m {m['within_0_5_m_pct']:.1f} %")
+
+
+@app.command("run")
+def run_cmd(
+    dataset: Optional[Path] = typer.Argument(None, help="dataset folder (not needed with --resume)"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder"),
+    config: Optional[Path] = typer.Option(None, help="YAML run configuration (icenav config dump prints the defaults)"),
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from its last checkpoint"),
+) -> None:
+    """One pass over a dive: sonar and camera odometry, streaming fusion and mapping, written as they go."""
+    from .config import RunConfig, load_yaml_config
+    from .core.errors import IcenavError
+    from .streaming import run_dive
+
+    try:
+        if resume:
+            if config is not None:
+                _fail("--resume continues with the run's own config.yaml; --config cannot change it")
+            cfg = None
+        else:
+            if dataset is None:
+                _fail("give the DATASET folder (or --resume OUT)")
+            cfg = load_yaml_config(config, RunConfig) if config else RunConfig()
+    except IcenavError as e:
+        _fail(str(e))
+    res = _with_progress("resuming" if resume else "run", lambda cb: run_dive(dataset, out, cfg, resume, progress=cb))
+    parts = [f"{res['frames']} frames in {res['wall_s']:.1f} s ({res['real_time_factor']:.1f}x real time)"]
+    for name in ("sonar", "camera"):
+        if name in res:
+            r = res[name]
+            parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid")
+    parts.append(f"{res['fused_nodes']} fused nodes")
+    if "mapping" in res:
+        parts.append("mapped anomalies " + ", ".join(f"{d} {n}" for d, n in res["mapping"]["mapped_anomalies"].items()))
+    typer.echo("; ".join(parts) + f"; wrote {out}")
+
+
+config_app = typer.Typer(no_args_is_help=True, help="Run configuration.")
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("dump")
+def config_dump() -> None:
+    """Print the default run configuration as YAML (edit it, pass it to icenav run --config)."""
+    import yaml
+
+    from .config import RunConfig
+
+    typer.echo(yaml.safe_dump(RunConfig().model_dump(mode="json"), sort_keys=False), nl=False)
 
 
 def main() -> None:

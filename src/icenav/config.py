@@ -290,3 +290,32 @@ class MappingConfig(_Model):
         if v <= lo:
             raise ValueError(f"must be above blue_low ({lo})")
         return v
+
+
+class SonarOdometryConfig(_Model):
+    method: Literal["lk-rigid", "farneback", "ecc", "phase-correlation"] = Field(
+        "lk-rigid", description="sonar motion estimator (chapter 7; phase-correlation: Hurtos et al. 2015)")
+    sensor: str | None = Field(None, description="sonar id (default: the dataset's first)")
+
+
+class CameraOdometryConfig(_Model):
+    method: Literal["auto", "homography", "essential"] = Field("auto", description="camera motion model (chapter 5)")
+    sensor: str | None = Field(None, description="camera id (default: the first up-looking camera, else the first)")
+
+
+def _streaming_fusion() -> "FusionConfig":
+    return FusionConfig(smoother="fixed-lag")
+
+
+class RunConfig(_Model):
+    """``icenav run``: one pass over a dive.  ``icenav config dump`` prints these defaults."""
+
+    sonar: SonarOdometryConfig = Field(default_factory=SonarOdometryConfig)
+    camera: CameraOdometryConfig = Field(default_factory=CameraOdometryConfig)
+    fusion: FusionConfig = Field(default_factory=_streaming_fusion,
+                                 description="fixed-lag streams final poses (bounded memory); batch and isam2 "
+                                             "give their poses at the end, so mapping georeferences then")
+    mapping: MappingConfig = Field(default_factory=MappingConfig)
+    map: bool = Field(True, description="texture and anomaly mapping on the odometry camera's frames")
+    altitude: float | None = Field(None, gt=0, description="m to the ice when the dataset has no nav/altitude.csv")
+    checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")

@@ -194,7 +194,7 @@ def match_errors(pos: np.ndarray, rad: np.ndarray, ids: list, scorer, gate_m: fl
 
 
 def _f(v, nd: int = 3) -> str:
-    return "-" if v is None else f"{v:.{nd}f}"
+    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{nd}f}"
 
 
 def scores_markdown(sc: dict) -> str:
@@ -205,7 +205,7 @@ def scores_markdown(sc: dict) -> str:
         L.append(f"| {g} | {v['mean']:.2f} | {v['median']:.2f} | {v['frames']} | {D['texture_pct'].get(g, '')} |")
     L += ["", "## Texture consistent with the ice type (Table 15), % of frames", "", "| ice | icenav | dissertation |", "|---|---|---|"]
     for g, v in sc["texture_consistent_pct"].items():
-        L.append(f"| {g} | {v:.1f} | {D['texture_consistent_pct'].get(g, '')} |")
+        L.append(f"| {g} | {_f(v, 1)} | {D['texture_consistent_pct'].get(g, '')} |")
     st = sc.get("texture_consistent_steady_pct") or {}
     if st:
         L += ["", f"Away from ice-type transitions ({st['frames_excluded']} frames within 2.5 m of one left out): " +
@@ -214,10 +214,10 @@ def scores_markdown(sc: dict) -> str:
           "| detector | anomalies found | coloured found | false frames % | frame accuracy % (FY / MY / platelet / frazil) | dissertation found / false % |",
           "|---|---|---|---|---|---|"]
     for d, v in sc["detectors"].items():
-        acc = " / ".join(f"{v['frame_accuracy_pct'].get(k, float('nan')):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))
+        acc = " / ".join(_f(v['frame_accuracy_pct'].get(k), 1) for k in ("first-year", "multi-year", "platelet", "frazil"))
         ref = D.get(d, {})
-        L.append(f"| {d} | {v['found']}/{sc['anomalies_visible']} ({v['found_pct']:.1f} %) | {v['coloured_found']}/{v['coloured']} | "
-                 f"{v['false_frames_pct']:.2f} | {acc} | {ref.get('found_pct', '-')} / {ref.get('false_frames_pct', '-')} |")
+        L.append(f"| {d} | {v['found']}/{sc['anomalies_visible']} ({_f(v['found_pct'], 1)} %) | {v['coloured_found']}/{v['coloured']} | "
+                 f"{_f(v['false_frames_pct'], 2)} | {acc} | {ref.get('found_pct', '-')} / {ref.get('false_frames_pct', '-')} |")
     L += ["", "Found by kind:", ""]
     for d, v in sc["detectors"].items():
         L.append(f"- {d}: " + ", ".join(f"{k} {n}" for k, n in v["found_by_kind"].items()))

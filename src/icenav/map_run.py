@@ -9,8 +9,6 @@ No algorithm lives here.
 
 from __future__ import annotations
 
-import csv
-import os
 from pathlib import Path
 from typing import Callable
 
@@ -19,7 +17,7 @@ import numpy as np
 from .core.errors import DatasetError, FileFormatError
 from .core.types import Trajectory
 from .io.dataset import Dataset
-from .io.files import read_image, write_yaml
+from .io.files import StreamedFile, read_image, write_yaml
 from .pipeline import _altitude_series, _pick_sensor
 
 FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_sigma", "relief_ice", "non_blue_pct", "features",
@@ -61,11 +59,10 @@ class MapRecorder:
     """The files of one camera's mapping, frame by frame: ``add(index, t, frame_map, T_world_body)``
     streams a row to ``mapping/frames.csv.partial`` and feeds the georeferencing, the COCO list and the
     scorer; ``close(trajectory)`` writes the products.  Picklable between frames (the run's checkpoint):
-    the open file is dropped and reopened at the same byte, so a resumed run continues the same file."""
+    its frame table reopens at the byte it had reached, so a resumed run continues the same file."""
 
     def __init__(self, out: Path, ds: Dataset, sensor, cfg, traj_name: str, every: int, alt_at, georef: bool):
         from .evaluation.mapping import MappingScorer
-        from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
         from .mapping.frame import DETECTORS
         from .mapping.georef import AnomalyMerger
 
@@ -76,17 +73,13 @@ class MapRecorder:
         self.warnings: list[str] = []
         if traj_name != "none" and alt_at is None:
             self.warnings.append("no altitude (nav/altitude.csv or --altitude): detections are not georeferenced")
-        mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
         write_yaml(self.mdir / "config.yaml", {"mapping": cfg.model_dump(), "dataset": str(ds.path), "camera": sensor.id,
                                                "trajectory": traj_name, "every": every})
         self.scorer = self.projector = None
         self.labels: dict = {}
         if ds.has_truth and ds.truth_anomalies() is not None and ds.truth_world() is not None:
-            truths = truth_anomalies(ds.truth_anomalies())
-            self.projector = TruthProjector(truths, self.K, float(ds.truth_world()["ice_draft"]),
-                                            None if mask is None else (mask == 0).astype(np.uint8),
-                                            relief=simulated_relief(ds.path / "truth"))
-            self.scorer = MappingScorer(truths, DETECTORS)
+            self.projector = self._projector(ds, sensor)
+            self.scorer = MappingScorer(self.projector.anoms, DETECTORS)
             tl = ds.truth_labels()
             self.labels = {int(r[1]): r[3] for r in tl[1] if r[0] == sensor.id} if tl else {}
             self.truth_poses = ds.truth_poses()
@@ -98,39 +91,39 @@ class MapRecorder:
         self.coco_images: list = []
         self.coco_anns: list = []
         self.per_frame: list[tuple] = []  # (index, t, texture, non_blue, detections per detector, x, y) for the figures
-        self.final = self.mdir / "frames.csv"
-        self.part = self.final.with_name(self.final.name + ".partial")
         self.counts = {"frames": 0, "valid": 0, "skipped": {}}
         self._grey_warned = False
-        self._fh = open(self.part, "w", newline="")
-        self._w = csv.writer(self._fh, lineterminator="\n")
-        self._w.writerow(FRAME_COLUMNS)
+        self.table = StreamedFile(self.mdir / "frames.csv", FRAME_COLUMNS)
 
-    # --- checkpoint support --------------------------------------------------------------------
-    def __getstate__(self):
-        self._fh.flush()
+    @staticmethod
+    def _projector(ds: Dataset, sensor):
+        """The truth anomalies as seen by this camera, on the simulated ice's relief."""
+        from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
+
+        mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
+        return TruthProjector(truth_anomalies(ds.truth_anomalies()), sensor.calibration, float(ds.truth_world()["ice_draft"]),
+                              None if mask is None else (mask == 0).astype(np.uint8), relief=simulated_relief(ds.path / "truth"))
+
+    def __getstate__(self):  # the projector holds the rebuilt simulated world: remade, not pickled
         st = self.__dict__.copy()
-        st["_offset"] = self._fh.tell()
-        del st["_fh"], st["_w"]
+        st["projector"] = None
         return st
 
     def __setstate__(self, st):
-        offset = st.pop("_offset")
         self.__dict__.update(st)
-        self._fh = open(self.part, "r+", newline="")
-        self._fh.truncate(offset)
-        self._fh.seek(offset)
-        self._w = csv.writer(self._fh, lineterminator="\n")
+        if self.scorer is not None:
+            ds = Dataset(self.ds_path, check_images=False)
+            self.projector = self._projector(ds, _pick_sensor(ds, "camera", self.sensor_id, "camera"))
 
     def flush(self) -> None:
-        self._fh.flush()
+        self.table.flush()
 
     # --- frames --------------------------------------------------------------------------------
     def add(self, i: int, t: float, fm, T_wb: np.ndarray | None) -> None:
         from .mapping.frame import DETECTORS
         from .mapping.georef import pixels_to_ice
 
-        w, K = self._w, self.K
+        w, K = self.table, self.K
         self.counts["frames"] += 1
         x = y = float("nan")
         if T_wb is not None:
@@ -181,8 +174,7 @@ class MapRecorder:
         from .map_products import write_products
         from .mapping.frame import DETECTORS
 
-        self._fh.close()
-        os.replace(self.part, self.final)
+        self.table.close()
         for d in DETECTORS:
             self.mapped[d] += self.mergers[d].finish()
             self.mapped[d] = [a for a in self.mapped[d] if len(a.frames) >= self.cfg.min_frames]

@@ -47,17 +47,39 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True)
     return Trajectory(stamps, poses)
 
 
+def odometry_trajectory(out: Path, sensor_id: str, motions: list[Motion], t_first: float):
+    """Chain one sensor's motions into ``trajectories/<sensor>.tum`` -> (trajectory, path, scale_known).
+    When any accepted step has no metric scale (essential matrix) the file is ``<sensor>.unscaled.tum``:
+    its translations are directions, never metres."""
+    scale_known = not any(m.valid and not m.scale_known for m in motions)
+    traj = integrate(motions, t_first)
+    tum = Path(out) / "trajectories" / f"{sensor_id}{'' if scale_known else '.unscaled'}.tum"
+    tum.parent.mkdir(parents=True, exist_ok=True)
+    write_tum(tum, traj)
+    return traj, tum, scale_known
+
+
 def _altitude_series(ds: Dataset, default: float | None, required: bool = True):
     """Altitude to the ice at time t: nav/altitude.csv, else ``default``; else an error (or None when
     not ``required``)."""
     nav = ds.nav("altitude")
     if nav is not None and len(nav["t"]) >= 1:
-        return lambda t: float(np.interp(t, nav["t"], nav["altitude"]))
+        return Series(nav["t"], nav["altitude"])
     if default is None:
         if not required:
             return None
         raise DatasetError(ds.path / "nav" / "altitude.csv", "missing, and no --altitude given")
-    return lambda t: float(default)
+    return Series([0.0], [float(default)])
+
+
+class Series:
+    """A nav series as a function of time (linear between samples, held beyond); picklable."""
+
+    def __init__(self, t, v):
+        self.t, self.v = np.asarray(t, float), np.asarray(v, float)
+
+    def __call__(self, t: float) -> float:
+        return float(np.interp(t, self.t, self.v))
 
 
 def _pick_sensor(ds: Dataset, kind: str, sensor_id: str | None, what: str):
@@ -116,11 +138,9 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
                             lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
                             lambda t0, t1, m: sonar_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
-    traj = integrate(motions, float(s.stamps[0]))
-    write_tum(out / "trajectories" / f"{s.id}.tum", traj)
+    traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     valid = sum(m.valid for m in motions)
-    return {"pairs": len(motions), "valid": valid, "csv": final, "tum": out / "trajectories" / f"{s.id}.tum",
-            "sensor": s.id, "trajectory": traj}
+    return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj}
 
 
 def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
@@ -145,16 +165,22 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
                             lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1))),
                             lambda t0, t1, m: camera_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
-    unscaled = any(m.valid and not m.scale_known for m in motions)
-    traj = integrate(motions, float(s.stamps[0]))
-    tum = out / "trajectories" / f"{s.id}{'.unscaled' if unscaled else ''}.tum"
-    write_tum(tum, traj)
+    traj, tum, scale_known = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     return {"pairs": len(motions), "valid": sum(m.valid for m in motions), "csv": final, "tum": tum,
-            "scale_known": not unscaled, "trajectory": traj, "sensor": s.id}
+            "scale_known": scale_known, "trajectory": traj, "sensor": s.id}
 
 
 FUSION_NODE_COLUMNS = ["t", "x", "y", "z", "roll", "pitch", "yaw", "sd_x", "sd_y", "sd_z", "sd_roll", "sd_pitch",
                        "sd_yaw", "sonar", "camera", "camera_scale"]
+
+
+def fusion_node_row(node, sources: tuple[str, str, str]) -> list[str]:
+    """One row of ``fusion/nodes.csv`` (``FUSION_NODE_COLUMNS``)."""
+    from .fusion import node_sigmas
+
+    yaw, pitch, roll = matrix_to_euler_zyx(node.T[:3, :3])
+    return [f"{node.t:.9f}", *(f"{v:.6f}" for v in node.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}", f"{yaw:.8f}",
+            *(f"{v:.4g}" for v in node_sigmas(node)), *sources]
 
 
 def _odometry_tables(run: Path) -> dict[str, list[Path]]:
@@ -206,7 +232,7 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
     """Fuse the odometry tables of a run folder: ``trajectories/fused.tum`` and ``fusion/nodes.csv``
     (per node: pose, marginal standard deviations, what constrained it), streamed as nodes are final."""
     from .config import FusionConfig
-    from .fusion import fuse, node_sigmas
+    from .fusion import fuse
     from .io.files import read_yaml
     from .io.odometry import read_camera_odometry, read_sonar_odometry
 
@@ -242,10 +268,7 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
         w.writerow(FUSION_NODE_COLUMNS)
 
         def on_node(node, src):
-            yaw, pitch, roll = matrix_to_euler_zyx(node.T[:3, :3])
-            sd = node_sigmas(node)
-            w.writerow([f"{node.t:.9f}", *(f"{v:.6f}" for v in node.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
-                        f"{yaw:.8f}", *(f"{v:.4g}" for v in sd), *src])
+            w.writerow(fusion_node_row(node, src))
             ft.write(format_tum(Trajectory([node.t], [node.T])))
             count[0] += 1
             if count[0] % 500 == 0:

@@ -93,11 +93,15 @@ class CameraOdometry:
                     out.append(c.reshape(-1, 2) + [x0, y0])
         return np.vstack(out).astype(np.float32) if out else np.empty((0, 2), np.float32)
 
-    def _prepared(self, img, t):
+    def prime(self, img: np.ndarray, t: float, gray: np.ndarray) -> None:
+        """Hand over the frame's CLAHE grayscale, computed once for odometry and mapping together."""
+        self._prepared(img, t, gray)
+
+    def _prepared(self, img, t, gray=None):
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
-            g = self.prepare(img)
+            g = self.prepare(img) if gray is None else gray
             hit = self._cache[key] = (g, self.features(g), float(g.std()))
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))

@@ -19,6 +19,10 @@ from .mapping_truth import TruthAnomaly, TruthView, touches
 COLOURED = ("green-ice", "sponge")  # the kinds whose hue differs from the ice (the hue detectors' targets)
 
 
+def _pair() -> list[int]:
+    return [0, 0]
+
+
 class MappingScorer:
     def __init__(self, anomalies: list[TruthAnomaly], detectors: tuple[str, ...], present_px: int = 30,
                  transition_m: float = 2.5):
@@ -32,7 +36,7 @@ class MappingScorer:
         self.correct = {d: defaultdict(int) for d in detectors}
         self.by_ice = defaultdict(int)
         self.texture = defaultdict(list)  # group -> values
-        self.consistent = defaultdict(lambda: [0, 0])
+        self.consistent = defaultdict(_pair)  # picklable (a run's checkpoint holds the scorer)
         self.transition_m = transition_m
         self.classes: list[tuple[str, str, float]] = []  # (truth ice, class, distance along the path)
 

@@ -93,6 +93,15 @@ class FusionStream:
         if self.streaming:
             self._commit(self.builder.steps())
 
+    def latest(self) -> np.ndarray | None:
+        """The newest node's current estimate (streaming smoothers; None for batch or before the first)."""
+        if not self.streaming or not self.emitter.count:
+            return None
+        try:
+            return self.smoother.estimate(self.emitter.count - 1).matrix()
+        except RuntimeError:
+            return None
+
     def finish(self, covariances: bool = True) -> FusionResult:
         cfg = self.cfg
         self._commit(self.builder.steps(final=True))

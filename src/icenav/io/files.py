@@ -124,3 +124,48 @@ def read_image(path: str | Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarra
     if img is None:
         raise FileFormatError(path, "missing or unreadable image")
     return img
+
+
+class StreamedFile:
+    """A result written as it is produced: to ``<final>.partial``, renamed to ``final`` by ``close()``,
+    so a file that looks whole is whole, and a crash keeps the rows already written.  ``writerow`` writes
+    one CSV row, ``write`` raw text.  It pickles as (path, byte offset): unpickling reopens the partial
+    file cut back to that offset, so a run resumed from a checkpoint continues the same file."""
+
+    def __init__(self, final: str | Path, header: list[str] | None = None):
+        self.final = Path(final)
+        self.part = self.final.with_name(self.final.name + ".partial")
+        self.final.parent.mkdir(parents=True, exist_ok=True)
+        self._open("w")
+        if header is not None:
+            self.writerow(header)
+
+    def _open(self, mode: str) -> None:
+        import csv
+
+        self._fh = open(self.part, mode, newline="")
+        self._w = csv.writer(self._fh, lineterminator="\n")
+
+    def writerow(self, row) -> None:
+        self._w.writerow(row)
+
+    def write(self, text: str) -> None:
+        self._fh.write(text)
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> Path:
+        self._fh.close()
+        os.replace(self.part, self.final)
+        return self.final
+
+    def __getstate__(self):
+        self._fh.flush()
+        return {"final": self.final, "part": self.part, "offset": self._fh.tell()}
+
+    def __setstate__(self, st):
+        self.final, self.part = st["final"], st["part"]
+        self._open("r+")
+        self._fh.truncate(st["offset"])
+        self._fh.seek(st["offset"])

@@ -72,30 +72,41 @@ def _covariance(path, line, text: str, n: int) -> np.ndarray | None:
     return c if np.all(np.isfinite(c)) else None
 
 
+def sonar_motion(r: dict, path: Path | str = "<row>", line: int = 0) -> Motion:
+    """The Motion of one sonar table row (column name -> text)."""
+    t0, t1, dx, dy, dyaw, inliers, valid = _num(path, line, r, "t0", "t1", "dx", "dy", "dyaw", "inliers", "valid")
+    c3 = _covariance(path, line, r["covariance"], 3)
+    cov = None
+    if c3 is not None:
+        cov = np.full((6, 6), np.nan)
+        cov[np.ix_(_SONAR_COV, _SONAR_COV)] = c3
+    extra = {"tracked": int(float(r["tracked"] or 0))}
+    return Motion(t0=t0, t1=t1, T=se3(rot_z(dyaw), [dx, dy, 0.0]), axes=SONAR_AXES.copy(), scale_known=True,
+                  inliers=int(inliers), covariance=cov, valid=bool(valid), reason=r["reason"], extra=extra)
+
+
+def camera_motion(r: dict, path: Path | str = "<row>", line: int = 0) -> Motion:
+    """The Motion of one camera table row (column name -> text)."""
+    t0, t1, dx, dy, dz, roll, pitch, yaw, scale_known, inliers, valid = _num(
+        path, line, r, "t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "valid")
+    T = se3(euler_zyx_to_matrix(yaw, pitch, roll), [dx, dy, dz])
+    cov = _covariance(path, line, r.get("covariance", ""), 6)
+    return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=bool(scale_known), inliers=int(inliers),
+                  covariance=cov, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]})
+
+
+def as_written(kind: str, row: list) -> Motion:
+    """The Motion exactly as its table row will read back (``kind`` "sonar" | "camera"): what a live
+    run fuses is what ``icenav fuse`` and a resumed run read from the file, to the last digit."""
+    cols, parse = (SONAR_COLUMNS, sonar_motion) if kind == "sonar" else (CAMERA_COLUMNS, camera_motion)
+    return parse({c: str(v) for c, v in zip(cols, row)})
+
+
 def read_sonar_odometry(path: str | Path) -> list[Motion]:
     path = Path(path)
-    out = []
-    for line, r in _rows(path, SONAR_COLUMNS):
-        t0, t1, dx, dy, dyaw, inliers, valid = _num(path, line, r, "t0", "t1", "dx", "dy", "dyaw", "inliers", "valid")
-        c3 = _covariance(path, line, r["covariance"], 3)
-        cov = None
-        if c3 is not None:
-            cov = np.full((6, 6), np.nan)
-            cov[np.ix_(_SONAR_COV, _SONAR_COV)] = c3
-        extra = {"tracked": int(float(r["tracked"] or 0))}
-        out.append(Motion(t0=t0, t1=t1, T=se3(rot_z(dyaw), [dx, dy, 0.0]), axes=SONAR_AXES.copy(), scale_known=True,
-                          inliers=int(inliers), covariance=cov, valid=bool(valid), reason=r["reason"], extra=extra))
-    return out
+    return [sonar_motion(r, path, line) for line, r in _rows(path, SONAR_COLUMNS)]
 
 
 def read_camera_odometry(path: str | Path) -> list[Motion]:
     path = Path(path)
-    out = []
-    for line, r in _rows(path, CAMERA_COLUMNS, _CAMERA_OPTIONAL):
-        t0, t1, dx, dy, dz, roll, pitch, yaw, scale_known, inliers, valid = _num(
-            path, line, r, "t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "valid")
-        T = se3(euler_zyx_to_matrix(yaw, pitch, roll), [dx, dy, dz])
-        cov = _covariance(path, line, r["covariance"], 6)
-        out.append(Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=bool(scale_known), inliers=int(inliers),
-                          covariance=cov, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]}))
-    return out
+    return [camera_motion(r, path, line) for line, r in _rows(path, CAMERA_COLUMNS, _CAMERA_OPTIONAL)]

@@ -65,10 +65,23 @@ class FrameMapper:
         self.shape = shape
         self.usable = None if static_mask is None else (static_mask == 0).astype(np.uint8)
         self._u_small: np.ndarray | None = None
-        self.clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(cfg.clahe_tiles, cfg.clahe_tiles))
-        self.extractor = FeatureExtractor(cfg)
+        self._tools()
         self.flat = FlatField(cfg.flat_scale, cfg.flat_frames)
         self.small_cfg = scaled_config(cfg, cfg.fused_scale)
+
+    def _tools(self) -> None:
+        cfg = self.cfg
+        self.clahe = cv2.createCLAHE(clipLimit=cfg.clahe_clip, tileGridSize=(cfg.clahe_tiles, cfg.clahe_tiles))
+        self.extractor = FeatureExtractor(cfg)
+
+    def __getstate__(self):  # OpenCV objects do not pickle; they are remade from the config
+        st = self.__dict__.copy()
+        del st["clahe"], st["extractor"]
+        return st
+
+    def __setstate__(self, st):
+        self.__dict__.update(st)
+        self._tools()
 
     def _usable_small(self, shape):
         """The static mask at the lamp pattern's size (computed once)."""

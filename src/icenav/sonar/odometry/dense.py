@@ -15,7 +15,7 @@ import numpy as np
 from ...core.types import Motion
 from ..geometry import SonarGeometry
 from .base import register
-from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, prepare, reject, static_mask
+from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, prepare, reject, static_mask
 
 GRID = 6  # px between the points handed to the back end
 
@@ -37,7 +37,6 @@ class _Dense:
         self.g, self.prep, self.fit = geometry, PrepParams(**prep), FitParams(**fit)
         self.static_mask = static_mask(geometry, self.prep)
         self._cache = PreparedCache()
-        self._rng = np.random.default_rng(0)
 
     def _prepared(self, img, t):
         return self._cache.get(img, t, lambda im: prepare(im, self.prep, self.static_mask))
@@ -62,7 +61,7 @@ class _Dense:
         if ok.sum() < self.min_points:
             return reject(t0, t1, f"too few points land on ice returns ({int(ok.sum())})", int(ok.sum()))
         extra["tracked"] = int(ok.sum())
-        return motion_from_tracks(g, a0[ok], a1[ok], w[ok], altitude, self.fit, self._rng, t0, t1, extra)
+        return motion_from_tracks(g, a0[ok], a1[ok], w[ok], altitude, self.fit, pair_rng(t0, t1), t0, t1, extra)
 
 
 @register("farneback")

@@ -16,7 +16,7 @@ import numpy as np
 from ...core.types import Motion
 from ..geometry import SonarGeometry
 from .base import register
-from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, prepare, reject, static_mask
+from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, prepare, reject, static_mask
 
 
 @dataclass
@@ -56,7 +56,6 @@ class LKRigid:
             self.p.levels = 2 if wide else 3
         self.static_mask = static_mask(geometry, self.p.prep)
         self._cache = PreparedCache()
-        self._rng = np.random.default_rng(0)
 
     def _prep(self, img: np.ndarray):
         flat, mask = prepare(img, self.p.prep, self.static_mask)
@@ -89,4 +88,4 @@ class LKRigid:
         if n_tracked < p.min_features:
             return reject(t0, t1, f"too few tracks ({n_tracked} of {len(a0)})", n_tracked)
         w = 1.0 / (1.0 + (fb[ok] / 0.3) ** 2) / (1.0 + (err.ravel()[ok] / 12.0) ** 2)
-        return motion_from_tracks(g, a0[ok], a1[ok], w, altitude, p.fit, self._rng, t0, t1, {"tracked": n_tracked})
+        return motion_from_tracks(g, a0[ok], a1[ok], w, altitude, p.fit, pair_rng(t0, t1), t0, t1, {"tracked": n_tracked})

@@ -78,6 +78,12 @@ def check_pair(g: SonarGeometry, img0, img1, t0: float, t1: float, altitude: flo
     return None
 
 
+def pair_rng(t0: float, t1: float) -> np.random.Generator:
+    """RANSAC's random draws for one frame pair, seeded by its stamps: a pair's estimate never depends
+    on which pairs came before it (a resumed run, a chunk of a long dive, give the same numbers)."""
+    return np.random.default_rng([int(round(t0 * 1e6)) & 0xFFFFFFFF, int(round(t1 * 1e6)) & 0xFFFFFFFF])
+
+
 def reject(t0: float, t1: float, why: str, n: int = 0) -> Motion:
     return Motion.rejected(t0, t1, why, axes=SONAR_AXES.copy(), inliers=n)
 

@@ -1,0 +1,334 @@
+"""``icenav run``: one pass over a dive, its sensor streams merged in time order, as on the vehicle.
+
+Each sonar frame gives a sonar motion, each camera frame a camera motion and a mapped frame; every motion
+is written to its odometry table and fused at once (fixed-lag smoothing by default, so poses become final
+``lag`` seconds behind the newest frame); each mapped frame is georeferenced as soon as the fused pose at
+its time is final.  Everything streams to ``.partial`` files, renamed when the run ends.
+
+Every ``checkpoint_every`` seconds of mission time the run's state is written to
+``checkpoint.pkl`` (atomically): the byte each streamed file had reached, the mapping's state, where
+in the merged streams it was.  ``resume`` cuts the files back to those bytes, rebuilds the fusion by
+replaying the odometry already on disk (iSAM2 objects do not pickle, and replay is exact: the fusion
+only ever sees motions as their table rows read back), and goes on.  An interrupted and resumed run
+writes the same files as an uninterrupted one.  No algorithm lives here.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+import pickle
+import re
+import time
+from collections import Counter, deque
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .config import RunConfig
+from .core.errors import DatasetError
+from .core.types import Motion, Trajectory
+from .io.dataset import Dataset
+from .io.files import StreamedFile, read_image, write_yaml
+from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, as_written, camera_row, sonar_row
+from .io.tables import read_csv
+from .io.tum import format_tum
+from .map_run import MapRecorder, read_frame
+from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, fusion_node_row,
+                       odometry_trajectory)
+
+CHECKPOINT = "checkpoint.pkl"
+ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
+
+
+def merged_events(sonar_stamps, camera_stamps) -> list[tuple[float, int, int]]:
+    """(t, kind, index) of every frame of both streams in time order; kind 0 sonar, 1 camera."""
+    ev = [(float(t), 0, i) for i, t in enumerate(sonar_stamps)] + [(float(t), 1, i) for i, t in enumerate(camera_stamps)]
+    ev.sort()
+    return ev
+
+
+def reason_kind(reason: str) -> str:
+    """A rejection reason without its numbers, for counting: "too few tracks (12 of 80)" -> "too few tracks"."""
+    return re.sub(r"\s*\([^)]*\d[^)]*\)", "", reason).strip() or reason
+
+
+def up_looking(sensor) -> bool:
+    """The camera's optical axis (its z) points up, body -z, within 30 deg."""
+    return float(-sensor.T_body_sensor[2, 2]) > np.cos(np.radians(30))
+
+
+class FinalPoses:
+    """Fused poses that will not change any more, in time order: the mapping's georeference."""
+
+    def __init__(self):
+        self.t: list[float] = []
+        self.T: list[np.ndarray] = []
+
+    def add(self, t: float, T: np.ndarray) -> None:
+        self.t.append(t)
+        self.T.append(T)
+
+    def covers(self, t: float) -> bool:
+        return bool(self.t) and t <= self.t[-1]
+
+    def at(self, t: float) -> np.ndarray | None:
+        if not self.t or t < self.t[0] or t > self.t[-1]:
+            return None
+        j = max(1, bisect.bisect_left(self.t, t))
+        return Trajectory(self.t[j - 1:j + 1], self.T[j - 1:j + 1]).at(t) if len(self.t) > 1 else self.T[0].copy()
+
+    def trajectory(self) -> Trajectory | None:
+        return Trajectory(self.t, self.T) if self.t else None
+
+
+class DiveRun:
+    """The state of one run.  ``step()`` processes the next frame of the merged streams; ``finish()``
+    writes the products.  Picklable between steps (``checkpoint``); the live objects (estimators, the
+    fusion graph, the dataset) are rebuilt by ``_live`` after unpickling."""
+
+    def __init__(self, dataset: str | Path, out: str | Path, cfg: RunConfig | None = None):
+        self.cfg = cfg = cfg or RunConfig()
+        self.out = Path(out)
+        ds = Dataset(dataset, check_images=False)
+        self.ds_path = ds.path
+        sonars = [s for s in ds.sensors.values() if s.type == "fls"]
+        cams = [s for s in ds.sensors.values() if s.type == "camera"]
+        self.sonar_id = _pick_sensor(ds, "fls", cfg.sonar.sensor, "forward-looking sonar").id \
+            if (sonars or cfg.sonar.sensor) else None
+        if cfg.camera.sensor is not None:
+            self.camera_id = _pick_sensor(ds, "camera", cfg.camera.sensor, "camera").id
+        else:
+            up = [c for c in cams if up_looking(c)]
+            self.camera_id = (up or cams)[0].id if cams else None
+        if self.sonar_id is None and self.camera_id is None:
+            raise DatasetError(ds.path / "dataset.yaml", "no sonar and no camera to navigate with")
+        son = ds.sensors[self.sonar_id] if self.sonar_id else None
+        cam = ds.sensors[self.camera_id] if self.camera_id else None
+        self.events = merged_events(son.stamps if son else [], cam.stamps if cam else [])
+        self.k = 0
+        self.prev: dict[int, int | None] = {0: None, 1: None}  # index of each stream's previous frame
+        self.rows = {0: 0, 1: 0}
+        self.tables: dict[int, StreamedFile] = {}
+        if son:
+            self.tables[0] = StreamedFile(self.out / "odometry" / f"{son.id}.csv", SONAR_COLUMNS)
+        if cam:
+            self.tables[1] = StreamedFile(self.out / "odometry" / f"{cam.id}.csv", CAMERA_COLUMNS)
+        self.reasons: dict[str, Counter] = {"sonar": Counter(), "camera": Counter()}
+        self.mapping = self.recorder = None
+        self.pending: deque = deque()
+        if cfg.map and cam is not None:
+            from .mapping.frame import FrameMapper, MappingStream
+
+            alt = _altitude_series(ds, cfg.altitude, required=False)
+            self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", 1, alt, alt is not None)
+            mask = read_image(cam.static_mask, 0) if cam.static_mask is not None else None
+            self.mapping = MappingStream(FrameMapper(cfg.mapping, (cam.calibration.height, cam.calibration.width), mask))
+        t_first = self.events[0][0] if self.events else 0.0
+        self.next_checkpoint = t_first + cfg.checkpoint_every
+        self.wall = 0.0  # s of processing, over all sessions of this run
+        write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
+        write_yaml(self.out / "run.yaml", {"dataset": str(ds.path), "sonar": self.sonar_id, "camera": self.camera_id,
+                                           "frames": len(self.events), "state": "running"})
+        self._live(ds)
+
+    # --- live objects ---------------------------------------------------------------------------
+    _LIVE = ("ds", "son", "cam", "son_est", "cam_est", "alt_at", "fusion", "poses", "node_table", "fused_table",
+             "images", "lever_z", "share_clahe")
+
+    def _live(self, ds: Dataset | None = None) -> None:
+        from .camera.odometry import CameraOdometry
+        from .fusion import FusionStream
+        from .sonar.odometry import make_estimator
+
+        cfg = self.cfg
+        self.ds = ds = ds or Dataset(self.ds_path, check_images=False)
+        self.son = ds.sensors[self.sonar_id] if self.sonar_id else None
+        self.cam = ds.sensors[self.camera_id] if self.camera_id else None
+        self.alt_at = _altitude_series(ds, cfg.altitude)
+        self.son_est = self.cam_est = None
+        if self.son is not None:
+            self.son_est = make_estimator(cfg.sonar.method, self.son.geometry)
+            self.lever_z = float(self.son.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+        if self.cam is not None:
+            mask = read_image(self.cam.static_mask, 0) if self.cam.static_mask is not None else None
+            self.cam_est = CameraOdometry(self.cam.calibration, self.cam.T_body_sensor, cfg.camera.method, static_mask=mask)
+            p, m = self.cam_est.p, cfg.mapping
+            self.share_clahe = (p.clahe_clip, p.clahe_tiles) == (m.clahe_clip, m.clahe_tiles)
+        self.poses = FinalPoses()
+        self.node_table = StreamedFile(self.out / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
+        self.fused_table = StreamedFile(self.out / "trajectories" / "fused.tum")
+        self.fusion = FusionStream(cfg.fusion, _nav_series(ds), on_node=self._on_node)
+        self.images = {}
+        for kind, i in self.prev.items():
+            if i is not None:
+                self.images[kind] = read_frame(self.son if kind == 0 else self.cam, i)
+
+    def _on_node(self, node, sources) -> None:
+        self.node_table.writerow(fusion_node_row(node, sources))
+        self.fused_table.write(format_tum(Trajectory([node.t], [node.T])))
+        self.poses.add(node.t, node.T)
+
+    def __getstate__(self):
+        for t in (self.node_table, self.fused_table):
+            t.flush()
+        return {k: v for k, v in self.__dict__.items() if k not in self._LIVE}
+
+    def __setstate__(self, st):
+        self.__dict__.update(st)
+
+    # --- one frame ------------------------------------------------------------------------------
+    def step(self) -> tuple[float, int]:
+        t, kind, i = self.events[self.k]
+        sensor = self.son if kind == 0 else self.cam
+        img, why = read_frame(sensor, i)
+        gray = None
+        if kind == 1 and img is not None and self.share_clahe:
+            gray = self.cam_est.prepare(img)
+            self.cam_est.prime(img, t, gray)
+        if self.prev[kind] is not None:
+            m = self._motion(kind, self.images[kind], (img, why), self.prev[kind], i, t)
+            row = sonar_row(m) if kind == 0 else camera_row(m)
+            self.tables[kind].writerow(row)
+            self.rows[kind] += 1
+            name = "sonar" if kind == 0 else "camera"
+            if not m.valid:
+                self.reasons[name][reason_kind(m.reason)] += 1
+            self.fusion.push(name, as_written(name, row))
+        if kind == 1 and self.mapping is not None:
+            features = None
+            if gray is not None:
+                mp = self.mapping.mapper
+                features = mp.extractor.extract(gray, mp.usable)
+            self.pending.extend(self.mapping.push(i, t, img, features, reason=why))
+        self.images[kind] = (img, why)
+        self.prev[kind] = i
+        self.k += 1
+        self._georeference()
+        return t, kind
+
+    def _motion(self, kind: int, first, second, i0: int, i1: int, t1: float) -> Motion:
+        sensor = self.son if kind == 0 else self.cam
+        t0 = float(sensor.stamps[i0])
+        (img0, why0), (img1, why1) = first, second
+        if img0 is None or img1 is None:
+            why = f"frame {i0}: {why0}" if img0 is None else f"frame {i1}: {why1}"
+            if kind == 0:
+                from .sonar.odometry.tracks import reject
+
+                return reject(t0, t1, why)
+            from .camera.odometry import rejected
+
+            return rejected(t0, t1, why)
+        alt = 0.5 * (self.alt_at(t0) + self.alt_at(t1))
+        if kind == 0:
+            return self.son_est.estimate(img0, img1, t0, t1, alt + self.lever_z)
+        return self.cam_est.estimate(img0, img1, t0, t1, alt if self.cfg.camera.method != "essential" else None)
+
+    def _georeference(self, final: bool = False) -> None:
+        """Mapped frames go to the recorder, in order, once the fused pose at their time is final."""
+        while self.pending and (final or self.poses.covers(self.pending[0][1])):
+            i, t, fm = self.pending.popleft()
+            self.recorder.add(i, t, fm, self.poses.at(t))
+
+    # --- checkpoints ----------------------------------------------------------------------------
+    def checkpoint(self) -> None:
+        for t in self.tables.values():
+            t.flush()
+        if self.recorder is not None:
+            self.recorder.flush()
+        tmp = self.out / (CHECKPOINT + ".tmp")
+        with open(tmp, "wb") as fh:
+            pickle.dump(self, fh, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, self.out / CHECKPOINT)
+
+    @classmethod
+    def resume(cls, out: str | Path) -> "DiveRun":
+        out = Path(out)
+        p = out / CHECKPOINT
+        if not p.is_file():
+            raise DatasetError(out, "nothing to resume: no checkpoint.pkl (finished, or stopped before its first "
+                                    "checkpoint: run it again without --resume)")
+        try:
+            with open(p, "rb") as fh:
+                run = pickle.load(fh)
+        except Exception as e:  # a checkpoint from another icenav version, or damaged
+            raise DatasetError(p, f"cannot be read ({type(e).__name__}): run again without --resume") from None
+        run._live()
+        run._replay()
+        return run
+
+    def _replay(self) -> None:
+        """Feed the fusion the motions already on disk, in the order the live run fed them."""
+        tables = {}
+        for kind, tab in self.tables.items():
+            tab.flush()
+            header, rows = read_csv(tab.part)
+            tables[kind] = iter(rows)
+        seen = {0: False, 1: False}
+        for t, kind, i in self.events[:self.k]:
+            if seen[kind]:
+                name = "sonar" if kind == 0 else "camera"
+                cols = SONAR_COLUMNS if kind == 0 else CAMERA_COLUMNS
+                self.fusion.push(name, as_written(name, next(tables[kind])[:len(cols)]))
+            seen[kind] = True
+
+    # --- the end --------------------------------------------------------------------------------
+    def finish(self) -> dict:
+        from .io.odometry import read_camera_odometry, read_sonar_odometry
+
+        res = self.fusion.finish()
+        self.node_table.close()
+        self.fused_table.close()
+        summary = {"frames": len(self.events), "fused_nodes": len(self.poses.t), "dropped": dict(res.dropped)}
+        for kind, tab in self.tables.items():
+            path = tab.close()
+            sensor = self.son if kind == 0 else self.cam
+            motions = (read_sonar_odometry if kind == 0 else read_camera_odometry)(path)
+            _, tum, scale_known = odometry_trajectory(self.out, sensor.id, motions, float(sensor.stamps[0]))
+            name = "sonar" if kind == 0 else "camera"
+            summary[name] = {"sensor": sensor.id, "method": getattr(self.cfg, name).method, "pairs": len(motions),
+                             "valid": sum(m.valid for m in motions), "table": str(path.relative_to(self.out)),
+                             "trajectory": str(tum.relative_to(self.out)), "scale_known": scale_known,
+                             "rejected": dict(self.reasons[name].most_common())}
+        if self.recorder is not None:
+            self.pending.extend(self.mapping.finish())
+            self._georeference(final=True)
+            mp = self.recorder.close(self.poses.trajectory())
+            summary["mapping"] = {"camera": self.camera_id, "frames": mp["frames"], "valid": mp["valid"],
+                                  "mapped_anomalies": mp["mapped_anomalies"]}
+        summary["wall_s"] = round(self.wall, 2)
+        mission = self.events[-1][0] - self.events[0][0] if self.events else 0.0
+        summary["mission_s"] = round(mission, 3)
+        summary["real_time_factor"] = round(mission / max(self.wall, 1e-9), 2)
+        write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
+                                           "state": "finished", **summary})
+        (self.out / CHECKPOINT).unlink(missing_ok=True)
+        return summary
+
+
+def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None = None, resume: bool = False,
+             progress: Callable[[int, int, str], None] | None = None) -> dict:
+    """``icenav run``: the whole dive (or the rest of it, with ``resume``); returns the run summary.
+    ``progress(done, total, status)`` after every frame; status: mission time and current position."""
+    run = DiveRun.resume(out) if resume else DiveRun(dataset, out, cfg)
+    n = len(run.events)
+    t_wall = time.perf_counter()
+    while run.k < n:
+        t, _ = run.step()
+        if t >= run.next_checkpoint:
+            run.wall += time.perf_counter() - t_wall
+            t_wall = time.perf_counter()
+            run.checkpoint()
+            run.next_checkpoint = t + run.cfg.checkpoint_every
+        if progress is not None and (run.k % 10 == 0 or run.k == n):
+            progress(run.k, n, _status(run, t))
+    run.wall += time.perf_counter() - t_wall
+    return run.finish()
+
+
+def _status(run: DiveRun, t: float) -> str:
+    T = run.fusion.latest()
+    where = f"x {T[0, 3]:7.1f} y {T[1, 3]:7.1f} m" if T is not None else "x - y -"
+    return f"t {t - run.events[0][0]:7.1f} s  {where}"
