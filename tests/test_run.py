@@ -1,0 +1,162 @@
+"""`icenav run`: one pass gives what the separate commands give; a killed run resumed writes the same
+files as an uninterrupted one; bad frames and bad config are one clear line."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import tiny_config
+from icenav.cli import app
+from icenav.config import RunConfig
+from icenav.io.odometry import read_camera_odometry, read_sonar_odometry
+from icenav.io.tables import read_csv
+from icenav.io.tum import read_tum
+from icenav.streaming import merged_events, reason_kind
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def dive(tmp_path_factory):
+    """6 s of surge with a 160x120 up-looking camera at 5 Hz and a 64-beam sonar at 5 Hz."""
+    from icenav.sim.mission import simulate
+
+    cfg = tiny_config(distance=3.0, camera_rate=5.0, sonar_rate=5.0, seed=11)
+    cfg.world.min_anomalies = 2
+    return simulate(cfg, tmp_path_factory.mktemp("runds") / "ds")
+
+
+@pytest.fixture(scope="module")
+def ran(dive, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run"
+    cfgf = out.parent / "run.yaml"
+    cfgf.write_text("checkpoint_every: 1.0\n")
+    r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+def _files(run: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name not in ("run.yaml", "config.yaml") and "thumbnails" not in p.parts
+            and p.suffix != ".png"}
+
+
+def test_run_writes_the_run_folder(ran):
+    for name in ("config.yaml", "run.yaml", "odometry/fls.csv", "odometry/cam_up.csv", "trajectories/fls.tum",
+                 "trajectories/fused.tum", "fusion/nodes.csv", "mapping/frames.csv", "mapping/anomalies.geojson"):
+        assert (ran / name).is_file(), name
+    assert not list(ran.rglob("*.partial")) and not (ran / "checkpoint.pkl").exists()
+    summary = yaml.safe_load((ran / "run.yaml").read_text())
+    assert summary["state"] == "finished" and summary["frames"] > 40
+    assert RunConfig(**yaml.safe_load((ran / "config.yaml").read_text())).checkpoint_every == 1.0
+
+
+def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
+    """The same per-pair estimates as `icenav odometry`, and the fused trajectory `icenav fuse` gives on
+    those tables with the same (fixed-lag) settings: the streaming loop adds nothing and loses nothing."""
+    sep = tmp_path / "sep"
+    for args in (["odometry", "sonar", str(dive), "--out", str(sep)],
+                 ["odometry", "camera", str(dive), "--out", str(sep), "--camera", "cam_up"],
+                 ["fuse", str(sep), "--dataset", str(dive), "--smoother", "fixed-lag"]):
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
+    for name in ("fls.csv", "cam_up.csv"):
+        assert (ran / "odometry" / name).read_text() == (sep / "odometry" / name).read_text(), name
+    a, b = read_tum(ran / "trajectories" / "fused.tum"), read_tum(sep / "trajectories" / "fused.tum")
+    assert np.array_equal(a.stamps, b.stamps)
+    assert np.abs(a.poses - b.poses).max() < 1e-9
+
+
+def test_mapping_rows_carry_fused_positions(ran):
+    header, rows = read_csv(ran / "mapping" / "frames.csv")
+    xs = np.array([float(r[header.index("x")]) for r in rows])
+    assert np.isfinite(xs).mean() > 0.9  # the first frames precede the first fused node
+    fused = read_tum(ran / "trajectories" / "fused.tum")
+    assert abs(np.nanmax(xs) - fused.positions[:, 0].max()) < 0.2
+
+
+def test_killed_run_resumes_to_the_same_files(ran, dive, tmp_path):
+    out = tmp_path / "killed"
+    cfgf = tmp_path / "run.yaml"
+    cfgf.write_text("checkpoint_every: 1.0\n")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen([sys.executable, "-m", "icenav.cli", "run", str(dive), "--out", str(out), "--config", str(cfgf)],
+                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = out / "checkpoint.pkl"
+    t0 = time.time()
+    while time.time() - t0 < 120 and p.poll() is None:
+        if ck.is_file() and ck.stat().st_mtime > t0 and _checkpoints_seen(out) >= 2:
+            break
+        time.sleep(0.05)
+    assert p.poll() is None, "the run ended before it could be killed"
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert ck.is_file() and (out / "odometry" / "fls.csv.partial").is_file()
+    done = sum(1 for _ in (out / "odometry" / "fls.csv.partial").open()) - 1
+    total = len(read_sonar_odometry(ran / "odometry" / "fls.csv"))
+    assert 0 < done < total, (done, total)  # killed part way, not before or after
+    r = runner.invoke(app, ["run", "--resume", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert _files(out) == _files(ran)
+
+
+def _checkpoints_seen(out: Path) -> int:
+    """How far the run got: rows of the sonar table on disk, as a proxy for checkpoints passed."""
+    p = out / "odometry" / "fls.csv.partial"
+    return sum(1 for _ in p.open()) // 5 if p.is_file() else 0
+
+
+def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(dive, ds)
+    (ds / "cam_up" / "000007.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["run", str(ds), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    cam = read_camera_odometry(out / "odometry" / "cam_up.csv")
+    bad = [m for m in cam if not m.valid and m.reason.startswith("frame 7:")]
+    assert len(bad) == 2  # the pairs 6-7 and 7-8
+    header, rows = read_csv(out / "mapping" / "frames.csv")
+    row7 = [r for r in rows if r[0] == "7"][0]
+    assert row7[header.index("valid")] == "0" and row7[header.index("reason")]
+    assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
+
+
+def test_config_typo_is_one_line(dive, tmp_path):
+    cfgf = tmp_path / "bad.yaml"
+    cfgf.write_text("fusion:\n  smoothr: batch\n")
+    r = runner.invoke(app, ["run", str(dive), "--out", str(tmp_path / "run"), "--config", str(cfgf)])
+    assert r.exit_code == 2
+    line = r.output.strip()
+    assert "\n" not in line and str(cfgf) in line and "fusion.smoothr" in line
+
+
+def test_resume_without_checkpoint_is_one_line(tmp_path):
+    r = runner.invoke(app, ["run", "--resume", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "nothing to resume" in r.output
+
+
+def test_config_dump_round_trips():
+    r = runner.invoke(app, ["config", "dump"])
+    assert r.exit_code == 0
+    assert RunConfig(**yaml.safe_load(r.output)) == RunConfig()
+
+
+def test_merged_events_put_sonar_first_on_a_tie():
+    ev = merged_events([0.0, 0.5, 1.0], [0.25, 0.5])
+    assert [(t, k) for t, k, _ in ev] == [(0.0, 0), (0.25, 1), (0.5, 0), (0.5, 1), (1.0, 0)]
+
+
+def test_reason_kind_drops_numbers():
+    assert reason_kind("too few tracks (12 of 80)") == "too few tracks"
+    assert reason_kind("frame 7: not a PNG") == "frame 7: not a PNG"
