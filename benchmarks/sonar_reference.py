@@ -17,21 +17,12 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import cv2  # noqa: E402
 
 from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
+from icenav.evaluation.metrics import TABLE22  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import run_sonar_odometry  # noqa: E402
 from icenav.sim.mission import simulate  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
-#: dissertation Table 22 (max accumulated error, % of distance or of rotation) and the issue's targets
-TABLE22 = {
-    "surge-all-up": {"x": 0.40, "y": 0.73},
-    "rectangle-all-up": {"x": 0.10, "y": 0.24},
-    "scurve-all-up": {"x": 0.55, "y": 0.48, "yaw": 0.04},
-    "yaw-firstyear-up": {"yaw": 0.06},
-    "yaw-multiyear-up": {"yaw": 0.06},
-    "yaw-platelet-up": {"yaw": 0.06},
-    "yaw-frazil-up": {"yaw": 0.06},
-}
 TARGET = {
     "surge-all-up": {"x": 0.4, "y": 0.7},
     "rectangle-all-up": {"x": 0.25, "y": 0.25},

@@ -160,3 +160,44 @@ def test_merged_events_put_sonar_first_on_a_tie():
 def test_reason_kind_drops_numbers():
     assert reason_kind("too few tracks (12 of 80)") == "too few tracks"
     assert reason_kind("frame 7: not a PNG") == "frame 7: not a PNG"
+
+
+def _evo_cli_rmse(tool: str, args: list[str], tmp_path: Path) -> float:
+    """RMSE from evo's own command-line tool, read from its saved result (full precision)."""
+    from evo.tools import file_interface
+
+    zip_ = tmp_path / f"{tool}-{len(list(tmp_path.glob('*.zip')))}.zip"
+    exe = Path(sys.executable).parent / tool
+    r = subprocess.run([str(exe), *args, "--save_results", str(zip_), "--no_warnings"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return float(file_interface.load_res_file(str(zip_)).stats["rmse"])
+
+
+def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
+    r = runner.invoke(app, ["evaluate", str(ran), "--truth", str(dive)])
+    assert r.exit_code == 0, r.output
+    import json
+
+    m = json.loads((ran / "metrics.json").read_text())
+    assert set(m["trajectories"]) >= {"fused", "fls"}
+    assert (ran / "metrics.md").read_text().startswith("# ")
+    truth = str(dive / "truth" / "poses.tum")
+    for name, t in m["trajectories"].items():
+        if "error" in t:  # e.g. Sim(3) alignment of an unscaled camera track that barely moved
+            assert name != "fused" and "evo" in t["error"]
+            continue
+        est = str(ran / t["file"])
+        flags = ["--align_origin"] if t["alignment"] == "origin" else ["-as"]
+        common = ["tum", truth, est, *flags, "--project_to_plane", "xy"]
+        assert abs(_evo_cli_rmse("evo_ape", common, tmp_path) - t["ape"]["rmse"]) < 1e-9, name
+        rpe = _evo_cli_rmse("evo_rpe", [*common, "--delta", "1", "--delta_unit", "f"], tmp_path)
+        assert abs(rpe - t["rpe_frame"]["rmse"]) < 1e-9, name
+        rdeg = _evo_cli_rmse("evo_rpe", [*common, "--delta", "1", "--delta_unit", "f", "--pose_relation", "angle_deg"], tmp_path)
+        assert abs(rdeg - t["rpe_frame_deg"]["rmse"]) < 1e-9, name
+        assert t["evo_commands"][0] == "evo_ape " + " ".join(common)
+
+
+def test_evaluate_without_truth_is_one_line(ran, tmp_path):
+    (tmp_path / "dataset.yaml").write_text("schema_version: 1\nname: x\nsensors: {}\n")
+    r = runner.invoke(app, ["evaluate", str(ran), "--truth", str(tmp_path)])
+    assert r.exit_code == 2 and "\n" not in r.output.strip(), r.output

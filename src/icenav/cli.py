@@ -523,6 +523,30 @@ def run_cmd(
     typer.echo("; ".join(parts) + f"; wrote {out}")
 
 
+@app.command("evaluate")
+def evaluate_cmd(
+    run: Path = typer.Argument(..., help="run folder"),
+    truth: Optional[Path] = typer.Option(None, "--truth", "-t", help="dataset with truth/ (default: the one the run used)"),
+) -> None:
+    """Errors against the truth: metrics.json and metrics.md (APE/RPE through evo, drift, the
+    dissertation's Tables 22-23 figures, odometry rejections, mapping scores)."""
+    from .core.errors import IcenavError
+    from .evaluate_run import evaluate_run
+
+    try:
+        m = evaluate_run(run, truth)
+    except IcenavError as e:
+        _fail(str(e))
+    for name, t in m["trajectories"].items():
+        if "error" in t:
+            typer.echo(f"{name:12s} not evaluated: {t['error']}")
+            continue
+        typer.echo(f"{name:12s} APE rmse {t['ape']['rmse']:.3f} m ({t['alignment']}), RPE/frame {t['rpe_frame']['rmse']:.4f} m, "
+                   f"final drift {t['final_drift_pct'] if t['final_drift_pct'] is not None else float('nan'):.2f} % of "
+                   f"{t['distance_m']:.1f} m")
+    typer.echo(f"wrote {run / 'metrics.json'} and {run / 'metrics.md'}")
+
+
 config_app = typer.Typer(no_args_is_help=True, help="Run configuration.")
 app.add_typer(config_app, name="config")
 

@@ -36,3 +36,7 @@ class SimulationError(IcenavError):
 
 class FusionError(IcenavError):
     """The fusion graph cannot be solved (under-constrained or numerically indeterminate)."""
+
+
+class EvaluationError(IcenavError):
+    """A trajectory cannot be compared with the truth (no stamps in common, a degenerate alignment)."""

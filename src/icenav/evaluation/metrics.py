@@ -20,6 +20,19 @@ from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
 from ..core.types import Trajectory
 
 
+#: Dissertation Table 22: sonar odometry's maximum accumulated error (% of distance; yaw % of rotation),
+#: by the reference scenario it was measured on (the upward all-ice datasets).
+TABLE22 = {
+    "surge-all-up": {"x": 0.40, "y": 0.73},
+    "rectangle-all-up": {"x": 0.10, "y": 0.24},
+    "scurve-all-up": {"x": 0.55, "y": 0.48, "yaw": 0.04},
+    "yaw-firstyear-up": {"yaw": 0.06},
+    "yaw-multiyear-up": {"yaw": 0.06},
+    "yaw-platelet-up": {"yaw": 0.06},
+    "yaw-frazil-up": {"yaw": 0.06},
+}
+
+
 @dataclass
 class AxisError:
     metres_or_deg: float

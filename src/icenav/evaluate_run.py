@@ -1,0 +1,154 @@
+"""``icenav evaluate``: a run folder against a dataset's truth -> ``metrics.json`` and ``metrics.md``.
+
+Per trajectory in ``trajectories/`` (each sensor's dead reckoning and the fused one): APE and RPE
+through evo (``evaluation.trajectory_metrics``), drift as % of distance, and the dissertation's maximum
+accumulated and average frame-to-frame errors (Tables 22-23); per odometry table the valid share and
+why pairs were rejected; and the mapping scores when the run mapped.  No algorithm lives here.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+
+from .core.errors import DatasetError, EvaluationError
+from .io.dataset import Dataset
+from .io.files import atomic_write_text, read_yaml
+from .io.tum import read_tum
+
+
+def _dataset_of(run: Path) -> str | None:
+    for meta in (run / "run.yaml", *sorted((run / "odometry").glob("*.config.yaml")), run / "fusion" / "config.yaml"):
+        if meta.is_file():
+            d = (read_yaml(meta) or {}).get("dataset")
+            if d:
+                return d
+    return None
+
+
+def _odometry_summary(run: Path) -> dict:
+    from .pipeline import _odometry_tables
+    from .io.odometry import read_camera_odometry, read_sonar_odometry
+    from .streaming import reason_kind
+
+    out = {}
+    if not (run / "odometry").is_dir():
+        return out
+    for kind, paths in _odometry_tables(run).items():
+        for p in paths:
+            ms = (read_sonar_odometry if kind == "fls" else read_camera_odometry)(p)
+            why = Counter(reason_kind(m.reason) for m in ms if not m.valid)
+            out[p.stem] = {"kind": "sonar" if kind == "fls" else "camera", "pairs": len(ms),
+                           "valid": sum(m.valid for m in ms),
+                           "valid_pct": round(100.0 * sum(m.valid for m in ms) / max(len(ms), 1), 2),
+                           "median_inliers": float(sorted(m.inliers for m in ms)[len(ms) // 2]) if ms else None,
+                           "rejected": dict(why.most_common())}
+    return out
+
+
+def reference_scenario(name: str) -> str | None:
+    """The dissertation Table 22 scenario a dataset name belongs to (``scurve-all-both`` -> ``scurve-all-up``)."""
+    from .evaluation.metrics import TABLE22
+
+    parts = name.split("-")
+    key = "-".join(parts[:2]) + "-up" if len(parts) >= 2 else name
+    return key if key in TABLE22 else None
+
+
+def evaluate_run(run: str | Path, truth: str | Path | None = None) -> dict:
+    from .evaluation.metrics import TABLE22, dissertation_errors
+    from .evaluation.trajectory_metrics import evo_trajectory_metrics
+
+    run = Path(run)
+    if not (run / "trajectories").is_dir():
+        raise DatasetError(run, "not a run folder: no trajectories/ (icenav run DATASET --out RUN first)")
+    truth = truth or _dataset_of(run)
+    if truth is None:
+        raise DatasetError(run, "which dataset holds the truth? give --truth DATASET")
+    ds = Dataset(truth, check_images=False)
+    if not ds.has_truth:
+        raise DatasetError(ds.path / "truth" / "poses.tum", "no truth trajectory in this dataset")
+    truth_tum = ds.path / "truth" / "poses.tum"
+    truth_traj = ds.truth_poses()
+    tums = sorted((run / "trajectories").glob("*.tum"), key=lambda p: (p.stem != "fused", p.stem))
+    if not tums:
+        raise DatasetError(run / "trajectories", "no .tum trajectories to evaluate")
+    scen = reference_scenario(ds.name)
+    sonar_ids = {s.id for s in ds.sensors.values() if s.type == "fls"}
+    trajectories = {}
+    for p in tums:
+        scale_known = not p.name.endswith(".unscaled.tum")
+        name = p.name[: -len(".unscaled.tum")] if not scale_known else p.stem
+        try:
+            m = evo_trajectory_metrics(truth_tum, p, name, scale_known).as_dict()
+        except EvaluationError as e:  # one trajectory that cannot be compared does not stop the others
+            trajectories[name] = {"file": str(p.relative_to(run)), "error": str(e)}
+            continue
+        m["file"] = str(p.relative_to(run))
+        m["sensor"] = "fused" if name == "fused" else ("sonar" if name in sonar_ids else "camera")
+        if scale_known:
+            m["dissertation"] = dissertation_errors(read_tum(p), truth_traj).as_dict()
+            if scen and m["sensor"] == "sonar":
+                m["dissertation"]["table22_pct"] = TABLE22[scen]
+        trajectories[name] = m
+    metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
+               "trajectories": trajectories, "odometry": _odometry_summary(run)}
+    scores = run / "mapping" / "scores.json"
+    if scores.is_file():
+        metrics["mapping"] = json.loads(scores.read_text())
+    atomic_write_text(run / "metrics.json", json.dumps(metrics, indent=1))
+    atomic_write_text(run / "metrics.md", metrics_markdown(metrics, run))
+    return metrics
+
+
+def _n(v, nd=3) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def metrics_markdown(m: dict, run: Path) -> str:
+    L = [f"# {m['dataset']}: navigation and mapping against the truth", "",
+         f"Run `{m['run']}`, truth `{m['truth']}`.", "",
+         "## Trajectories (evo, horizontal plane)", "",
+         "APE after aligning the first pose on the truth's (Sim(3) for a trajectory without metric scale); RPE per "
+         "frame pair and per 10 m travelled; drift = position error / distance travelled.", "",
+         "| trajectory | poses | distance m | alignment | APE rmse m | APE max m | RPE 10 m rmse m | RPE frame rmse m | "
+         "RPE frame rmse deg | final drift % | max drift % |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, t in m["trajectories"].items():
+        if "error" in t:
+            L.append(f"| {name} | not evaluated: {t['error']} |||||||||| ")
+            continue
+        L.append(f"| {name} | {t['poses']} | {t['distance_m']:.1f} | {t['alignment']} | {t['ape']['rmse']:.3f} | "
+                 f"{t['ape']['max']:.3f} | {_n((t['rpe_10m'] or {}).get('rmse'))} | {t['rpe_frame']['rmse']:.4f} | "
+                 f"{t['rpe_frame_deg']['rmse']:.4f} | {_n(t['final_drift_pct'], 2)} | {_n(t['max_drift_pct'], 2)} |")
+    L += ["", "## The dissertation's figures (Tables 22-23)", "",
+          "Maximum accumulated error (x, y % of distance; yaw % of total rotation) and average frame-to-frame error.", "",
+          "| trajectory | distance m | rotation deg | max x % | max y % | max yaw % | f2f x m | f2f y m | f2f yaw deg | Table 22 (x / y / yaw %) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, t in m["trajectories"].items():
+        if "error" in t:
+            continue
+        d = t.get("dissertation")
+        if d is None:
+            L.append(f"| {name} | no metric scale: not comparable in metres | | | | | | | | |")
+            continue
+        ma, ff = d["max_accumulated"], d["frame_to_frame"]
+        ref = d.get("table22_pct")
+        ref_s = " / ".join(_n(ref.get(k), 2) for k in ("x", "y", "yaw")) if ref else "-"
+        L.append(f"| {name} | {d['distance_m']:.1f} | {d['rotation_deg']:.1f} | {_n(ma['x']['percent'])} | "
+                 f"{_n(ma['y']['percent'])} | {_n(ma['yaw']['percent'])} | {ff['x']['value']:.4f} | {ff['y']['value']:.4f} | "
+                 f"{ff['yaw']['value']:.4f} | {ref_s} |")
+    if m["odometry"]:
+        L += ["", "## Odometry", "", "| table | kind | pairs | valid % | median inliers | rejected (why) |", "|---|---|---|---|---|---|"]
+        for name, o in m["odometry"].items():
+            why = "; ".join(f"{k} ({v})" for k, v in list(o["rejected"].items())[:4]) or "-"
+            L.append(f"| {name} | {o['kind']} | {o['pairs']} | {o['valid_pct']:.1f} | {_n(o['median_inliers'], 0)} | {why} |")
+    md = run / "mapping" / "scores.md"
+    if "mapping" in m and md.is_file():
+        body = md.read_text().split("\n")
+        L += ["", "## Mapping", ""] + ["#" + x if x.startswith("#") else x for x in body[1:]]
+    L += ["", "## Reproduce with evo", ""]
+    for t in m["trajectories"].values():
+        L += [f"    {c}" for c in t.get("evo_commands", [])]
+    return "\n".join(L) + "\n"
