@@ -547,6 +547,23 @@ def evaluate_cmd(
     typer.echo(f"wrote {run / 'metrics.json'} and {run / 'metrics.md'}")
 
 
+@app.command("report")
+def report_cmd(
+    run: Path = typer.Argument(..., help="run folder"),
+    truth: Optional[Path] = typer.Option(None, "--truth", "-t", help="dataset with truth/ (default: the one the run used)"),
+) -> None:
+    """One self-contained report.html: trajectories over the truth, yaw, error over distance, inliers and
+    rejected stretches, texture/colour/anomaly maps with thumbnails, frames of interest, metrics."""
+    from .core.errors import IcenavError
+    from .report_run import write_report
+
+    try:
+        path = write_report(run, truth)
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, self-contained: open it from disk)")
+
+
 config_app = typer.Typer(no_args_is_help=True, help="Run configuration.")
 app.add_typer(config_app, name="config")
 

@@ -32,9 +32,11 @@ class TrajectoryMetrics:
     final_drift_pct: float | None  # end-point error / distance
     max_drift_pct: float | None  # largest position error / distance
     evo_commands: list[str] = field(default_factory=list)
+    #: per associated pose: seconds and metres (truth) from the start, and evo's APE error (m), for figures
+    series: dict = field(default_factory=dict, repr=False)
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        return {k: v for k, v in self.__dict__.items() if k != "series"}
 
 
 def _stats(result) -> dict:
@@ -95,4 +97,6 @@ def evo_trajectory_metrics(truth_tum: str | Path, est_tum: str | Path, name: str
     pct = (lambda v: 100.0 * v / dist) if dist > 1e-6 else (lambda v: None)
     return TrajectoryMetrics(name or est_tum.stem, int(ref.num_poses), dist, "origin" if scale_known else "sim3",
                              _stats(a), r10, _stats(r_frame), _stats(r_deg),
-                             pct(float(pos_err[-1])), pct(float(pos_err.max())), cmds)
+                             pct(float(pos_err[-1])), pct(float(pos_err.max())), cmds,
+                             {"t": np.asarray(est.timestamps) - est.timestamps[0],
+                              "distance": np.asarray(a.np_arrays["distances_from_start"]), "error": pos_err})

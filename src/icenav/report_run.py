@@ -1,0 +1,174 @@
+"""``icenav report``: a run folder -> one self-contained ``report.html`` (figures in ``figures/`` too).
+
+What the run holds decides what the page shows: trajectories (and, with truth, the truth, the error
+over distance and the metrics tables), inlier counts with the rejected stretches, the texture, colour
+and anomaly maps, the anomalies' thumbnails and the frames of interest.  Reads files, draws figures,
+writes the page; no algorithm lives here.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import json
+from pathlib import Path
+
+from .core.errors import DatasetError
+from .evaluation.report_html import esc, markdown_html, page, png_data_uri, table_html
+from .io.files import atomic_write_text, read_yaml
+from .io.tum import read_tum
+
+
+def _img(path: Path, alt: str) -> str:
+    return f'<img class="fig" alt="{esc(alt)}" src="{png_data_uri(path.read_bytes())}">' if path.is_file() else ""
+
+
+def _cards(items: list[tuple[str, str]]) -> str:
+    return '<div class="cards">' + "".join(f'<div class="card"><div class="v">{esc(v)}</div><div class="k">{esc(k)}</div></div>'
+                                           for k, v in items) + "</div>"
+
+
+def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnails: int = 60) -> Path:
+    from .evaluate_run import _dataset_of, evaluate_run
+    from .evaluation.figures import error_figure, odometry_figure, trajectory_figure
+    from .evaluation.trajectory_metrics import evo_trajectory_metrics
+    from .io.dataset import Dataset
+    from .io.odometry import read_camera_odometry, read_sonar_odometry
+    from .pipeline import _odometry_tables
+
+    run = Path(run)
+    if not (run / "trajectories").is_dir() and not (run / "mapping").is_dir():
+        raise DatasetError(run, "not a run folder: no trajectories/ or mapping/ (icenav run DATASET --out RUN first)")
+    figs = run / "figures"
+    figs.mkdir(exist_ok=True)
+    dpath = truth or _dataset_of(run)
+    ds = Dataset(dpath, check_images=False) if dpath and Path(dpath).is_dir() else None
+    has_truth = ds is not None and ds.has_truth
+    metrics = None
+    if has_truth:
+        metrics = evaluate_run(run, ds.path)
+    elif (run / "metrics.json").is_file():
+        metrics = json.loads((run / "metrics.json").read_text())
+    summary = read_yaml(run / "run.yaml") if (run / "run.yaml").is_file() else {}
+    sections: list[tuple[str, str, str]] = []
+
+    # --- summary cards
+    cards: list[tuple[str, str]] = []
+    if metrics and "fused" in metrics["trajectories"] and "error" not in metrics["trajectories"]["fused"]:
+        f = metrics["trajectories"]["fused"]
+        cards += [("distance travelled (truth)", f"{f['distance_m']:.1f} m"), ("fused APE rmse", f"{f['ape']['rmse']:.3f} m"),
+                  ("fused final drift", f"{f['final_drift_pct']:.2f} % of distance" if f["final_drift_pct"] is not None else "-")]
+    for name in ("sonar", "camera"):
+        if name in summary:
+            s = summary[name]
+            cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
+    if "real_time_factor" in summary:
+        cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
+    mscores = (metrics or {}).get("mapping")
+    if mscores:
+        fd = mscores["detectors"].get("fused", {})
+        cards.append(("truth anomalies found (fused)", f"{fd.get('found', 0)} / {mscores['anomalies_visible']}"))
+    if "mapping" in summary:
+        cards.append(("mapped anomalies (fused)", str(summary["mapping"]["mapped_anomalies"].get("fused", 0))))
+    if cards:
+        sections.append(("summary", "Summary", _cards(cards)))
+
+    # --- trajectories and errors
+    tums = sorted((run / "trajectories").glob("*.tum"), key=lambda p: (p.stem != "fused", p.stem)) \
+        if (run / "trajectories").is_dir() else []
+    trajs = {}
+    if has_truth:
+        trajs["truth"] = ds.truth_poses()
+    for p in tums:
+        if not p.name.endswith(".unscaled.tum"):
+            trajs[p.stem] = read_tum(p)
+    if len(trajs) > (1 if has_truth else 0):
+        label = {"truth": "truth", "fused": "fused"}
+        named = {label.get(k, k if k == "truth" else f"{_kind(k, ds)} {k}"): v for k, v in trajs.items()}
+        trajectory_figure(named, figs / "trajectories.png", f"{ds.name if ds else run.name}: odometry and fusion")
+        note = ("Each trajectory relative to its own first pose; camera trajectories without metric scale are "
+                "not drawn (see the metrics).")
+        sections.append(("trajectories", "Trajectories and yaw", _img(figs / "trajectories.png", "trajectories") + f"<p>{note}</p>"))
+    if has_truth and tums:
+        series = {}
+        for p in tums:
+            if p.name.endswith(".unscaled.tum"):
+                continue
+            try:
+                series[p.stem] = evo_trajectory_metrics(ds.path / "truth" / "poses.tum", p).series
+            except Exception:  # noqa: BLE001 - reported in the metrics already
+                continue
+        if series:
+            error_figure(series, figs / "error_over_distance.png", "position error (evo APE, horizontal, origin-aligned)")
+            sections.append(("errors", "Error over distance", _img(figs / "error_over_distance.png", "error over distance")))
+
+    # --- odometry quality
+    if (run / "odometry").is_dir():
+        tabs = {}
+        for kind, paths in _odometry_tables(run).items():
+            for p in paths:
+                tabs[p.stem] = (read_sonar_odometry if kind == "fls" else read_camera_odometry)(p)
+        if tabs:
+            odometry_figure(tabs, figs / "odometry_inliers.png")
+            rows = []
+            od = (metrics or {}).get("odometry") or {}
+            for name, ms in tabs.items():
+                rej = od.get(name, {}).get("rejected") or {}
+                rows.append([name, len(ms), sum(m.valid for m in ms), "; ".join(f"{k} ({v})" for k, v in list(rej.items())[:5]) or "-"])
+            sections.append(("odometry", "Odometry: inliers and rejected stretches",
+                             _img(figs / "odometry_inliers.png", "inliers") +
+                             table_html(["table", "pairs", "valid", "rejected (why)"], rows)))
+
+    # --- maps
+    mf = run / "mapping" / "figures"
+    if mf.is_dir():
+        inner = "".join(f"<h3>{esc(t)}</h3>{_img(mf / f, t)}" for f, t in (
+            ("anomaly_map.png", "Anomaly map (mapped anomalies per detector over the truth outlines)"),
+            ("texture_map.png", "Texture map (% point cover along the trajectory)"),
+            ("colour_map.png", "Colour map (% non-blue along the trajectory)"),
+            ("texture_colour_frames.png", "Texture and colour by frame")) if (mf / f).is_file())
+        sections.append(("maps", "Texture, colour and anomaly maps", inner))
+
+    # --- anomalies with thumbnails
+    gj = run / "mapping" / "anomalies.geojson"
+    if gj.is_file():
+        feats = json.loads(gj.read_text()).get("features", [])
+        cells = []
+        for f in feats[:max_thumbnails]:
+            pr = f["properties"]
+            th = run / "mapping" / pr.get("thumbnail", "")
+            img = f'<img alt="anomaly {pr["id"]}" src="{png_data_uri(th.read_bytes())}">' if th.is_file() and pr.get("thumbnail") else ""
+            cells.append(f'<div class="thumb">{img}<br><b>#{pr["id"]}</b> N {pr["north"]:.1f} E {pr["east"]:.1f} m, '
+                         f'r {pr["radius_m"]:.2f} m<br>frames {pr["first_frame"]}-{pr["last_frame"]} ({pr["frames"]}), best {pr["best_frame"]}'
+                         f'<br>{esc(", ".join(pr.get("evidence", [])))}</div>')
+        more = f"<p>{len(feats) - max_thumbnails} more in mapping/anomalies.geojson.</p>" if len(feats) > max_thumbnails else ""
+        sections.append(("anomalies", f"Mapped anomalies ({len(feats)})",
+                         ('<div class="thumbs">' + "".join(cells) + "</div>" + more) if cells else "<p>None mapped.</p>"))
+
+    # --- frames of interest
+    foi = run / "mapping" / "frames_of_interest.csv"
+    if foi.is_file():
+        with open(foi, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if rows:
+            sections.append(("frames", "Frames of interest", table_html(rows[0], rows[1:41]) +
+                             (f"<p>{len(rows) - 41} more in mapping/frames_of_interest.csv.</p>" if len(rows) > 41 else "")))
+
+    # --- metrics
+    if (run / "metrics.md").is_file():
+        sections.append(("metrics", "Metrics", markdown_html((run / "metrics.md").read_text().split("\n", 1)[1], shift=1)))
+    elif not has_truth:
+        sections.append(("metrics", "Metrics", "<p>No truth for this run: no errors to show.</p>"))
+
+    sub = [f"run {run.resolve()}", f"dataset {ds.path if ds else dpath or '-'}",
+           f"written {_dt.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')} by icenav"]
+    title = f"icenav report: {ds.name if ds else run.name}"
+    out = run / "report.html"
+    atomic_write_text(out, page(title, sub, sections))
+    return out
+
+
+def _kind(name: str, ds) -> str:
+    if ds is not None and name in ds.sensors:
+        return "sonar" if ds.sensors[name].type == "fls" else "camera"
+    return "sonar" if name.startswith("fls") else "camera"
