@@ -201,3 +201,30 @@ def test_evaluate_without_truth_is_one_line(ran, tmp_path):
     (tmp_path / "dataset.yaml").write_text("schema_version: 1\nname: x\nsensors: {}\n")
     r = runner.invoke(app, ["evaluate", str(ran), "--truth", str(tmp_path)])
     assert r.exit_code == 2 and "\n" not in r.output.strip(), r.output
+
+
+def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
+    import re
+
+    from icenav.io.browser import find_chromium
+
+    shot = tmp_path / "report.png"
+    args = ["report", str(ran), "--truth", str(dive)] + (["--screenshot", str(shot)] if find_chromium() else [])
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    html = (ran / "report.html").read_text()
+    for section in ("summary", "trajectories", "errors", "odometry", "maps", "anomalies", "metrics"):
+        assert f'<section id="{section}">' in html, section
+    srcs = re.findall(r'src="([^"]*)"', html)
+    assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing to fetch
+    assert not re.search(r'(href|src)="(https?:)?//', html)
+    if not find_chromium():
+        pytest.skip("no Chromium here: the page was checked, its rendering was not")
+    import cv2
+
+    img = cv2.imread(str(shot))
+    assert img is not None and img.shape[1] == 1400
+    top = img[:1500]
+    assert top.std() > 20  # figures and text, not a blank page
+    header = img[5:60, 5:600].reshape(-1, 3).mean(axis=0)  # the dark blue header band rendered
+    assert header[0] > header[2] + 30, header

@@ -219,17 +219,20 @@ def preview(
 
 
 @app.command()
-def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="folder for the demo's dataset and preview"),
+def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="folder for the demo's dataset and run"),
          distance: float = typer.Option(30.0, help="m of the all-ice s-curve to simulate")) -> None:
-    """Simulate a short all-ice s-curve mission (both cameras + sonar), run sonar and camera odometry,
-    the fusion and the mapping on it, and write its preview, the trajectories against the truth and
-    the maps."""
+    """Simulate a short all-ice s-curve mission (up- and forward-looking cameras + sonar, exact truth),
+    run it (sonar and camera odometry, streaming fusion, mapping), evaluate it against the truth and
+    write the report."""
     import time
 
     from .core.errors import IcenavError
+    from .evaluate_run import evaluate_run
     from .preview import write_preview
-    from .sim.mission import simulate as run
+    from .report_run import write_report
+    from .sim.mission import simulate as sim
     from .sim.scenarios import scenario as get
+    from .streaming import run_dive
 
     try:
         cfg = get("scurve-all-both")
@@ -238,49 +241,34 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
         t0 = time.time()
         prog, cb = _progress("simulating scurve-all-both")
         try:
-            ds = run(cfg, out / "dataset", overwrite=True, progress=cb)
+            ds = sim(cfg, out / "dataset", overwrite=True, progress=cb)
         finally:
             if prog.live.is_started:
                 prog.stop()
-        png = write_preview(ds, out / "preview.png")
-        typer.echo(f"dataset: {ds}  ({time.time() - t0:.0f} s)")
-        typer.echo(f"preview: {png}")
-        _demo_navigation(ds, out)
+        write_preview(ds, out / "preview.png")
+        typer.echo(f"dataset: {ds} ({time.time() - t0:.0f} s; preview {out / 'preview.png'})")
+        t1 = time.time()
+        run = out / "run"
+        if run.exists():
+            import shutil
+
+            shutil.rmtree(run)
+        res = _with_progress("run", lambda cb: run_dive(ds, run, progress=cb))
+        typer.echo(f"run: {run} ({res['frames']} frames in {res['wall_s']:.0f} s, {res['real_time_factor']:.1f}x real time)")
+        m = evaluate_run(run, ds)
+        for name, t in m["trajectories"].items():
+            if "error" not in t:
+                typer.echo(f"  {name:8s} APE rmse {t['ape']['rmse']:.3f} m, final drift {t['final_drift_pct']:.2f} % of "
+                           f"{t['distance_m']:.1f} m ({t['alignment']} alignment)")
+        sc = m.get("mapping") or {}
+        f = sc.get("detectors", {}).get("fused")
+        if f:
+            typer.echo(f"  mapping: {f['found']}/{sc['anomalies_visible']} truth anomalies found, false frames "
+                       f"{f['false_frames_pct']:.1f} %")
+        rep = write_report(run, ds)
+        typer.echo(f"report: {rep.resolve()}  (run {time.time() - t1:.0f} s, total {time.time() - t0:.0f} s)")
     except IcenavError as e:
         _fail(str(e))
-
-
-def _demo_navigation(ds_path: Path, out: Path) -> None:
-    """Sonar and camera odometry, fusion, and the trajectories against the truth."""
-    from .evaluation.figures import trajectory_figure
-    from .io.dataset import Dataset
-    from .pipeline import run_camera_odometry, run_fusion, run_sonar_odometry
-
-    run = out / "run"
-    son = _with_progress("sonar odometry (lk-rigid)", lambda cb: run_sonar_odometry(ds_path, run, progress=cb))
-    cam = _with_progress("camera odometry (auto)", lambda cb: run_camera_odometry(ds_path, run, "cam_up", progress=cb))
-    fus = _with_progress("fusion (batch)", lambda cb: run_fusion(run, ds_path, progress=cb))
-    ds = Dataset(ds_path, check_images=False)
-    for label, res in (("sonar", son), ("camera", cam), ("fused", fus)):
-        typer.echo(f"{label}: {res['tum']}")
-        if res.get("scale_known", True):
-            _truth_summary(res["trajectory"], ds)
-        else:  # unit translations chained: not metres, so not compared in metres
-            typer.echo("  (some camera steps have no metric scale: its trajectory is not compared with the truth; "
-                       "the fusion gives them the sonar's)")
-    fig = trajectory_figure({"truth": ds.truth_poses(), "sonar": son["trajectory"], "camera": cam["trajectory"],
-                             "fused": fus["trajectory"]}, out / "trajectories.png", f"{ds.name}: odometry and fusion")
-    typer.echo(f"trajectories: {fig}")
-    from .map_run import run_mapping
-
-    mp = _with_progress("mapping (cam_up, fused trajectory)", lambda cb: run_mapping(ds_path, run, "fused", camera="cam_up", progress=cb))
-    sc = mp.get("scores_full") or {}
-    f = sc.get("detectors", {}).get("fused", {})
-    m = sc.get("mapped", {})
-    typer.echo(f"mapping: {mp['dir']}  ({mp['mapped_anomalies']['fused']} mapped anomalies"
-               + (f"; {f['found']}/{sc['anomalies_visible']} truth anomalies found, false frames {f['false_frames_pct']:.1f} %" if f else "")
-               + (f"; centroid error median {m['median_error_m']:.2f} m on the fused trajectory" if m.get("median_error_m") is not None else "")
-               + ")")
 
 
 @app.command()
@@ -551,6 +539,7 @@ def evaluate_cmd(
 def report_cmd(
     run: Path = typer.Argument(..., help="run folder"),
     truth: Optional[Path] = typer.Option(None, "--truth", "-t", help="dataset with truth/ (default: the one the run used)"),
+    screenshot: Optional[Path] = typer.Option(None, help="also a PNG of the page rendered in headless Chromium"),
 ) -> None:
     """One self-contained report.html: trajectories over the truth, yaw, error over distance, inliers and
     rejected stretches, texture/colour/anomaly maps with thumbnails, frames of interest, metrics."""
@@ -559,9 +548,13 @@ def report_cmd(
 
     try:
         path = write_report(run, truth)
+        typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, self-contained: open it from disk)")
+        if screenshot is not None:
+            from .io.browser import screenshot as shoot
+
+            typer.echo(f"wrote {shoot(path, screenshot)}")
     except IcenavError as e:
         _fail(str(e))
-    typer.echo(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB, self-contained: open it from disk)")
 
 
 config_app = typer.Typer(no_args_is_help=True, help="Run configuration.")
