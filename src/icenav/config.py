@@ -319,3 +319,5 @@ class RunConfig(_Model):
     map: bool = Field(True, description="texture and anomaly mapping on the odometry camera's frames")
     altitude: float | None = Field(None, gt=0, description="m to the ice when the dataset has no nav/altitude.csv")
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
+    parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "
+                                             "main loop (same results as serial)")

@@ -18,9 +18,12 @@ from __future__ import annotations
 import bisect
 import os
 import pickle
+import queue
 import re
+import threading
 import time
 from collections import Counter, deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -57,6 +60,63 @@ def reason_kind(reason: str) -> str:
 def up_looking(sensor) -> bool:
     """The camera's optical axis (its z) points up, body -z, within 30 deg."""
     return float(-sensor.T_body_sensor[2, 2]) > np.cos(np.radians(30))
+
+
+@dataclass
+class FrameWork:
+    """One frame's stream-local results, handed from its worker to the main loop."""
+
+    index: int
+    t: float
+    image: np.ndarray | None
+    why: str = ""
+    motion: Motion | None = None
+    features: object = None
+    seconds: dict = field(default_factory=dict)
+
+
+class _Failed:
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+class StreamWorker:
+    """One sensor stream's per-frame work, done in order on its own thread, up to ``depth`` frames
+    ahead of the main loop (OpenCV releases the GIL, so the two streams and the main loop share both
+    cores).  Results come out in order; an exception in the worker is raised by ``get``."""
+
+    def __init__(self, indices: list[int], fn, depth: int = 8):
+        self.q: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(indices, fn), daemon=True)
+        self._thread.start()
+
+    def _run(self, indices, fn) -> None:
+        for i in indices:
+            if self._stop.is_set():
+                return
+            try:
+                r = fn(i)
+            except BaseException as e:  # noqa: BLE001 - handed to the main loop
+                r = _Failed(e)
+            while not self._stop.is_set():
+                try:
+                    self.q.put(r, timeout=0.2)
+                    break
+                except queue.Full:
+                    continue
+            if isinstance(r, _Failed):
+                return
+
+    def get(self):
+        r = self.q.get()
+        if isinstance(r, _Failed):
+            raise r.exc
+        return r
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
 
 
 class FinalPoses:
@@ -128,6 +188,7 @@ class DiveRun:
         t_first = self.events[0][0] if self.events else 0.0
         self.next_checkpoint = t_first + cfg.checkpoint_every
         self.wall = 0.0  # s of processing, over all sessions of this run
+        self.stage_s: Counter = Counter()  # s per stage (workers' stages overlap the main loop's)
         write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
         write_yaml(self.out / "run.yaml", {"dataset": str(ds.path), "sonar": self.sonar_id, "camera": self.camera_id,
                                            "frames": len(self.events), "state": "running"})
@@ -135,7 +196,7 @@ class DiveRun:
 
     # --- live objects ---------------------------------------------------------------------------
     _LIVE = ("ds", "son", "cam", "son_est", "cam_est", "alt_at", "fusion", "poses", "node_table", "fused_table",
-             "images", "lever_z", "share_clahe")
+             "last_work", "lever_z", "share_clahe", "extractor", "workers")
 
     def _live(self, ds: Dataset | None = None) -> None:
         from .camera.odometry import CameraOdometry
@@ -160,10 +221,21 @@ class DiveRun:
         self.node_table = StreamedFile(self.out / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
         self.fused_table = StreamedFile(self.out / "trajectories" / "fused.tum")
         self.fusion = FusionStream(cfg.fusion, _nav_series(ds), on_node=self._on_node)
-        self.images = {}
+        self.extractor = None
+        if self.mapping is not None:
+            from .mapping.features import FeatureExtractor
+
+            self.extractor = FeatureExtractor(cfg.mapping)  # the worker's own (SIFT objects are not shared)
+        self.last_work: dict[int, FrameWork] = {}
         for kind, i in self.prev.items():
             if i is not None:
-                self.images[kind] = read_frame(self.son if kind == 0 else self.cam, i)
+                sensor = self.son if kind == 0 else self.cam
+                self.last_work[kind] = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
+        self.workers: dict[int, StreamWorker] = {}
+        if cfg.parallel:
+            for kind in self.tables:
+                todo = [i for _, k, i in self.events[self.k:] if k == kind]
+                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
 
     def _on_node(self, node, sources) -> None:
         self.node_table.writerow(fusion_node_row(node, sources))
@@ -179,16 +251,41 @@ class DiveRun:
         self.__dict__.update(st)
 
     # --- one frame ------------------------------------------------------------------------------
-    def step(self) -> tuple[float, int]:
-        t, kind, i = self.events[self.k]
+    def _frame_work(self, kind: int, i: int) -> FrameWork:
+        """Everything one frame needs that depends only on its own stream: read it, and for the camera
+        the CLAHE image and the mapping features (computed once for both), and the motion since the
+        stream's previous frame.  Runs on the stream's worker thread, frames in order."""
+        t0 = time.perf_counter()
         sensor = self.son if kind == 0 else self.cam
+        t = float(sensor.stamps[i])
         img, why = read_frame(sensor, i)
-        gray = None
+        w = FrameWork(i, t, img, why)
+        w.seconds["read"] = time.perf_counter() - t0
         if kind == 1 and img is not None and self.share_clahe:
+            t1 = time.perf_counter()
             gray = self.cam_est.prepare(img)
             self.cam_est.prime(img, t, gray)
-        if self.prev[kind] is not None:
-            m = self._motion(kind, self.images[kind], (img, why), self.prev[kind], i, t)
+            if self.mapping is not None:
+                w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
+            w.seconds["features"] = time.perf_counter() - t1
+        prev = self.last_work.get(kind)
+        if prev is not None:
+            t1 = time.perf_counter()
+            w.motion = self._motion(kind, prev, w)
+            w.seconds["sonar odometry" if kind == 0 else "camera odometry"] = time.perf_counter() - t1
+        self.last_work[kind] = FrameWork(w.index, w.t, w.image, w.why)  # what the next pair needs
+        if kind == 0 or self.mapping is None:
+            w.image = None  # the main loop needs no pixels of this frame
+        return w
+
+    def step(self) -> tuple[float, int]:
+        t, kind, i = self.events[self.k]
+        w = self.workers[kind].get() if self.workers else self._frame_work(kind, i)
+        assert w.index == i, (kind, w.index, i)
+        self.stage_s.update(w.seconds)
+        c0 = time.perf_counter()
+        if w.motion is not None:
+            m = w.motion
             row = sonar_row(m) if kind == 0 else camera_row(m)
             self.tables[kind].writerow(row)
             self.rows[kind] += 1
@@ -196,35 +293,32 @@ class DiveRun:
             if not m.valid:
                 self.reasons[name][reason_kind(m.reason)] += 1
             self.fusion.push(name, as_written(name, row))
+        c1 = time.perf_counter()
+        self.stage_s["fusion"] += c1 - c0
         if kind == 1 and self.mapping is not None:
-            features = None
-            if gray is not None:
-                mp = self.mapping.mapper
-                features = mp.extractor.extract(gray, mp.usable)
-            self.pending.extend(self.mapping.push(i, t, img, features, reason=why))
-        self.images[kind] = (img, why)
+            self.pending.extend(self.mapping.push(i, t, w.image, w.features, reason=w.why))
+            self.stage_s["mapping"] += time.perf_counter() - c1
         self.prev[kind] = i
         self.k += 1
+        c2 = time.perf_counter()
         self._georeference()
+        self.stage_s["georeference"] += time.perf_counter() - c2
         return t, kind
 
-    def _motion(self, kind: int, first, second, i0: int, i1: int, t1: float) -> Motion:
-        sensor = self.son if kind == 0 else self.cam
-        t0 = float(sensor.stamps[i0])
-        (img0, why0), (img1, why1) = first, second
-        if img0 is None or img1 is None:
-            why = f"frame {i0}: {why0}" if img0 is None else f"frame {i1}: {why1}"
+    def _motion(self, kind: int, a: FrameWork, b: FrameWork) -> Motion:
+        if a.image is None or b.image is None:
+            why = f"frame {a.index}: {a.why}" if a.image is None else f"frame {b.index}: {b.why}"
             if kind == 0:
                 from .sonar.odometry.tracks import reject
 
-                return reject(t0, t1, why)
+                return reject(a.t, b.t, why)
             from .camera.odometry import rejected
 
-            return rejected(t0, t1, why)
-        alt = 0.5 * (self.alt_at(t0) + self.alt_at(t1))
+            return rejected(a.t, b.t, why)
+        alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
         if kind == 0:
-            return self.son_est.estimate(img0, img1, t0, t1, alt + self.lever_z)
-        return self.cam_est.estimate(img0, img1, t0, t1, alt if self.cfg.camera.method != "essential" else None)
+            return self.son_est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
+        return self.cam_est.estimate(a.image, b.image, a.t, b.t, alt if self.cfg.camera.method != "essential" else None)
 
     def _georeference(self, final: bool = False) -> None:
         """Mapped frames go to the recorder, in order, once the fused pose at their time is final."""
@@ -278,6 +372,8 @@ class DiveRun:
     def finish(self) -> dict:
         from .io.odometry import read_camera_odometry, read_sonar_odometry
 
+        for w in self.workers.values():
+            w.stop()
         res = self.fusion.finish()
         self.node_table.close()
         self.fused_table.close()
@@ -299,6 +395,7 @@ class DiveRun:
             summary["mapping"] = {"camera": self.camera_id, "frames": mp["frames"], "valid": mp["valid"],
                                   "mapped_anomalies": mp["mapped_anomalies"]}
         summary["wall_s"] = round(self.wall, 2)
+        summary["stage_seconds"] = {k: round(v, 2) for k, v in sorted(self.stage_s.items(), key=lambda kv: -kv[1])}
         mission = self.events[-1][0] - self.events[0][0] if self.events else 0.0
         summary["mission_s"] = round(mission, 3)
         summary["real_time_factor"] = round(mission / max(self.wall, 1e-9), 2)
