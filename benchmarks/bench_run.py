@@ -1,0 +1,78 @@
+"""`icenav run` end to end on a 10 Hz camera + 10 Hz sonar mission (budget: >= 3x real time on this
+machine), with its peak memory and where the time goes.  Each configuration runs in its own process
+(peak RSS is per process); the dataset is simulated once and cached.
+
+    .venv/bin/python benchmarks/bench_run.py [--distance 40] [--dataset PATH] [--serial-too]
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+CACHE = Path(tempfile.gettempdir()) / "icenav-bench-run"
+
+CHILD = r"""
+import json, resource, sys, time
+from icenav.config import RunConfig
+from icenav.streaming import run_dive
+cfg = RunConfig(parallel=sys.argv[3] == "parallel", map=sys.argv[4] == "map")
+t = time.perf_counter()
+res = run_dive(sys.argv[1], sys.argv[2], cfg)
+res["wall_total_s"] = time.perf_counter() - t
+res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(res))
+"""
+
+
+def dataset(distance: float, given: str | None) -> Path:
+    if given:
+        return Path(given)
+    ds = CACHE / f"surge-all-up-{distance:g}m-10hz"
+    if not (ds / "dataset.yaml").is_file():
+        print(f"simulating {ds} (once) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "icenav.cli", "simulate", "surge-all-up", "--distance", str(distance),
+                        "--sonar-rate", "10", "--camera-rate", "10", "--out", str(ds), "--force"], check=True)
+    return ds
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--distance", type=float, default=40.0, help="m of the all-ice surge (0.5 m/s)")
+    ap.add_argument("--dataset", help="use this dataset instead")
+    ap.add_argument("--serial-too", action="store_true", help="also without the stream threads")
+    ap.add_argument("--no-map-too", action="store_true", help="also without mapping")
+    args = ap.parse_args()
+    ds = dataset(args.distance, args.dataset)
+    runs = [("parallel", "map")]
+    if args.serial_too:
+        runs.append(("serial", "map"))
+    if args.no_map_too:
+        runs.append(("parallel", "nomap"))
+    rows = []
+    for par, mp in runs:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = subprocess.run([sys.executable, "-c", CHILD, str(ds), str(Path(tmp) / "run"), par, mp],
+                                 capture_output=True, text=True)
+            if out.returncode != 0:
+                sys.exit(out.stderr)
+            rows.append((par, mp, json.loads(out.stdout.strip().splitlines()[-1])))
+    print(f"\ndataset {ds}")
+    print("| threads | mapping | frames | mission s | wall s | x real time | frames/s | peak RSS MB |")
+    print("|---|---|---|---|---|---|---|---|")
+    for par, mp, r in rows:
+        print(f"| {par} | {mp} | {r['frames']} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
+              f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |")
+    print("\nseconds per stage (stream threads overlap the main loop; budget: 3x real time = "
+          f"{rows[0][2]['mission_s'] / 3:.1f} s wall)")
+    stages = sorted({k for _, _, r in rows for k in r["stage_seconds"]})
+    print("| stage | " + " | ".join(f"{p}/{m}" for p, m, _ in rows) + " |")
+    print("|---|" + "---|" * len(rows))
+    for st in sorted(stages, key=lambda k: -rows[0][2]["stage_seconds"].get(k, 0)):
+        print(f"| {st} | " + " | ".join(f"{r['stage_seconds'].get(st, 0):.1f}" for _, _, r in rows) + " |")
+
+
+if __name__ == "__main__":
+    main()
