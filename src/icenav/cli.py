@@ -331,6 +331,34 @@ def import_sonar(
                f"{g.ranges[0]:.2f}-{g.ranges[-1]:.2f} m, bearings {g.extra.get('bearing_table', '')}")
 
 
+@app.command("import-frames")
+def import_frames_cmd(
+    source: Path = typer.Argument(..., help="a folder of images (sorted by name) or a video file"),
+    calibration: Path = typer.Option(..., "--calibration", "-c", help="calibration.yaml (icenav calibrate)"),
+    out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write (the frames stay where they are)"),
+    rate: Optional[float] = typer.Option(None, help="Hz (default for a video: its own frame rate)"),
+    timestamps: Optional[Path] = typer.Option(None, help="CSV with a 't' column (s), or one stamp per line"),
+    start: float = typer.Option(0.0, help="s, the first frame's stamp with --rate"),
+    camera_id: str = typer.Option("cam_up", "--id", help="sensor id in the dataset"),
+    mount: str = typer.Option("up", help="up | fwd, when the calibration has no T_body_sensor"),
+    tilt: Optional[float] = typer.Option(None, help="deg, camera tilt (90 = up-looking, 0 = forward)"),
+    altitude: Optional[float] = typer.Option(None, help="m to the ice, written as nav/altitude.csv"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+) -> None:
+    """Make a dataset of an image folder or a video (with timestamps or a frame rate), for icenav run."""
+    from .core.errors import IcenavError
+    from .io.import_frames import import_frames
+
+    try:
+        path = import_frames(source, out, calibration, camera_id, mount, tilt, rate, timestamps, start, altitude, force)
+        from .io.dataset import Dataset
+
+        s = Dataset(path, check_images=False).sensors[camera_id]
+    except IcenavError as e:
+        _fail(str(e))
+    typer.echo(f"wrote {path}: {len(s)} frames of {s.width}x{s.height} from {source} ({s.rate:.2f} Hz)")
+
+
 odometry_app = typer.Typer(no_args_is_help=True, help="Frame-to-frame motion from one sensor.")
 app.add_typer(odometry_app, name="odometry")
 

@@ -100,15 +100,16 @@ class SensorStream:
     geometry: SonarGeometry | None = None
     T_body_sensor: np.ndarray = field(default_factory=lambda: np.eye(4))
     static_mask: Path | None = None
+    source: object = None  # io.frames: numbered PNGs, an image list or a video
 
     def __len__(self) -> int:
         return len(self.stamps)
 
     def frame_path(self, i: int) -> Path:
-        return self.path / f"{i:06d}.png"
+        return self.source.path(i) if self.source is not None else self.path / f"{i:06d}.png"
 
     def read(self, i: int) -> np.ndarray:
-        img = read_image(self.frame_path(i))
+        img = self.source.read(i) if self.source is not None else read_image(self.frame_path(i))
         if img.shape[0] != self.height or img.shape[1] != self.width:
             raise FileFormatError(self.frame_path(i), f"image is {img.shape[1]}x{img.shape[0]}, expected {self.width}x{self.height}")
         return img
@@ -140,12 +141,26 @@ class Dataset:
         for sid, s in sensors.items():
             if not isinstance(s, dict) or s.get("type") not in SENSOR_TYPES or "path" not in s:
                 raise FileFormatError(f, f"sensor {sid!r}: expected type camera|fls and a path")
-            self.sensors[sid] = self._open_sensor(str(sid), s["type"], self.path / s["path"], check_images)
+            self.sensors[sid] = self._open_sensor(str(sid), s["type"], self.path / s["path"], check_images, s)
 
-    def _open_sensor(self, sid: str, kind: str, d: Path, check_images: bool) -> SensorStream:
+    def _open_sensor(self, sid: str, kind: str, d: Path, check_images: bool, entry: dict | None = None) -> SensorStream:
+        from .frames import NumberedPngs, open_source
+
+        entry = entry or {}
         if not d.is_dir():
             raise DatasetError(d, f"missing folder of sensor {sid!r}")
-        stamps = read_series(d / "timestamps.csv", ["index", "t"])
+        source = open_source(d, entry, self.path / "dataset.yaml")
+        if (d / "timestamps.csv").is_file() or "rate" not in entry:
+            stamps = read_series(d / "timestamps.csv", ["index", "t"])
+        else:  # a frame rate instead of a timestamps table
+            n_src = source.count() if not isinstance(source, NumberedPngs) else len(list(d.glob("[0-9]" * 6 + ".png")))
+            try:
+                rate, start = float(entry["rate"]), float(entry.get("start", 0.0))
+            except (TypeError, ValueError):
+                raise FileFormatError(self.path / "dataset.yaml", f"sensor {sid!r}: rate and start must be numbers") from None
+            if rate <= 0:
+                raise FileFormatError(self.path / "dataset.yaml", f"sensor {sid!r}: rate must be > 0 Hz")
+            stamps = {"index": np.arange(n_src), "t": start + np.arange(n_src) / rate}
         n = len(stamps["t"])
         if n and not np.array_equal(stamps["index"], np.arange(n)):
             raise FileFormatError(d / "timestamps.csv", "index column must count 0, 1, 2, ...")
@@ -175,7 +190,11 @@ class Dataset:
             T = np.asarray(m.get("T_body_sensor", np.eye(4)), dtype=float).reshape(4, 4)
         except (ValueError, TypeError):
             raise FileFormatError(mf, "T_body_sensor must be a 4x4 matrix") from None
-        stream = SensorStream(sid, kind, d, stamps["t"], m, width, height, calib, geom, T, mask)
+        stream = SensorStream(sid, kind, d, stamps["t"], m, width, height, calib, geom, T, mask, source)
+        if not isinstance(source, NumberedPngs):
+            if source.kind == "images" and source.count() != n:
+                raise FileFormatError(d / "timestamps.csv", f"{n} stamps for {source.count()} images matching {entry['images']!r}")
+            return stream  # a video's frames are checked as they are decoded
         if check_images:
             for i in range(n):
                 p = stream.frame_path(i)
