@@ -359,6 +359,36 @@ def import_frames_cmd(
     typer.echo(f"wrote {path}: {len(s)} frames of {s.width}x{s.height} from {source} ({s.rate:.2f} Hz)")
 
 
+@app.command("import-bag")
+def import_bag_cmd(
+    bag: Path = typer.Argument(..., help="ROS 1 .bag or ROS 2 bag folder / .mcap"),
+    out: Path = typer.Option(..., "--out", "-o", help="dataset folder to write"),
+    camera_topic: Optional[str] = typer.Option(None, help="sensor_msgs Image/CompressedImage topic (default: the only one)"),
+    sonar_topic: Optional[str] = typer.Option(None, help="ProjectedSonarImage / SonarImage topic (default: the only one)"),
+    camera_info: Optional[str] = typer.Option(None, help="sensor_msgs/CameraInfo topic (default: the only one)"),
+    calibration: Optional[Path] = typer.Option(None, help="calibration.yaml instead of a CameraInfo topic"),
+    mount: str = typer.Option("up", help="camera mount: up | fwd"),
+    sonar_tilt: float = typer.Option(30.0, help="deg, the sonar's tilt up toward the ice (bags do not carry it)"),
+    altitude: Optional[float] = typer.Option(None, help="m to the ice, written as nav/altitude.csv"),
+    force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+) -> None:
+    """Convert a ROS bag's camera and sonar topics into an icenav dataset folder."""
+    from .core.errors import IcenavError
+    from .io.rosbag import import_bag
+
+    try:
+        path = import_bag(bag, out, camera_topic, sonar_topic, camera_info, calibration, mount, sonar_tilt, altitude, force)
+        from .io.dataset import Dataset
+
+        ds = Dataset(path, check_images=False)
+    except IcenavError as e:
+        _fail(str(e))
+    parts = [f"{s.id} {len(s)} frames {s.width}x{s.height} ({s.rate:.2f} Hz)" for s in ds.sensors.values()]
+    skipped = ds.meta.get("skipped") or {}
+    typer.echo(f"wrote {path}: " + ", ".join(parts) + (f"; skipped: " + "; ".join(f"{k} ({v})" for k, v in skipped.items())
+                                                       if skipped else ""))
+
+
 odometry_app = typer.Typer(no_args_is_help=True, help="Frame-to-frame motion from one sensor.")
 app.add_typer(odometry_app, name="odometry")
 
