@@ -615,6 +615,34 @@ def report_cmd(
         _fail(str(e))
 
 
+@app.command("batch")
+def batch_cmd(
+    dives: list[Path] = typer.Argument(..., help="dataset folders"),
+    out: Path = typer.Option(..., "--out", "-o", help="folder for one run folder per dive and batch.yaml"),
+    scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (default: a local cluster)"),
+    workers: int = typer.Option(2, min=1, help="local cluster worker processes"),
+    chunk: int = typer.Option(600, min=10, help="frame pairs per odometry chunk of a long dive"),
+    config: Optional[Path] = typer.Option(None, help="YAML run configuration for every dive"),
+) -> None:
+    """Many dives on Dask (long dives' odometry in chunks); each result equals running the dive alone."""
+    from .batch import run_batch
+    from .config import RunConfig, load_yaml_config
+    from .core.errors import IcenavError
+
+    try:
+        cfg = load_yaml_config(config, RunConfig) if config else RunConfig()
+    except IcenavError as e:
+        _fail(str(e))
+    res = _with_progress("batch", lambda cb: run_batch(dives, out, cfg, scheduler, workers, chunk, progress=cb))
+    for name, r in res["dives"].items():
+        typer.echo(f"{name:24s} {r['state']}" + (f": {r['frames']} frames in {r['wall_s']:.1f} s" if r["state"] == "finished"
+                                                 else f": {r['error']}"))
+    failed = sum(r["state"] != "finished" for r in res["dives"].values())
+    typer.echo(f"{len(res['dives']) - failed} of {len(res['dives'])} dives in {res['wall_s']:.1f} s; wrote {out / 'batch.yaml'}")
+    if failed:
+        raise typer.Exit(1)
+
+
 config_app = typer.Typer(no_args_is_help=True, help="Run configuration.")
 app.add_typer(config_app, name="config")
 

@@ -62,6 +62,22 @@ def up_looking(sensor) -> bool:
     return float(-sensor.T_body_sensor[2, 2]) > np.cos(np.radians(30))
 
 
+def run_sensors(ds: Dataset, cfg: RunConfig) -> tuple[str | None, str | None]:
+    """The sonar and the camera a run uses: the configured ones, else the first sonar and the first
+    up-looking camera (else the first camera)."""
+    sonars = [s for s in ds.sensors.values() if s.type == "fls"]
+    cams = [s for s in ds.sensors.values() if s.type == "camera"]
+    sonar = _pick_sensor(ds, "fls", cfg.sonar.sensor, "forward-looking sonar").id if (sonars or cfg.sonar.sensor) else None
+    if cfg.camera.sensor is not None:
+        camera = _pick_sensor(ds, "camera", cfg.camera.sensor, "camera").id
+    else:
+        up = [c for c in cams if up_looking(c)]
+        camera = (up or cams)[0].id if cams else None
+    if sonar is None and camera is None:
+        raise DatasetError(ds.path / "dataset.yaml", "no sonar and no camera to navigate with")
+    return sonar, camera
+
+
 @dataclass
 class FrameWork:
     """One frame's stream-local results, handed from its worker to the main loop."""
@@ -71,6 +87,7 @@ class FrameWork:
     image: np.ndarray | None
     why: str = ""
     motion: Motion | None = None
+    row: list[str] | None = None  # the motion's table row
     features: object = None
     seconds: dict = field(default_factory=dict)
 
@@ -143,27 +160,75 @@ class FinalPoses:
         return Trajectory(self.t, self.T) if self.t else None
 
 
+class PairEstimator:
+    """One stream's frame-pair motion, as ``icenav run`` computes it: the estimator the config names,
+    the altitude from nav (the sonar's lever arm added), an unreadable frame a rejected pair.  Shared
+    by the run and by chunked odometry (``odometry_rows``), so both give the same rows."""
+
+    def __init__(self, ds: Dataset, kind: int, sensor, cfg: RunConfig):
+        self.kind, self.sensor, self.cfg = kind, sensor, cfg
+        self.alt_at = _altitude_series(ds, cfg.altitude)
+        if kind == 0:
+            from .sonar.odometry import make_estimator
+
+            self.est = make_estimator(cfg.sonar.method, sensor.geometry)
+            self.lever_z = float(sensor.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+        else:
+            from .camera.odometry import CameraOdometry
+
+            mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
+            self.est = CameraOdometry(sensor.calibration, sensor.T_body_sensor, cfg.camera.method, static_mask=mask)
+
+    def motion(self, a: FrameWork, b: FrameWork) -> Motion:
+        if a.image is None or b.image is None:
+            why = f"frame {a.index}: {a.why}" if a.image is None else f"frame {b.index}: {b.why}"
+            if self.kind == 0:
+                from .sonar.odometry.tracks import reject
+
+                return reject(a.t, b.t, why)
+            from .camera.odometry import rejected
+
+            return rejected(a.t, b.t, why)
+        alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
+        if self.kind == 0:
+            return self.est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
+        return self.est.estimate(a.image, b.image, a.t, b.t, alt if self.cfg.camera.method != "essential" else None)
+
+    def row(self, m: Motion) -> list[str]:
+        """The table row, as text (what the file will hold)."""
+        return [str(v) for v in (sonar_row(m) if self.kind == 0 else camera_row(m))]
+
+
+def odometry_rows(dataset: str | Path, cfg: RunConfig, kind: int, sensor_id: str, first: int, last: int) -> list[list[str]]:
+    """Rows of the frame pairs (i-1, i) for i in [first, last) of one stream: a chunk of a long dive's
+    odometry, computed anywhere (a Dask worker), equal to the rows the one-pass run would write."""
+    ds = Dataset(dataset, check_images=False)
+    sensor = ds.sensors[sensor_id]
+    pe = PairEstimator(ds, kind, sensor, cfg)
+    prev = FrameWork(first - 1, float(sensor.stamps[first - 1]), *read_frame(sensor, first - 1))
+    out = []
+    for i in range(first, last):
+        cur = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
+        out.append(pe.row(pe.motion(prev, cur)))
+        prev = cur
+    return out
+
+
 class DiveRun:
     """The state of one run.  ``step()`` processes the next frame of the merged streams; ``finish()``
     writes the products.  Picklable between steps (``checkpoint``); the live objects (estimators, the
     fusion graph, the dataset) are rebuilt by ``_live`` after unpickling."""
 
-    def __init__(self, dataset: str | Path, out: str | Path, cfg: RunConfig | None = None):
+    def __init__(self, dataset: str | Path, out: str | Path, cfg: RunConfig | None = None,
+                 odometry: dict[int, list[list[str]]] | None = None):
+        """``odometry``: rows already computed per stream (0 sonar, 1 camera; chunked on a cluster),
+        used instead of estimating those pairs again."""
         self.cfg = cfg = cfg or RunConfig()
+        self._precomputed = odometry or {}
         self.out = Path(out)
         ds = Dataset(dataset, check_images=False)
         self.ds_path = ds.path
-        sonars = [s for s in ds.sensors.values() if s.type == "fls"]
-        cams = [s for s in ds.sensors.values() if s.type == "camera"]
-        self.sonar_id = _pick_sensor(ds, "fls", cfg.sonar.sensor, "forward-looking sonar").id \
-            if (sonars or cfg.sonar.sensor) else None
-        if cfg.camera.sensor is not None:
-            self.camera_id = _pick_sensor(ds, "camera", cfg.camera.sensor, "camera").id
-        else:
-            up = [c for c in cams if up_looking(c)]
-            self.camera_id = (up or cams)[0].id if cams else None
-        if self.sonar_id is None and self.camera_id is None:
-            raise DatasetError(ds.path / "dataset.yaml", "no sonar and no camera to navigate with")
+        self.sonar_id, self.camera_id = run_sensors(ds, cfg)
         son = ds.sensors[self.sonar_id] if self.sonar_id else None
         cam = ds.sensors[self.camera_id] if self.camera_id else None
         self.events = merged_events(son.stamps if son else [], cam.stamps if cam else [])
@@ -192,29 +257,23 @@ class DiveRun:
         write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
         write_yaml(self.out / "run.yaml", {"dataset": str(ds.path), "sonar": self.sonar_id, "camera": self.camera_id,
                                            "frames": len(self.events), "state": "running"})
-        self._live(ds)
+        self._live(ds, self._precomputed)
 
     # --- live objects ---------------------------------------------------------------------------
-    _LIVE = ("ds", "son", "cam", "son_est", "cam_est", "alt_at", "fusion", "poses", "node_table", "fused_table",
-             "last_work", "lever_z", "share_clahe", "extractor", "workers")
+    _LIVE = ("ds", "son", "cam", "pairs", "fusion", "poses", "node_table", "fused_table", "cam_est",
+             "last_work", "share_clahe", "extractor", "workers", "_precomputed")
 
-    def _live(self, ds: Dataset | None = None) -> None:
-        from .camera.odometry import CameraOdometry
+    def _live(self, ds: Dataset | None = None, precomputed: dict | None = None) -> None:
         from .fusion import FusionStream
-        from .sonar.odometry import make_estimator
 
         cfg = self.cfg
+        self._precomputed = precomputed or {}  # a resumed run estimates its pairs itself
         self.ds = ds = ds or Dataset(self.ds_path, check_images=False)
         self.son = ds.sensors[self.sonar_id] if self.sonar_id else None
         self.cam = ds.sensors[self.camera_id] if self.camera_id else None
-        self.alt_at = _altitude_series(ds, cfg.altitude)
-        self.son_est = self.cam_est = None
-        if self.son is not None:
-            self.son_est = make_estimator(cfg.sonar.method, self.son.geometry)
-            self.lever_z = float(self.son.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
-        if self.cam is not None:
-            mask = read_image(self.cam.static_mask, 0) if self.cam.static_mask is not None else None
-            self.cam_est = CameraOdometry(self.cam.calibration, self.cam.T_body_sensor, cfg.camera.method, static_mask=mask)
+        self.pairs = {k: PairEstimator(ds, k, s, cfg) for k, s in ((0, self.son), (1, self.cam)) if s is not None}
+        self.cam_est = self.pairs[1].est if 1 in self.pairs else None
+        if self.cam_est is not None:
             p, m = self.cam_est.p, cfg.mapping
             self.share_clahe = (p.clahe_clip, p.clahe_tiles) == (m.clahe_clip, m.clahe_tiles)
         self.poses = FinalPoses()
@@ -261,7 +320,7 @@ class DiveRun:
         img, why = read_frame(sensor, i)
         w = FrameWork(i, t, img, why)
         w.seconds["read"] = time.perf_counter() - t0
-        if kind == 1 and img is not None and self.share_clahe:
+        if kind == 1 and img is not None and self.share_clahe and (self.mapping is not None or 1 not in self._precomputed):
             t1 = time.perf_counter()
             gray = self.cam_est.prepare(img)
             self.cam_est.prime(img, t, gray)
@@ -271,7 +330,13 @@ class DiveRun:
         prev = self.last_work.get(kind)
         if prev is not None:
             t1 = time.perf_counter()
-            w.motion = self._motion(kind, prev, w)
+            pre = self._precomputed.get(kind)
+            if pre is not None:  # pair (i-1, i) is row i-1 of the stream's table
+                w.row = pre[i - 1]
+                w.motion = as_written("sonar" if kind == 0 else "camera", w.row)
+            else:
+                w.motion = self.pairs[kind].motion(prev, w)
+                w.row = self.pairs[kind].row(w.motion)
             w.seconds["sonar odometry" if kind == 0 else "camera odometry"] = time.perf_counter() - t1
         self.last_work[kind] = FrameWork(w.index, w.t, w.image, w.why)  # what the next pair needs
         if kind == 0 or self.mapping is None:
@@ -285,8 +350,7 @@ class DiveRun:
         self.stage_s.update(w.seconds)
         c0 = time.perf_counter()
         if w.motion is not None:
-            m = w.motion
-            row = sonar_row(m) if kind == 0 else camera_row(m)
+            m, row = w.motion, w.row
             self.tables[kind].writerow(row)
             self.rows[kind] += 1
             name = "sonar" if kind == 0 else "camera"
@@ -304,21 +368,6 @@ class DiveRun:
         self._georeference()
         self.stage_s["georeference"] += time.perf_counter() - c2
         return t, kind
-
-    def _motion(self, kind: int, a: FrameWork, b: FrameWork) -> Motion:
-        if a.image is None or b.image is None:
-            why = f"frame {a.index}: {a.why}" if a.image is None else f"frame {b.index}: {b.why}"
-            if kind == 0:
-                from .sonar.odometry.tracks import reject
-
-                return reject(a.t, b.t, why)
-            from .camera.odometry import rejected
-
-            return rejected(a.t, b.t, why)
-        alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
-        if kind == 0:
-            return self.son_est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
-        return self.cam_est.estimate(a.image, b.image, a.t, b.t, alt if self.cfg.camera.method != "essential" else None)
 
     def _georeference(self, final: bool = False) -> None:
         """Mapped frames go to the recorder, in order, once the fused pose at their time is final."""
@@ -406,10 +455,10 @@ class DiveRun:
 
 
 def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None = None, resume: bool = False,
-             progress: Callable[[int, int, str], None] | None = None) -> dict:
+             progress: Callable[[int, int, str], None] | None = None, odometry: dict | None = None) -> dict:
     """``icenav run``: the whole dive (or the rest of it, with ``resume``); returns the run summary.
     ``progress(done, total, status)`` after every frame; status: mission time and current position."""
-    run = DiveRun.resume(out) if resume else DiveRun(dataset, out, cfg)
+    run = DiveRun.resume(out) if resume else DiveRun(dataset, out, cfg, odometry)
     n = len(run.events)
     t_wall = time.perf_counter()
     while run.k < n:
