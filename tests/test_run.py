@@ -228,3 +228,35 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
     assert top.std() > 20  # figures and text, not a blank page
     header = img[5:60, 5:600].reshape(-1, 3).mean(axis=0)  # the dark blue header band rendered
     assert header[0] > header[2] + 30, header
+
+
+def test_rerun_recording(ran, dive, tmp_path):
+    rr = pytest.importorskip("rerun", reason="rerun-sdk is an optional extra (icenav[rerun])")
+    from icenav.io.rerun_export import write_recording
+
+    rrd = write_recording(ran, tmp_path / "review.rrd", dive, every=2)
+    exe = Path(sys.executable).parent / "rerun"
+    out = subprocess.run([str(exe), "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "RERUN_ANALYTICS": "0"}).stdout
+    for entity in ("/world/trajectories/truth", "/world/trajectories/fused", "/world/vehicle", "/cam_up/image",
+                   "/cam_up/image/detections", "/fls/fan", "/odometry/fls/inliers"):
+        assert entity in out, entity
+    assert rr is not None
+
+
+def test_missing_extra_gives_the_install_command(monkeypatch, ran, tmp_path):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_rerun(name, *a, **k):
+        if name == "rerun" or name.startswith("rerun."):
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_rerun)
+    from icenav.core.errors import IcenavError
+    from icenav.io.rerun_export import write_recording
+
+    with pytest.raises(IcenavError, match=r"pip install 'icenav\[rerun\]'"):
+        write_recording(ran, tmp_path / "x.rrd")

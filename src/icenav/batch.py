@@ -65,6 +65,7 @@ def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = 
         name = ds.name if ds.name not in used else f"{ds.name}-{len(used)}"
         used.add(name)
         plans.append((name, ds))
+        results[name] = {"dataset": str(ds.path), "state": "queued"}  # the summary lists dives in the order given
     cluster = None
     t0 = time.perf_counter()
     if scheduler:

@@ -540,6 +540,7 @@ def run_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="run folder"),
     config: Optional[Path] = typer.Option(None, help="YAML run configuration (icenav config dump prints the defaults)"),
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted run from its last checkpoint"),
+    rerun: Optional[Path] = typer.Option(None, "--rerun", help="also write a rerun recording (.rrd) for interactive review"),
 ) -> None:
     """One pass over a dive: sonar and camera odometry, streaming fusion and mapping, written as they go."""
     from .config import RunConfig, load_yaml_config
@@ -567,6 +568,13 @@ def run_cmd(
     if "mapping" in res:
         parts.append("mapped anomalies " + ", ".join(f"{d} {n}" for d, n in res["mapping"]["mapped_anomalies"].items()))
     typer.echo("; ".join(parts) + f"; wrote {out}")
+    if rerun is not None:
+        from .io.rerun_export import write_recording
+
+        try:
+            typer.echo(f"wrote {write_recording(out, rerun)}")
+        except IcenavError as e:
+            _fail(str(e))
 
 
 @app.command("evaluate")
