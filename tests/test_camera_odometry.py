@@ -144,3 +144,63 @@ def test_turning_on_the_spot_over_relief_keeps_the_plane_branch():
         assert np.linalg.norm(m.T[:2, 3]) < 0.05
         assert np.all(np.abs(m.T[:2, 3]) < 4 * sd[:2] + 1e-3), (m.T[:2, 3], sd[:2])
     assert valid >= 4
+
+
+def test_log_so3_inverts_exp_so3():
+    from icenav.camera.plane import exp_so3, log_so3
+
+    rng = np.random.default_rng(2)
+    for w in [np.zeros(3), np.array([1e-8, 0, 0]), *rng.normal(0, 0.8, (20, 3))]:
+        np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-9)
+
+
+def test_level_prior_separates_a_small_surge_from_a_pitch():
+    """Analytic scene: points on the level ice plane, a pure 5 cm surge, tracks with 0.7 px noise.
+    Between two frames a small pitch and a small surge move the image alike; with the roll/pitch-rate
+    prior the fit puts the motion in the surge (truth: no pitch at all), without it the two trade off."""
+    from icenav.camera.plane import fit_plane_motion
+
+    rng = np.random.default_rng(7)
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    R_bc = spec.T_body_sensor[:3, :3]
+    n_c, d = R_bc.T @ np.array([0.0, 0.0, -1.0]), 2.4
+    f = spec.intrinsics.fx
+    level = (R_bc.T @ np.eye(3)[:, :2]).T
+    T = se3(np.eye(3), [0.05, 0.0, 0.0])  # body surge
+    T_c1_c0 = np.linalg.inv(np.linalg.inv(spec.T_body_sensor) @ T @ spec.T_body_sensor)
+    errs = {"free": [], "level": []}
+    for _ in range(20):
+        x0 = rng.uniform(-0.5, 0.5, (60, 2))
+        X0 = np.column_stack([x0, np.ones(60)])
+        X0 *= (d / (X0 @ n_c))[:, None]
+        X1 = X0 @ T_c1_c0[:3, :3].T + T_c1_c0[:3, 3]
+        x1 = X1[:, :2] / X1[:, 2:3] + rng.normal(0, 0.7 / f, (60, 2))
+        for name, kw in (("free", {}), ("level", dict(level_axes=level, level_sigma=np.radians(0.05)))):
+            fit = fit_plane_motion(x0, x1, n_c, d, [(np.eye(3), np.zeros(3))], np.radians(5), 1 / f, **kw)
+            Tb = spec.T_body_sensor @ np.linalg.inv(se3(fit.R, fit.t)) @ np.linalg.inv(spec.T_body_sensor)
+            errs[name].append((abs(np.degrees(matrix_to_euler_zyx(Tb[:3, :3])[1])), abs(Tb[0, 3] - 0.05)))
+    free, lev = np.array(errs["free"]), np.array(errs["level"])
+    assert lev[:, 0].mean() < 0.2 * free[:, 0].mean()  # pitch error
+    assert lev[:, 1].mean() < 0.5 * free[:, 1].mean()  # surge error
+    assert lev[:, 1].mean() < 0.002  # 2 mm of a 5 cm step
+
+
+@pytest.mark.parametrize("ice,min_ratio", [("first-year", 0.8), ("multi-year", 0.9)])
+def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio):
+    """A rendered 5 cm surge at 2.4 m from faint ice (expected flow 0.05 / 2.4 * f = 9.5 px): the lamp's
+    pattern and the vignetting, fixed to the camera, hold Lucas-Kanade back (measured 3.8 px on
+    first-year, 5.8 px on multi-year); dividing each frame by its own blur restores it (8.2, 9.3 px)."""
+    w = IceWorld(ice, 5, [])
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    r = CameraRenderer(w, spec, seed=1)
+    T0 = se3(np.eye(3), [10.0, 0.0, w.ice_draft + 2.5])
+    a, b = r.render(T0, 0)[0], r.render(T0 @ se3(np.eye(3), [0.05, 0.0, 0.0]), 1)[0]
+    expected = 0.05 / 2.4 * spec.intrinsics.fx
+    med = {}
+    for flat in (0.0, 20.0):
+        est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", flatten_sigma=flat)
+        g0, g1 = est.prepare(a), est.prepare(b)
+        a0, a1 = est.track(g0, g1, est.features(g0))
+        med[flat] = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
+    assert med[0.0] < 0.7 * expected, med  # the bias this guards against is real
+    assert med[20.0] > min_ratio * expected, med

@@ -50,6 +50,10 @@ class CameraOdometryParams:
     gric_sigma_px: float = 1.0  # image noise assumed by the model-selection score
     plane_rms_px: float = 1.5  # transfer error above which the plane model is rejected
     plane_tilt_deg: float = 5.0  # prior on how far the ice normal leans from the level vehicle's up (roll, pitch, slope)
+    #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
+    #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
+    level_rate_deg: float = 0.5
+    flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
 
 
@@ -75,6 +79,9 @@ class CameraOdometry:
     # --- front end ------------------------------------------------------------------------------
     def prepare(self, img: np.ndarray) -> np.ndarray:
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+        if self.p.flatten_sigma > 0:
+            f = g.astype(np.float32)
+            g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma) + 1.0), alpha=128.0)
         return self.clahe.apply(g)
 
     def features(self, g: np.ndarray) -> np.ndarray:
@@ -228,7 +235,11 @@ class CameraOdometry:
         _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
         # every branch facing the camera as a start; the plane's normal itself is known, not refitted
         starts = [(R, t.ravel() * d) for R, t, nn in zip(Rs, ts, ns) if float(nn.ravel() @ n_c) > 0]
-        fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f)
+        level = None
+        if p.level_rate_deg > 0:
+            level = (self.T_bc[:3, :3].T @ np.eye(3)[:, :2]).T  # body x (roll) and y (pitch) axes, camera frame
+        fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
+                               np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None)
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")

@@ -30,6 +30,14 @@ def exp_so3(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
 
 
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix."""
+    c = float(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    th = np.arccos(c)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return 0.5 * v if th < 1e-6 else th / (2 * np.sin(th)) * v
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
@@ -56,10 +64,13 @@ def _basis(n):
 class _Model:
     """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
 
-    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit):
+    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None):
         self.X0, self.x1, self.n, self.d = X0, x1, n, d
         self.e1, self.e2 = _basis(n)
         self.w = prior_unit / tilt_sigma
+        # optional prior on the rotation about the vehicle's roll and pitch axes (camera frame)
+        self.level_axes = None if level_axes is None or not level_sigma else np.asarray(level_axes, float)
+        self.wl = prior_unit / level_sigma if self.level_axes is not None else 0.0
 
     def normal(self, tilt):
         m = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
@@ -69,7 +80,10 @@ class _Model:
         H = R + np.outer(t, self.normal(tilt)) / self.d
         p = self.X0 @ H.T
         r = (p[:, :2] / p[:, 2:3] - self.x1).ravel()
-        return np.concatenate([r, self.w * np.asarray(tilt)])
+        out = [r, self.w * np.asarray(tilt)]
+        if self.level_axes is not None:
+            out.append(self.wl * (self.level_axes @ log_so3(R)))
+        return np.concatenate(out)
 
 
 def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
@@ -109,14 +123,17 @@ def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
 
 
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
-                     tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3) -> PlaneFit:
+                     tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3, level_axes: np.ndarray | None = None,
+                     level_sigma: float | None = None) -> PlaneFit:
     """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0,
     whose normal may tilt by about ``tilt_sigma`` (rad); ``pixel``: one pixel in normalised units
-    (1 / focal length), the scale of the tilt prior.  ``starts``: initial (R, t) guesses; the pure
-    rotation is always tried too."""
+    (1 / focal length), the scale of the priors.  ``starts``: initial (R, t) guesses; the pure
+    rotation is always tried too.  ``level_axes`` (2 x 3, camera frame) and ``level_sigma`` (rad): a
+    prior holding the rotation about those axes (the vehicle's roll and pitch) near zero, which
+    separates a small pitch from a small surge (they move the image alike)."""
     X0 = np.column_stack([x0, np.ones(len(x0))])
     n = np.asarray(n, float) / np.linalg.norm(n)
-    model = _Model(X0, x1, n, d, tilt_sigma, pixel)
+    model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma)
     best = None
     tried = list(starts) + [(starts[0][0] if starts else np.eye(3), np.zeros(3))]
     for R0, t0 in tried:
