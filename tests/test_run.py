@@ -66,7 +66,7 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
     those tables with the same (fixed-lag) settings: the streaming loop adds nothing and loses nothing."""
     sep = tmp_path / "sep"
     for args in (["odometry", "sonar", str(dive), "--out", str(sep)],
-                 ["odometry", "camera", str(dive), "--out", str(sep), "--camera", "cam_up"],
+                 ["odometry", "camera", str(dive), "--out", str(sep), "--camera", "cam_up", "--method", RunConfig().camera.method],
                  ["fuse", str(sep), "--dataset", str(dive), "--smoother", "fixed-lag"]):
         r = runner.invoke(app, args)
         assert r.exit_code == 0, r.output

@@ -299,7 +299,11 @@ class SonarOdometryConfig(_Model):
 
 
 class CameraOdometryConfig(_Model):
-    method: Literal["auto", "homography", "essential"] = Field("auto", description="camera motion model (chapter 5)")
+    method: Literal["auto", "homography", "essential"] = Field(
+        "homography", description="camera motion model (chapter 5).  homography: the ice plane and the altitude give "
+                                  "metric motion (a run always has an altitude); on the 377 m all-ice s-curve it fused to "
+                                  "x 0.84 % / yaw 0.25 % where auto, which falls back to the essential matrix (degenerate "
+                                  "over a plane), gave 1.81 % / 0.55 %")
     sensor: str | None = Field(None, description="camera id (default: the first up-looking camera, else the first)")
 
 
