@@ -75,6 +75,16 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
     a, b = read_tum(ran / "trajectories" / "fused.tum"), read_tum(sep / "trajectories" / "fused.tum")
     assert np.array_equal(a.stamps, b.stamps)
     assert np.abs(a.poses - b.poses).max() < 1e-9
+    # the mapping of the same frames along the same fused trajectory
+    r = runner.invoke(app, ["map", str(sep), "--dataset", str(dive), "--trajectory", "fused"])
+    assert r.exit_code == 0, r.output
+    ha, ra = read_csv(ran / "mapping" / "frames.csv")
+    hb, rb = read_csv(sep / "mapping" / "frames.csv")
+    assert ha == hb and len(ra) == len(rb)
+    pos = [ha.index("x"), ha.index("y")]
+    for x, y in zip(ra, rb):
+        assert [v for k, v in enumerate(x) if k not in pos] == [v for k, v in enumerate(y) if k not in pos]
+        assert all(x[k] == y[k] or abs(float(x[k]) - float(y[k])) < 2e-4 for k in pos)  # TUM-rounded poses
 
 
 def test_mapping_rows_carry_fused_positions(ran):

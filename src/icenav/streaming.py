@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import cv2
 import numpy as np
 
 from .config import RunConfig
@@ -261,7 +262,7 @@ class DiveRun:
 
     # --- live objects ---------------------------------------------------------------------------
     _LIVE = ("ds", "son", "cam", "pairs", "fusion", "poses", "node_table", "fused_table", "cam_est",
-             "last_work", "share_clahe", "extractor", "workers", "_precomputed")
+             "last_work", "share_clahe", "extractor", "map_clahe", "workers", "_precomputed")
 
     def _live(self, ds: Dataset | None = None, precomputed: dict | None = None) -> None:
         from .fusion import FusionStream
@@ -275,7 +276,7 @@ class DiveRun:
         self.cam_est = self.pairs[1].est if 1 in self.pairs else None
         if self.cam_est is not None:
             p, m = self.cam_est.p, cfg.mapping
-            self.share_clahe = (p.clahe_clip, p.clahe_tiles) == (m.clahe_clip, m.clahe_tiles)
+            self.share_clahe = (p.clahe_clip, p.clahe_tiles, p.flatten_sigma) == (m.clahe_clip, m.clahe_tiles, 0.0)
         self.poses = FinalPoses()
         self.node_table = StreamedFile(self.out / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
         self.fused_table = StreamedFile(self.out / "trajectories" / "fused.tum")
@@ -285,6 +286,8 @@ class DiveRun:
             from .mapping.features import FeatureExtractor
 
             self.extractor = FeatureExtractor(cfg.mapping)  # the worker's own (SIFT objects are not shared)
+            m = cfg.mapping
+            self.map_clahe = cv2.createCLAHE(clipLimit=m.clahe_clip, tileGridSize=(m.clahe_tiles, m.clahe_tiles))
         self.last_work: dict[int, FrameWork] = {}
         for kind, i in self.prev.items():
             if i is not None:
@@ -320,12 +323,14 @@ class DiveRun:
         img, why = read_frame(sensor, i)
         w = FrameWork(i, t, img, why)
         w.seconds["read"] = time.perf_counter() - t0
-        if kind == 1 and img is not None and self.share_clahe and (self.mapping is not None or 1 not in self._precomputed):
+        if kind == 1 and img is not None and self.mapping is not None:
             t1 = time.perf_counter()
-            gray = self.cam_est.prepare(img)
-            self.cam_est.prime(img, t, gray)
-            if self.mapping is not None:
-                w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
+            if self.share_clahe:  # one CLAHE image for odometry and mapping
+                gray = self.cam_est.prepare(img)
+                self.cam_est.prime(img, t, gray)
+            else:  # the camera's own preprocessing (flattening) is not the mapping's
+                gray = self.map_clahe.apply(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+            w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
             w.seconds["features"] = time.perf_counter() - t1
         prev = self.last_work.get(kind)
         if prev is not None:
