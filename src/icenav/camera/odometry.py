@@ -57,16 +57,6 @@ class CameraOdometryParams:
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
 
 
-def smooth(f: np.ndarray, sigma: float) -> np.ndarray:
-    """A wide Gaussian blur computed at a quarter of the size (8 ms -> 1 ms at 640x480, sigma 20 px)."""
-    h, w = f.shape[:2]
-    k = 4 if sigma >= 8 and min(h, w) >= 64 else 1
-    if k == 1:
-        return cv2.GaussianBlur(f, (0, 0), sigma)
-    s = cv2.resize(f, (w // k, h // k), interpolation=cv2.INTER_AREA)
-    return cv2.resize(cv2.GaussianBlur(s, (0, 0), sigma / k), (w, h), interpolation=cv2.INTER_LINEAR)
-
-
 def rejected(t0, t1, why, n=0, model=""):
     return Motion.rejected(t0, t1, why, axes=ALL_AXES.copy(), inliers=n, scale_known=False, extra={"model": model})
 
@@ -91,7 +81,7 @@ class CameraOdometry:
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
-            g = cv2.convertScaleAbs(f / (smooth(f, self.p.flatten_sigma) + 1.0), alpha=128.0)
+            g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma) + 1.0), alpha=128.0)
         return self.clahe.apply(g)
 
     def features(self, g: np.ndarray) -> np.ndarray:
