@@ -227,7 +227,7 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
     import time
 
     from .core.errors import IcenavError
-    from .evaluate_run import evaluate_run
+    from .evaluate_run import evaluate_run, trajectory_line
     from .preview import write_preview
     from .report_run import write_report
     from .sim.mission import simulate as sim
@@ -257,9 +257,7 @@ def demo(out: Path = typer.Option(Path("demo-output"), "--out", "-o", help="fold
         typer.echo(f"run: {run} ({res['frames']} frames in {res['wall_s']:.0f} s, {res['real_time_factor']:.1f}x real time)")
         m = evaluate_run(run, ds)
         for name, t in m["trajectories"].items():
-            if "error" not in t:
-                typer.echo(f"  {name:8s} APE rmse {t['ape']['rmse']:.3f} m, final drift {t['final_drift_pct']:.2f} % of "
-                           f"{t['distance_m']:.1f} m ({t['alignment']} alignment)")
+            typer.echo("  " + trajectory_line(name, t))
         sc = m.get("mapping") or {}
         f = sc.get("detectors", {}).get("fused")
         if f:
@@ -286,6 +284,7 @@ def calibrate(
     try:
         from .camera.calibration import calibrate as run, calibration_figure
         from .io.files import read_image, write_yaml
+        from .io.frames import IMAGE_SUFFIXES
 
         try:
             cols, rows = (int(v) for v in pattern.lower().split("x"))
@@ -293,7 +292,7 @@ def calibrate(
             raise ConfigError(f"--pattern {pattern!r}: expected COLSxROWS, e.g. 9x6") from None
         files = []
         for p in images:
-            files += sorted(q for q in p.iterdir() if q.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")) \
+            files += sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES) \
                 if p.is_dir() else [p]
         if not files:
             raise ConfigError(f"no images in {', '.join(str(p) for p in images)}")
@@ -385,7 +384,7 @@ def import_bag_cmd(
         _fail(str(e))
     parts = [f"{s.id} {len(s)} frames {s.width}x{s.height} ({s.rate:.2f} Hz)" for s in ds.sensors.values()]
     skipped = ds.meta.get("skipped") or {}
-    typer.echo(f"wrote {path}: " + ", ".join(parts) + (f"; skipped: " + "; ".join(f"{k} ({v})" for k, v in skipped.items())
+    typer.echo(f"wrote {path}: " + ", ".join(parts) + ("; skipped: " + "; ".join(f"{k} ({v})" for k, v in skipped.items())
                                                        if skipped else ""))
 
 
@@ -585,19 +584,14 @@ def evaluate_cmd(
     """Errors against the truth: metrics.json and metrics.md (APE/RPE through evo, drift, the
     dissertation's Tables 22-23 figures, odometry rejections, mapping scores)."""
     from .core.errors import IcenavError
-    from .evaluate_run import evaluate_run
+    from .evaluate_run import evaluate_run, trajectory_line
 
     try:
         m = evaluate_run(run, truth)
     except IcenavError as e:
         _fail(str(e))
     for name, t in m["trajectories"].items():
-        if "error" in t:
-            typer.echo(f"{name:12s} not evaluated: {t['error']}")
-            continue
-        typer.echo(f"{name:12s} APE rmse {t['ape']['rmse']:.3f} m ({t['alignment']}), RPE/frame {t['rpe_frame']['rmse']:.4f} m, "
-                   f"final drift {t['final_drift_pct'] if t['final_drift_pct'] is not None else float('nan'):.2f} % of "
-                   f"{t['distance_m']:.1f} m")
+        typer.echo(trajectory_line(name, t))
     typer.echo(f"wrote {run / 'metrics.json'} and {run / 'metrics.md'}")
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from .core.errors import DatasetError, EvaluationError
 from .io.dataset import Dataset
 from .io.files import atomic_write_text, read_yaml
+from .io.tables import number_or_dash as _n
 from .io.tum import read_tum
 
 
@@ -56,7 +57,8 @@ def reference_scenario(name: str) -> str | None:
     return key if key in TABLE22 else None
 
 
-def evaluate_run(run: str | Path, truth: str | Path | None = None) -> dict:
+def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict | None = None) -> dict:
+    """``series``: filled with each metric trajectory's error over distance (for the report's figure)."""
     from .evaluation.metrics import TABLE22, dissertation_errors
     from .evaluation.trajectory_metrics import evo_trajectory_metrics
 
@@ -81,7 +83,10 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None) -> dict:
         scale_known = not p.name.endswith(".unscaled.tum")
         name = p.name[: -len(".unscaled.tum")] if not scale_known else p.stem
         try:
-            m = evo_trajectory_metrics(truth_tum, p, name, scale_known).as_dict()
+            tm = evo_trajectory_metrics(truth_tum, p, name, scale_known)
+            m = tm.as_dict()
+            if series is not None and scale_known:
+                series[name] = tm.series
         except EvaluationError as e:  # one trajectory that cannot be compared does not stop the others
             trajectories[name] = {"file": str(p.relative_to(run)), "error": str(e)}
             continue
@@ -102,8 +107,12 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None) -> dict:
     return metrics
 
 
-def _n(v, nd=3) -> str:
-    return "-" if v is None else f"{v:.{nd}f}"
+def trajectory_line(name: str, t: dict) -> str:
+    """One line of a trajectory's evaluation, for the terminal."""
+    if "error" in t:
+        return f"{name:12s} not evaluated: {t['error']}"
+    return (f"{name:12s} APE rmse {t['ape']['rmse']:.3f} m ({t['alignment']}), RPE/frame {t['rpe_frame']['rmse']:.4f} m, "
+            f"final drift {_n(t['final_drift_pct'], 2)} % of {t['distance_m']:.1f} m")
 
 
 def metrics_markdown(m: dict, run: Path) -> str:

@@ -11,7 +11,7 @@ import numpy as np
 
 from .io.files import atomic_write_text, write_png, write_yaml
 from .io.geo import anomalies_feature_collection, coco_document, write_geojson
-from .io.tables import write_csv
+from .io.tables import number_or_dash as _f, write_csv
 
 #: The dissertation's figures for the upward all-ice dataset (Tables 14, 15, 17, 20) to put ours beside.
 DISSERTATION = {
@@ -193,8 +193,6 @@ def match_errors(pos: np.ndarray, rad: np.ndarray, ids: list, scorer, gate_m: fl
             "within_0_5_m_pct": 100.0 * float((e <= 0.5).mean()) if len(e) else None, "per_anomaly": rows}
 
 
-def _f(v, nd: int = 3) -> str:
-    return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{nd}f}"
 
 
 def scores_markdown(sc: dict) -> str:

@@ -6,8 +6,6 @@ run never leaves a file that looks whole, and the rows already computed are kept
 
 from __future__ import annotations
 
-import csv
-import os
 from pathlib import Path
 from typing import Callable
 
@@ -17,7 +15,7 @@ from .core.errors import DatasetError
 from .core.geometry import matrix_to_euler_zyx
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
-from .io.files import write_yaml
+from .io.files import StreamedFile, write_yaml
 from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, camera_row, sonar_row
 from .io.tum import format_tum, read_tum, write_tum
 
@@ -95,26 +93,22 @@ def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress
     ``row(t0, t1, motion)`` -> the CSV fields."""
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
-    final = out / "odometry" / f"{stream.id}.csv"
-    partial = final.with_name(final.name + ".partial")
+    table = StreamedFile(out / "odometry" / f"{stream.id}.csv", columns)
     motions: list[Motion] = []
     n = len(stream)
     prev = stream.read(0)
-    with open(partial, "w", newline="") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(columns)
-        for i in range(1, n):
-            cur = stream.read(i)
-            t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
-            m = estimate(prev, cur, t0, t1)
-            motions.append(m)
-            w.writerow(row(t0, t1, m))
-            if i % 50 == 0:
-                fh.flush()
-            prev = cur
-            if progress is not None:
-                progress(i, n - 1)
-    os.replace(partial, final)
+    for i in range(1, n):
+        cur = stream.read(i)
+        t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
+        m = estimate(prev, cur, t0, t1)
+        motions.append(m)
+        table.writerow(row(t0, t1, m))
+        if i % 50 == 0:
+            table.flush()
+        prev = cur
+        if progress is not None:
+            progress(i, n - 1)
+    table.close()
     return motions
 
 
@@ -258,26 +252,20 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
     (run / "trajectories").mkdir(parents=True, exist_ok=True)
     write_yaml(run / "fusion" / "config.yaml", {"fusion": cfg.model_dump(), "sonar": son_p and son_p.name,
                                                 "camera": cam_p and cam_p.name, "dataset": ds and str(ds.path)})
-    nodes_final = run / "fusion" / "nodes.csv"
-    tum_final = run / "trajectories" / "fused.tum"
-    nodes_part = nodes_final.with_name(nodes_final.name + ".partial")
-    tum_part = tum_final.with_name(tum_final.name + ".partial")
+    nodes = StreamedFile(run / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
+    tum = StreamedFile(run / "trajectories" / "fused.tum")
     count = [0]
-    with open(nodes_part, "w", newline="") as fn, open(tum_part, "w") as ft:
-        w = csv.writer(fn, lineterminator="\n")
-        w.writerow(FUSION_NODE_COLUMNS)
 
-        def on_node(node, src):
-            w.writerow(fusion_node_row(node, src))
-            ft.write(format_tum(Trajectory([node.t], [node.T])))
-            count[0] += 1
-            if count[0] % 500 == 0:
-                fn.flush()
-                ft.flush()
+    def on_node(node, src):
+        nodes.writerow(fusion_node_row(node, src))
+        tum.write(format_tum(Trajectory([node.t], [node.T])))
+        count[0] += 1
+        if count[0] % 500 == 0:
+            nodes.flush()
+            tum.flush()
 
-        res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress)
-    os.replace(nodes_part, nodes_final)
-    os.replace(tum_part, tum_final)
+    res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress)
+    nodes_final, tum_final = nodes.close(), tum.close()
     traj = read_tum(tum_final) if cfg.smoother == "fixed-lag" else res.trajectory
     summary = {"nodes": count[0], "seconds": round(res.seconds, 3), "nodes_per_s": round(count[0] / max(res.seconds, 1e-9), 1),
                "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations}

@@ -31,7 +31,6 @@ def _cards(items: list[tuple[str, str]]) -> str:
 def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnails: int = 60) -> Path:
     from .evaluate_run import _dataset_of, evaluate_run
     from .evaluation.figures import error_figure, odometry_figure, trajectory_figure
-    from .evaluation.trajectory_metrics import evo_trajectory_metrics
     from .io.dataset import Dataset
     from .io.odometry import read_camera_odometry, read_sonar_odometry
     from .pipeline import _odometry_tables
@@ -45,8 +44,9 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
     ds = Dataset(dpath, check_images=False) if dpath and Path(dpath).is_dir() else None
     has_truth = ds is not None and ds.has_truth
     metrics = None
+    series: dict = {}
     if has_truth:
-        metrics = evaluate_run(run, ds.path)
+        metrics = evaluate_run(run, ds.path, series)
     elif (run / "metrics.json").is_file():
         metrics = json.loads((run / "metrics.json").read_text())
     summary = read_yaml(run / "run.yaml") if (run / "run.yaml").is_file() else {}
@@ -89,18 +89,9 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
         note = ("Each trajectory relative to its own first pose; camera trajectories without metric scale are "
                 "not drawn (see the metrics).")
         sections.append(("trajectories", "Trajectories and yaw", _img(figs / "trajectories.png", "trajectories") + f"<p>{note}</p>"))
-    if has_truth and tums:
-        series = {}
-        for p in tums:
-            if p.name.endswith(".unscaled.tum"):
-                continue
-            try:
-                series[p.stem] = evo_trajectory_metrics(ds.path / "truth" / "poses.tum", p).series
-            except Exception:  # noqa: BLE001 - reported in the metrics already
-                continue
-        if series:
-            error_figure(series, figs / "error_over_distance.png", "position error (evo APE, horizontal, origin-aligned)")
-            sections.append(("errors", "Error over distance", _img(figs / "error_over_distance.png", "error over distance")))
+    if series:
+        error_figure(series, figs / "error_over_distance.png", "position error (evo APE, horizontal, origin-aligned)")
+        sections.append(("errors", "Error over distance", _img(figs / "error_over_distance.png", "error over distance")))
 
     # --- odometry quality
     if (run / "odometry").is_dir():

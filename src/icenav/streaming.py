@@ -336,12 +336,9 @@ class DiveRun:
         if prev is not None:
             t1 = time.perf_counter()
             pre = self._precomputed.get(kind)
-            if pre is not None:  # pair (i-1, i) is row i-1 of the stream's table
-                w.row = pre[i - 1]
-                w.motion = as_written("sonar" if kind == 0 else "camera", w.row)
-            else:
-                w.motion = self.pairs[kind].motion(prev, w)
-                w.row = self.pairs[kind].row(w.motion)
+            # pair (i-1, i) is row i-1 of the stream's table; the motion is the row as it reads back
+            w.row = pre[i - 1] if pre is not None else self.pairs[kind].row(self.pairs[kind].motion(prev, w))
+            w.motion = as_written("sonar" if kind == 0 else "camera", w.row)
             w.seconds["sonar odometry" if kind == 0 else "camera odometry"] = time.perf_counter() - t1
         self.last_work[kind] = FrameWork(w.index, w.t, w.image, w.why)  # what the next pair needs
         if kind == 0 or self.mapping is None:
@@ -361,7 +358,7 @@ class DiveRun:
             name = "sonar" if kind == 0 else "camera"
             if not m.valid:
                 self.reasons[name][reason_kind(m.reason)] += 1
-            self.fusion.push(name, as_written(name, row))
+            self.fusion.push(name, m)
         c1 = time.perf_counter()
         self.stage_s["fusion"] += c1 - c0
         if kind == 1 and self.mapping is not None:

@@ -31,7 +31,6 @@ def write_recording(run: str | Path, rrd: str | Path, dataset: str | Path | None
     """Every ``every``-th camera and sonar frame goes into the recording (all poses and detections)."""
     from ..evaluate_run import _dataset_of
     from ..io.dataset import Dataset
-    from ..io.tables import read_csv
     from ..io.tum import read_tum
     from ..pipeline import _odometry_tables
     from .odometry import read_camera_odometry, read_sonar_odometry

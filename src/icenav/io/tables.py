@@ -20,6 +20,11 @@ def format_value(v) -> str:
     return str(v)
 
 
+def number_or_dash(v, nd: int = 3) -> str:
+    """``v`` with ``nd`` decimals for a table a person reads; "-" for None or a non-finite number."""
+    return "-" if v is None or (isinstance(v, (float, np.floating)) and not np.isfinite(v)) else f"{v:.{nd}f}"
+
+
 def write_csv(path: str | Path, header: list[str], rows) -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
