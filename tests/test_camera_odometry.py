@@ -200,7 +200,69 @@ def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio):
     for flat in (0.0, 20.0):
         est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", flatten_sigma=flat)
         g0, g1 = est.prepare(a), est.prepare(b)
-        a0, a1 = est.track(g0, g1, est.features(g0))
+        a0, a1, _ = est.track(g0, g1, est.features(g0))
         med[flat] = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
     assert med[0.0] < 0.7 * expected, med  # the bias this guards against is real
     assert med[20.0] > min_ratio * expected, med
+
+
+@pytest.fixture(scope="module")
+def glide(up):
+    """13 frames of a steady glide over the ice: 5 cm surge, 1 cm sway and 0.2 deg yaw per frame."""
+    w, spec, r = up
+    step = se3(euler_zyx_to_matrix(np.radians(0.2), 0, 0), [0.05, 0.01, 0.0])
+    T = [se3(np.eye(3), [60.0, 2.0, w.ice_draft + 2.5])]
+    for _ in range(12):
+        T.append(T[-1] @ step)
+    return spec, T, [r.render(P, 40 + k)[0] for k, P in enumerate(T)]
+
+
+def _run(est, imgs, first, last):
+    return [est.estimate(imgs[i], imgs[i + 1], 0.1 * i, 0.1 * (i + 1), 2.5, index=i) for i in range(first, last)]
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5])
+def test_keyframe_tracks_span_frames_and_restart_at_multiples(glide, scale):
+    """Each frame is fitted against the keyframe (its features tracked through the frames between); the
+    pair motions are differences of those fits, so over the glide they add up to the true motion; a
+    keyframe is taken at every multiple of keyframe_max.  At half size the tracks are in full-frame px."""
+    spec, T, imgs = glide
+    kw = dict(image_scale=0.5, win=11, min_distance=4, max_features=600) if scale != 1.0 else {}
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, **kw)
+    ms = _run(est, imgs, 0, 12)
+    assert all(m.valid for m in ms), [m.reason for m in ms]
+    frames = [m.extra.get("keyframe_frames") for m in ms]
+    assert frames == [None, 2, 3, 4, 5, None, 2, 3, 4, 5, None, 2], frames
+    acc = np.eye(4)
+    for m in ms:
+        acc = acc @ m.T
+    truth = np.linalg.inv(T[0]) @ T[12]
+    assert np.linalg.norm(acc[:2, 3] - truth[:2, 3]) < 0.015 * np.linalg.norm(truth[:2, 3])  # 0.6 m: 9 mm
+    assert abs(np.degrees(matrix_to_euler_zyx(acc[:3, :3])[0] - matrix_to_euler_zyx(truth[:3, :3])[0])) < 0.05
+
+
+def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
+    """A stream resumed (or a chunk started) at any frame gives the same pairs as the uninterrupted
+    stream once the pairs from ``replay_from`` have been estimated again."""
+    spec, T, imgs = glide
+    make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5)  # noqa: E731
+    whole = _run(make(), imgs, 0, 10)
+    for start in (5, 7, 9):
+        est = make()
+        first = est.replay_from(start)
+        assert first == 5
+        _run(est, imgs, first, start)
+        again = _run(est, imgs, start, 10)
+        for a, b in zip(whole[start:], again):
+            assert np.array_equal(a.T, b.T) and a.inliers == b.inliers
+    # and without the replay the pair differs (it is estimated frame to frame): the replay is needed
+    cold = _run(make(), imgs, 7, 8)[0]
+    assert not np.array_equal(cold.T, whole[7].T)
+
+
+def test_keyframe_off_is_frame_to_frame(glide):
+    spec, T, imgs = glide
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0)
+    ms = _run(est, imgs, 0, 4)
+    assert all(m.valid and "keyframe" not in m.extra for m in ms)
+    assert est.replay_from(3) == 3

@@ -89,7 +89,7 @@ def _pick_sensor(ds: Dataset, kind: str, sensor_id: str | None, what: str):
 
 def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress) -> list[Motion]:
     """Estimate every consecutive frame pair of ``stream`` and stream one CSV row per pair to
-    ``odometry/<sensor>.csv.partial`` (renamed when done).  ``estimate(img0, img1, t0, t1)`` -> Motion,
+    ``odometry/<sensor>.csv.partial`` (renamed when done).  ``estimate(img0, img1, t0, t1, index of img0)`` -> Motion,
     ``row(t0, t1, motion)`` -> the CSV fields."""
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
@@ -100,7 +100,7 @@ def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress
     for i in range(1, n):
         cur = stream.read(i)
         t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
-        m = estimate(prev, cur, t0, t1)
+        m = estimate(prev, cur, t0, t1, i - 1)
         motions.append(m)
         table.writerow(row(t0, t1, m))
         if i % 50 == 0:
@@ -129,7 +129,7 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude})
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
-                            lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
+                            lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
                             lambda t0, t1, m: sonar_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
     traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
@@ -156,7 +156,7 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude})
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
-                            lambda a, b, t0, t1: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1))),
+                            lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)), index=i),
                             lambda t0, t1, m: camera_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
     traj, tum, scale_known = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))

@@ -193,7 +193,20 @@ class PairEstimator:
         alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
         if self.kind == 0:
             return self.est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
-        return self.est.estimate(a.image, b.image, a.t, b.t, alt if self.cfg.camera.method != "essential" else None)
+        return self.est.estimate(a.image, b.image, a.t, b.t, alt if self.cfg.camera.method != "essential" else None,
+                                 index=a.index)
+
+    def warm_up(self, index: int) -> None:
+        """Bring the estimator to the state it has after pair (index - 1, index) in an uninterrupted
+        stream (the camera's keyframe), by estimating again the pairs that state depends on."""
+        if self.kind == 0 or index < 1:
+            return  # sonar pairs are independent of each other
+        first = self.est.replay_from(index - 1)
+        prev = FrameWork(first, float(self.sensor.stamps[first]), *read_frame(self.sensor, first))
+        for j in range(first + 1, index):
+            cur = FrameWork(j, float(self.sensor.stamps[j]), *read_frame(self.sensor, j))
+            self.motion(prev, cur)
+            prev = cur
 
     def row(self, m: Motion) -> list[str]:
         """The table row, as text (what the file will hold)."""
@@ -206,6 +219,7 @@ def odometry_rows(dataset: str | Path, cfg: RunConfig, kind: int, sensor_id: str
     ds = Dataset(dataset, check_images=False)
     sensor = ds.sensors[sensor_id]
     pe = PairEstimator(ds, kind, sensor, cfg)
+    pe.warm_up(first - 1)
     prev = FrameWork(first - 1, float(sensor.stamps[first - 1]), *read_frame(sensor, first - 1))
     out = []
     for i in range(first, last):
@@ -276,7 +290,8 @@ class DiveRun:
         self.cam_est = self.pairs[1].est if 1 in self.pairs else None
         if self.cam_est is not None:
             p, m = self.cam_est.p, cfg.mapping
-            self.share_clahe = (p.clahe_clip, p.clahe_tiles, p.flatten_sigma) == (m.clahe_clip, m.clahe_tiles, 0.0)
+            self.share_clahe = ((p.clahe_clip, p.clahe_tiles, p.flatten_sigma, p.smooth_sigma, p.image_scale)
+                                == (m.clahe_clip, m.clahe_tiles, 0.0, 0.0, 1.0))
         self.poses = FinalPoses()
         self.node_table = StreamedFile(self.out / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
         self.fused_table = StreamedFile(self.out / "trajectories" / "fused.tum")
@@ -290,8 +305,10 @@ class DiveRun:
             self.map_clahe = cv2.createCLAHE(clipLimit=m.clahe_clip, tileGridSize=(m.clahe_tiles, m.clahe_tiles))
         self.last_work: dict[int, FrameWork] = {}
         for kind, i in self.prev.items():
-            if i is not None:
+            if i is not None:  # a resumed run: its estimators as they were after the last frame done
                 sensor = self.son if kind == 0 else self.cam
+                if kind not in self._precomputed:
+                    self.pairs[kind].warm_up(i)
                 self.last_work[kind] = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
         self.workers: dict[int, StreamWorker] = {}
         if cfg.parallel:

@@ -15,10 +15,24 @@ undistortion of the tracked points (not of whole images).
 - ``auto``: both; when both are valid the one with the lower GRIC (Torr 1998: robust residuals plus
   penalties for model dimension and parameters) is kept, and the chosen model and both scores are
   reported; otherwise whichever is valid.
+
+Keyframes (``keyframe_max`` > 0, metric models): the dissertation estimates every frame against the one
+before it, so every pair's error, a tenth of a degree of yaw on texture-poor ice, is integrated.  Here
+the features of a keyframe are tracked through the following frames (each frame's LK starts from where
+the feature was in the frame before, moved on at the same velocity) and each frame's motion is fitted
+against the keyframe; the motion reported for the pair (previous, current) is the difference of the two
+keyframe fits, so the errors of a keyframe's frames do not add up.  A new keyframe is taken when too
+few of its features are left, when they have moved too far, after ``keyframe_max`` frames, at every
+frame index that is a multiple of ``keyframe_max`` (so a run resumed or split into chunks anywhere
+repeats the same keyframes: ``warm_up``), and whenever a fit against the keyframe fails (then the pair
+is estimated frame to frame, as before).  ``essential`` is always frame to frame: its translations
+have no length, so two of them cannot be differenced.
 """
 
 from __future__ import annotations
 
+import time
+from collections import Counter
 from dataclasses import dataclass
 
 import cv2
@@ -41,6 +55,8 @@ class CameraOdometryParams:
     min_distance: int = 7
     win: int = 21
     levels: int = 3
+    lk_iters: int = 30  # Lucas-Kanade iterations per pyramid level at most
+    lk_eps: float = 0.01  # px: ... or until the update is below this
     fb_max: float = 1.0  # px
     min_tracks: int = 30
     min_parallax_px: float = 1.5  # median track length below which the essential matrix is not trusted
@@ -54,7 +70,35 @@ class CameraOdometryParams:
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
     flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
+    smooth_sigma: float = 0.0  # px: Gaussian blur after CLAHE (pixel noise out of the features and the tracks)
+    #: features and tracks on the frame resized by this factor (area average); every other length here is
+    #: in pixels of the full frame, except win and min_distance, which are in the resized frame's
+    image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
+    keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
+    keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
+    keyframe_max_px: float = 120.0  # ... or when they have moved this far (median, px)
+    #: a pair's covariance from a keyframe fit k frames on: the fit's divided by k ** this.  The pairs'
+    #: errors are differences of the keyframe fits' errors and cancel pairwise over the keyframe, which
+    #: independent odometry factors cannot say; 1 makes k pairs add up to about one fit's uncertainty
+    keyframe_cov_power: float = 1.0
+
+
+@dataclass
+class _Keyframe:
+    """A keyframe and its features' tracks up to the newest frame (arrays over all its features; NaN
+    once lost)."""
+
+    t: float
+    gray: np.ndarray
+    pts: np.ndarray  # N x 2, px, in the keyframe
+    last: np.ndarray  # N x 2, in the newest frame tracked
+    before: np.ndarray  # N x 2, in the frame before that (the velocity of the prediction)
+    t_last: float
+    index_last: int | None
+    T_last: np.ndarray  # body motion keyframe -> newest frame
+    frames: int = 0
+    expired: bool = False
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -73,19 +117,32 @@ class CameraOdometry:
         self.K, self.T_bc, self.method = intrinsics, np.asarray(T_body_camera, float), method
         self.p = CameraOdometryParams(**params)
         self.clahe = cv2.createCLAHE(clipLimit=self.p.clahe_clip, tileGridSize=(self.p.clahe_tiles, self.p.clahe_tiles))
+        if static_mask is not None and self.p.image_scale != 1.0:
+            static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
         self._cache: dict = {}
+        self._kf: _Keyframe | None = None
+        self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
 
     # --- front end ------------------------------------------------------------------------------
     def prepare(self, img: np.ndarray) -> np.ndarray:
+        c = time.perf_counter()
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+        sc = self.p.image_scale
+        if sc != 1.0:
+            g = cv2.resize(g, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA)
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
-            g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma) + 1.0), alpha=128.0)
-        return self.clahe.apply(g)
+            g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
+        g = self.clahe.apply(g)
+        if self.p.smooth_sigma > 0:
+            g = cv2.GaussianBlur(g, (0, 0), self.p.smooth_sigma)
+        self.seconds["preprocess"] += time.perf_counter() - c
+        return g
 
     def features(self, g: np.ndarray) -> np.ndarray:
-        """Shi-Tomasi corners, at most max_features / buckets per cell of a bucket grid."""
+        """Shi-Tomasi corners, at most max_features / buckets per cell of a bucket grid (full-frame px)."""
+        c0 = time.perf_counter()
         H, W = g.shape
         bx, by = self.p.buckets
         per = max(4, self.p.max_features // (bx * by))
@@ -98,33 +155,59 @@ class CameraOdometry:
                 c = cv2.goodFeaturesToTrack(g[y0:y1, x0:x1], per, self.p.quality, self.p.min_distance, mask=m)
                 if c is not None:
                     out.append(c.reshape(-1, 2) + [x0, y0])
-        return np.vstack(out).astype(np.float32) if out else np.empty((0, 2), np.float32)
+        self.seconds["features"] += time.perf_counter() - c0
+        return self._full(np.vstack(out)).astype(np.float32) if out else np.empty((0, 2), np.float32)
+
+    def _full(self, px):
+        """Working-image px -> full-frame px (pixel centres at integers in both)."""
+        sc = self.p.image_scale
+        return px if sc == 1.0 else (px + 0.5) / sc - 0.5
+
+    def _work(self, px):
+        sc = self.p.image_scale
+        return px if sc == 1.0 else (px + 0.5) * sc - 0.5
 
     def prime(self, img: np.ndarray, t: float, gray: np.ndarray) -> None:
         """Hand over the frame's CLAHE grayscale, computed once for odometry and mapping together."""
         self._prepared(img, t, gray)
 
-    def _prepared(self, img, t, gray=None):
+    def _prepared(self, img, t, gray=None) -> list:
+        """[CLAHE image, its spread, its features (found when first asked for: ``_features``)]."""
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
             g = self.prepare(img) if gray is None else gray
-            hit = self._cache[key] = (g, self.features(g), float(g.std()))
+            hit = self._cache[key] = [g, float(g.std()), None]
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))
         return hit
 
-    def track(self, g0, g1, pts):
+    def _features(self, hit: list) -> np.ndarray:
+        if hit[2] is None:
+            hit[2] = self.features(hit[0])
+        return hit[2]
+
+    def track(self, g0, g1, pts, guess=None):
+        """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
+        check; returns the tracked points of g0 and where they are in g1, and which of ``pts`` they are."""
         lk = dict(winSize=(self.p.win, self.p.win), maxLevel=self.p.levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-        p1, s1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, pts.reshape(-1, 1, 2), None, **lk)
-        back, s2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, pts.reshape(-1, 1, 2).copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
-        p1 = p1.reshape(-1, 2)
-        fb = np.linalg.norm(back.reshape(-1, 2) - pts, axis=1)
-        H, W = g0.shape
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.p.lk_iters, self.p.lk_eps))
+        c = time.perf_counter()
+        full = np.asarray(pts, np.float32)
+        pts = np.ascontiguousarray(self._work(full), np.float32).reshape(-1, 1, 2)
+        if guess is None:
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, pts, None, **lk)
+        else:
+            p1, s1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, pts, np.ascontiguousarray(self._work(guess), np.float32).reshape(-1, 1, 2),
+                                                 flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        back, s2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, p1, pts.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        p1 = self._full(p1.reshape(-1, 2))
+        fb = np.linalg.norm(self._full(back.reshape(-1, 2)) - full, axis=1)
+        H, W = self.K.height, self.K.width
         ok = (s1.ravel() == 1) & (s2.ravel() == 1) & (fb < self.p.fb_max)
         ok &= (p1[:, 0] >= 0) & (p1[:, 0] < W) & (p1[:, 1] >= 0) & (p1[:, 1] < H)
-        return pts[ok], p1[ok]
+        self.seconds["LK"] += time.perf_counter() - c
+        return full[ok], p1[ok], np.flatnonzero(ok)
 
     def normalised(self, px: np.ndarray) -> np.ndarray:
         xd = (px[:, 0] - self.K.cx) / self.K.fx
@@ -133,31 +216,117 @@ class CameraOdometry:
         return np.column_stack([x, y])
 
     # --- motion ---------------------------------------------------------------------------------
-    def estimate(self, img0, img1, t0: float, t1: float, altitude: float | None = None) -> Motion:
+    def estimate(self, img0, img1, t0: float, t1: float, altitude: float | None = None,
+                 index: int | None = None) -> Motion:
+        """Motion between two frames.  ``index``: img0's frame number in its stream, when the frames
+        come in stream order: a keyframe is then taken at every multiple of ``keyframe_max``."""
         p = self.p
         if img0 is None or img1 is None or img0.shape != img1.shape or img0.shape[:2] != (self.K.height, self.K.width):
+            self._kf = None
             return rejected(t0, t1, "frame missing or of the wrong size")
-        g0, f0, s0 = self._prepared(img0, t0)
-        g1, _, s1 = self._prepared(img1, t1)
-        if min(s0, s1) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
+        h0, h1 = self._prepared(img0, t0), self._prepared(img1, t1)
+        if min(h0[1], h1[1]) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
+            self._kf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
+        if p.keyframe_max > 0 and self.method != "essential":
+            kf = self._kf
+            go_on = (kf is not None and not kf.expired and kf.t_last == t0 and kf.frames < p.keyframe_max
+                     and (index is None or (kf.index_last == index and index % p.keyframe_max != 0)))
+            if go_on:
+                m = self._from_keyframe(kf, h1[0], t0, t1, altitude, index)
+                if m is not None:
+                    return m
+            m = self._pair(h0, h1, t0, t1, altitude)
+            self._kf = None
+            if m.valid and m.scale_known:
+                self._new_keyframe(h0[0], t0, m, t1, index)
+        else:
+            m = self._pair(h0, h1, t0, t1, altitude)
+        m.extra.pop("_tracks", None)
+        return m
+
+    def replay_from(self, index: int) -> int:
+        """The first frame from which the pairs up to (index, index + 1) must be estimated to give that
+        pair exactly what an uninterrupted stream gives it (its keyframe is never older)."""
+        if self.p.keyframe_max <= 0 or self.method == "essential":
+            return index
+        return index - index % self.p.keyframe_max
+
+    def _pair(self, h0, h1, t0, t1, altitude) -> Motion:
+        """Frame to frame: img0's features tracked into img1."""
+        p = self.p
+        f0 = self._features(h0)
         if len(f0) < p.min_tracks:
             return rejected(t0, t1, f"too few features ({len(f0)})", len(f0))
-        a0, a1 = self.track(g0, g1, f0)
+        a0, a1, which = self.track(h0[0], h1[0], f0)
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
+        m = self._fit(a0, a1, t0, t1, altitude)
+        if m.valid:
+            m.extra["_tracks"] = (f0, which, a1)
+        return m
+
+    def _new_keyframe(self, g0, t0, m: Motion, t1, index) -> None:
+        """img0 becomes the keyframe; the pair just fitted is its first tracked frame."""
+        f0, which, a1 = m.extra.pop("_tracks")
+        last = np.full(f0.shape, np.nan, np.float32)
+        last[which] = a1
+        self._kf = _Keyframe(t0, g0, f0, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1)
+        self._check_keyframe(self._kf)
+
+    def _check_keyframe(self, kf: _Keyframe) -> None:
+        alive = np.isfinite(kf.last[:, 0])
+        moved = np.linalg.norm(kf.last[alive] - kf.pts[alive], axis=1)
+        kf.expired = (alive.sum() < max(2 * self.p.min_tracks, self.p.keyframe_min_ratio * len(kf.pts))
+                      or (moved.size and float(np.median(moved)) > self.p.keyframe_max_px))
+
+    def _from_keyframe(self, kf: _Keyframe, g1, t0, t1, altitude, index) -> Motion | None:
+        """The pair (kf.t_last, t1) as the difference of two fits against the keyframe; None when the
+        keyframe cannot serve (the caller then estimates the pair frame to frame)."""
+        p = self.p
+        alive = np.flatnonzero(np.isfinite(kf.last[:, 0]))
+        guess = 2.0 * kf.last[alive] - kf.before[alive]  # constant image velocity
+        guess = np.where(np.isfinite(guess), guess, kf.last[alive])
+        a0, a1, which = self.track(kf.gray, g1, kf.pts[alive], guess)
+        if len(a0) < p.min_tracks:
+            return None
+        m_k = self._fit(a0, a1, kf.t, t1, altitude)
+        if not m_k.valid or not m_k.scale_known:
+            return None
+        T = se3_inverse(kf.T_last) @ m_k.T
+        k = kf.frames + 1
+        cov = None if m_k.covariance is None else m_k.covariance / k ** p.keyframe_cov_power
+        extra = {kk: v for kk, v in m_k.extra.items() if not kk.startswith("_")}
+        extra.update({"keyframe": kf.t, "keyframe_frames": k})
+        before = kf.last.copy()
+        last = np.full(kf.pts.shape, np.nan, np.float32)
+        last[alive[which]] = a1
+        kf.before, kf.last, kf.T_last, kf.t_last, kf.frames = before, last, m_k.T, t1, k
+        kf.index_last = None if index is None else index + 1
+        self._check_keyframe(kf)
+        return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=m_k.inliers,
+                      covariance=cov, valid=True, extra=extra)
+
+    def _fit(self, a0, a1, t0, t1, altitude) -> Motion:
+        """The motion model(s) fitted to tracked pixel pairs a0 -> a1."""
         n0, n1 = self.normalised(a0), self.normalised(a1)
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
         want_h = self.method in ("homography", "auto")
         want_e = self.method in ("essential", "auto")
+        c = time.perf_counter()
         mh = self._homography(n0, n1, t0, t1, altitude) if want_h else None
+        c2 = time.perf_counter()
         me = self._essential(n0, n1, t0, t1, parallax) if want_e else None
+        c3 = time.perf_counter()
+        self.seconds["homography"] += c2 - c
+        self.seconds["essential"] += c3 - c2
         if self.method == "homography":
             return mh
         if self.method == "essential":
             return me
         if mh.valid and me.valid:
             g_h, g_e = self._gric(n0, n1, mh, me)
+            self.seconds["GRIC"] += time.perf_counter() - c3
             best = mh if g_h <= g_e else me
             best.extra.update({"gric_h": g_h, "gric_e": g_e})
             return best
