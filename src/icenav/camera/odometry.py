@@ -47,16 +47,22 @@ from .plane import exp_so3, fit_plane_motion
 
 @dataclass
 class CameraOdometryParams:
+    """Defaults measured on the 377 m all-ice s-curve (up camera, 10 Hz; batch fusion with the sonar):
+    half-size frames, 1000 features, LK 11 px x 3 levels x 10 iterations, keyframes of 10: 26 pairs/s,
+    camera alone max x / y / yaw 11.5 / 20.9 / 9.0 %, fused 0.34 / 0.64 / 0.32 %; the full frame with
+    LK 21 px x 30 iterations and keyframes: 13 pairs/s, camera 63 / 62 / 16 %, fused 0.39 / 0.56 / 0.29 %;
+    the dissertation's frame to frame at full size: 11 pairs/s, camera 62 / 59 / 15 %, fused 0.53 / 0.78 / 0.36 %."""
+
     clahe_clip: float = 2.0
     clahe_tiles: int = 8
     max_features: int = 1000
     buckets: tuple[int, int] = (8, 6)
     quality: float = 0.001
-    min_distance: int = 7
-    win: int = 21
+    min_distance: int = 3
+    win: int = 11
     levels: int = 3
-    lk_iters: int = 30  # Lucas-Kanade iterations per pyramid level at most
-    lk_eps: float = 0.01  # px: ... or until the update is below this
+    lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most
+    lk_eps: float = 0.03  # px (of the resized frame): ... or until the update is below this
     fb_max: float = 1.0  # px
     min_tracks: int = 30
     min_parallax_px: float = 1.5  # median track length below which the essential matrix is not trusted
@@ -73,7 +79,7 @@ class CameraOdometryParams:
     smooth_sigma: float = 0.0  # px: Gaussian blur after CLAHE (pixel noise out of the features and the tracks)
     #: features and tracks on the frame resized by this factor (area average); every other length here is
     #: in pixels of the full frame, except win and min_distance, which are in the resized frame's
-    image_scale: float = 1.0
+    image_scale: float = 0.5
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
     keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
