@@ -325,3 +325,5 @@ class RunConfig(_Model):
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
     parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "
                                              "main loop (same results as serial)")
+    sonar_process: bool = Field(True, description="with parallel: the sonar stream in a process of its own instead of a "
+                                                  "thread (no shared interpreter lock; same results)")
