@@ -87,6 +87,22 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
         assert all(x[k] == y[k] or abs(float(x[k]) - float(y[k])) < 2e-4 for k in pos)  # TUM-rounded poses
 
 
+def test_map_every_and_threads_only_change_nothing_else(ran, dive, tmp_path):
+    """map_every 2 maps the even frames only; odometry and fusion are the run's own (here with the
+    sonar on a thread instead of its process: the same rows again)."""
+    cfgf = tmp_path / "run.yaml"
+    cfgf.write_text("checkpoint_every: 1.0\nmap_every: 2\nsonar_process: false\n")
+    out = tmp_path / "every2"
+    r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
+    assert r.exit_code == 0, r.output
+    for name in ("odometry/fls.csv", "odometry/cam_up.csv", "trajectories/fused.tum"):
+        assert (out / name).read_bytes() == (ran / name).read_bytes(), name
+    h, rows = read_csv(out / "mapping" / "frames.csv")
+    _, all_rows = read_csv(ran / "mapping" / "frames.csv")
+    idx = [int(r[h.index("index")]) for r in rows]
+    assert idx == list(range(0, len(all_rows), 2))
+
+
 def test_mapping_rows_carry_fused_positions(ran):
     header, rows = read_csv(ran / "mapping" / "frames.csv")
     xs = np.array([float(r[header.index("x")]) for r in rows])

@@ -321,6 +321,8 @@ class RunConfig(_Model):
                                              "give their poses at the end, so mapping georeferences then")
     mapping: MappingConfig = Field(default_factory=MappingConfig)
     map: bool = Field(True, description="texture and anomaly mapping on the odometry camera's frames")
+    map_every: int = Field(1, ge=1, description="map every n-th camera frame (odometry still uses them all); at 10 Hz "
+                                                "and 0.5 m/s consecutive frames overlap by 98 %")
     altitude: float | None = Field(None, gt=0, description="m to the ice when the dataset has no nav/altitude.csv")
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
     parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "

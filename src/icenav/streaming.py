@@ -334,7 +334,7 @@ class DiveRun:
             from .mapping.frame import FrameMapper, MappingStream
 
             alt = _altitude_series(ds, cfg.altitude, required=False)
-            self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", 1, alt, alt is not None)
+            self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", cfg.map_every, alt, alt is not None)
             mask = read_image(cam.static_mask, 0) if cam.static_mask is not None else None
             self.mapping = MappingStream(FrameMapper(cfg.mapping, (cam.calibration.height, cam.calibration.width), mask))
         t_first = self.events[0][0] if self.events else 0.0
@@ -415,7 +415,8 @@ class DiveRun:
         img, why = read_frame(sensor, i)
         w = FrameWork(i, t, img, why)
         w.seconds["read"] = time.perf_counter() - t0
-        if kind == 1 and img is not None and self.mapping is not None:
+        mapped = kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0
+        if mapped and img is not None:
             t1 = time.perf_counter()
             if self.share_clahe:  # one CLAHE image for odometry and mapping
                 gray = self.cam_est.prepare(img)
@@ -433,7 +434,7 @@ class DiveRun:
             w.motion = as_written("sonar" if kind == 0 else "camera", w.row)
             w.seconds["sonar odometry" if kind == 0 else "camera odometry"] = time.perf_counter() - t1
         self.last_work[kind] = FrameWork(w.index, w.t, w.image, w.why)  # what the next pair needs
-        if kind == 0 or self.mapping is None:
+        if not mapped:
             w.image = None  # the main loop needs no pixels of this frame
         return w
 
@@ -453,7 +454,7 @@ class DiveRun:
             self.fusion.push(name, m)
         c1 = time.perf_counter()
         self.stage_s["fusion"] += c1 - c0
-        if kind == 1 and self.mapping is not None:
+        if kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0:
             self.pending.extend(self.mapping.push(i, t, w.image, w.features, reason=w.why))
             self.stage_s["mapping"] += time.perf_counter() - c1
         self.prev[kind] = i
