@@ -2,7 +2,7 @@
 machine), with its peak memory and where the time goes.  Each configuration runs in its own process
 (peak RSS is per process); the dataset is simulated once and cached.
 
-    .venv/bin/python benchmarks/bench_run.py [--distance 40] [--dataset PATH] [--serial-too]
+    .venv/bin/python benchmarks/bench_run.py [--distance 40] [--dataset PATH] [--variants] [--serial-too] [--no-map-too]
 """
 
 import argparse
@@ -18,11 +18,12 @@ CHILD = r"""
 import json, resource, sys, time
 from icenav.config import RunConfig
 from icenav.streaming import run_dive
-cfg = RunConfig(parallel=sys.argv[3] == "parallel", map=sys.argv[4] == "map")
+cfg = RunConfig(**json.loads(sys.argv[3]))
 t = time.perf_counter()
 res = run_dive(sys.argv[1], sys.argv[2], cfg)
 res["wall_total_s"] = time.perf_counter() - t
 res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+res["child_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # the sonar process, once ended
 print(json.dumps(res))
 """
 
@@ -44,34 +45,37 @@ def main():
     ap.add_argument("--dataset", help="use this dataset instead")
     ap.add_argument("--serial-too", action="store_true", help="also without the stream threads")
     ap.add_argument("--no-map-too", action="store_true", help="also without mapping")
+    ap.add_argument("--variants", action="store_true", help="also: sonar on a thread, mapping every 2nd frame")
     args = ap.parse_args()
     ds = dataset(args.distance, args.dataset)
-    runs = [("parallel", "map")]
+    runs = [("defaults", {})]
+    if args.variants:
+        runs += [("sonar on a thread", {"sonar_process": False}), ("map_every 2", {"map_every": 2})]
     if args.serial_too:
-        runs.append(("serial", "map"))
+        runs.append(("serial", {"parallel": False}))
     if args.no_map_too:
-        runs.append(("parallel", "nomap"))
+        runs.append(("no mapping", {"map": False}))
     rows = []
-    for par, mp in runs:
+    for label, cfg in runs:
         with tempfile.TemporaryDirectory() as tmp:
-            out = subprocess.run([sys.executable, "-c", CHILD, str(ds), str(Path(tmp) / "run"), par, mp],
+            out = subprocess.run([sys.executable, "-c", CHILD, str(ds), str(Path(tmp) / "run"), json.dumps(cfg)],
                                  capture_output=True, text=True)
             if out.returncode != 0:
                 sys.exit(out.stderr)
-            rows.append((par, mp, json.loads(out.stdout.strip().splitlines()[-1])))
+            rows.append((label, json.loads(out.stdout.strip().splitlines()[-1])))
     print(f"\ndataset {ds}")
-    print("| threads | mapping | frames | mission s | wall s | x real time | frames/s | peak RSS MB |")
+    print("| run | frames | mission s | wall s | x real time | frames/s | peak RSS MB main / sonar process | budget 3x |")
     print("|---|---|---|---|---|---|---|---|")
-    for par, mp, r in rows:
-        print(f"| {par} | {mp} | {r['frames']} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
-              f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} |")
+    for label, r in rows:
+        print(f"| {label} | {r['frames']} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
+              f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} / {r['child_rss_mb']:.0f} | {'ok' if r['real_time_factor'] >= 3 else 'MISSED'} |")
     print("\nseconds per stage (stream threads overlap the main loop; budget: 3x real time = "
-          f"{rows[0][2]['mission_s'] / 3:.1f} s wall)")
-    stages = sorted({k for _, _, r in rows for k in r["stage_seconds"]})
-    print("| stage | " + " | ".join(f"{p}/{m}" for p, m, _ in rows) + " |")
+          f"{rows[0][1]['mission_s'] / 3:.1f} s wall)")
+    stages = sorted({k for _, r in rows for k in r["stage_seconds"]})
+    print("| stage | " + " | ".join(label for label, _ in rows) + " |")
     print("|---|" + "---|" * len(rows))
-    for st in sorted(stages, key=lambda k: -rows[0][2]["stage_seconds"].get(k, 0)):
-        print(f"| {st} | " + " | ".join(f"{r['stage_seconds'].get(st, 0):.1f}" for _, _, r in rows) + " |")
+    for st in sorted(stages, key=lambda k: -rows[0][1]["stage_seconds"].get(k, 0)):
+        print(f"| {st} | " + " | ".join(f"{r['stage_seconds'].get(st, 0):.1f}" for _, r in rows) + " |")
 
 
 if __name__ == "__main__":

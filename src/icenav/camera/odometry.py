@@ -47,21 +47,25 @@ from .plane import exp_so3, fit_plane_motion
 
 @dataclass
 class CameraOdometryParams:
-    """Defaults measured on the 377 m all-ice s-curve (up camera, 10 Hz; batch fusion with the sonar):
-    half-size frames, 1000 features, LK 11 px x 3 levels x 10 iterations, keyframes of 10: 26 pairs/s,
-    camera alone max x / y / yaw 11.5 / 20.9 / 9.0 %, fused 0.34 / 0.64 / 0.32 %; the full frame with
-    LK 21 px x 30 iterations and keyframes: 13 pairs/s, camera 63 / 62 / 16 %, fused 0.39 / 0.56 / 0.29 %;
-    the dissertation's frame to frame at full size: 11 pairs/s, camera 62 / 59 / 15 %, fused 0.53 / 0.78 / 0.36 %."""
+    """Defaults measured on the reference missions (up camera, 10 Hz; batch fusion with the sonar,
+    max accumulated error x / y (/ yaw) %): keyframes of 10 at full size with LK 21 px x 3 levels x 10
+    iterations: rectangle 600 m camera alone 14.7 / 5.6, fused 0.13 / 0.11; frame to frame (the
+    dissertation's) 9.6 / 9.3 and 0.66 / 0.49; half-size frames (``image_scale`` 0.5, ``win`` 11,
+    ``min_distance`` 3: twice as fast) 42 / 45 and 0.36 / 0.32, because fewer multi-year and
+    first-year pairs are valid (77 and 19 % against 99 and 48 %).  s-curve 377 m: full-size keyframes
+    fused 0.38 / 0.56 / 0.30, frame to frame 0.53 / 0.78 / 0.36.  benchmarks/bench_camera_odometry.py
+    has the speed."""
 
     clahe_clip: float = 2.0
     clahe_tiles: int = 8
     max_features: int = 1000
     buckets: tuple[int, int] = (8, 6)
     quality: float = 0.001
-    min_distance: int = 3
-    win: int = 11
+    min_distance: int = 7
+    win: int = 21
     levels: int = 3
-    lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most
+    lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most, tracks started from a prediction
+    lk_iters_cold: int = 30  # ... and tracks started from zero flow (on faint ice 10 stop short: 7.0 of 9.5 px)
     lk_eps: float = 0.03  # px (of the resized frame): ... or until the update is below this
     fb_max: float = 1.0  # px
     min_tracks: int = 30
@@ -79,7 +83,7 @@ class CameraOdometryParams:
     smooth_sigma: float = 0.0  # px: Gaussian blur after CLAHE (pixel noise out of the features and the tracks)
     #: features and tracks on the frame resized by this factor (area average); every other length here is
     #: in pixels of the full frame, except win and min_distance, which are in the resized frame's
-    image_scale: float = 0.5
+    image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
     keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
@@ -105,6 +109,7 @@ class _Keyframe:
     T_last: np.ndarray  # body motion keyframe -> newest frame
     frames: int = 0
     expired: bool = False
+    fit_last: tuple | None = None  # the plane fit's camera (R, t), keyframe -> newest frame
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -196,8 +201,9 @@ class CameraOdometry:
     def track(self, g0, g1, pts, guess=None):
         """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
         check; returns the tracked points of g0 and where they are in g1, and which of ``pts`` they are."""
+        iters = self.p.lk_iters if guess is not None else self.p.lk_iters_cold
         lk = dict(winSize=(self.p.win, self.p.win), maxLevel=self.p.levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.p.lk_iters, self.p.lk_eps))
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, self.p.lk_eps))
         c = time.perf_counter()
         full = np.asarray(pts, np.float32)
         pts = np.ascontiguousarray(self._work(full), np.float32).reshape(-1, 1, 2)
@@ -268,7 +274,7 @@ class CameraOdometry:
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
         m = self._fit(a0, a1, t0, t1, altitude)
-        if m.valid:
+        if m.valid and self.p.keyframe_max > 0:
             m.extra["_tracks"] = (f0, which, a1)
         return m
 
@@ -277,7 +283,8 @@ class CameraOdometry:
         f0, which, a1 = m.extra.pop("_tracks")
         last = np.full(f0.shape, np.nan, np.float32)
         last[which] = a1
-        self._kf = _Keyframe(t0, g0, f0, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1)
+        self._kf = _Keyframe(t0, g0, f0, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1,
+                             fit_last=m.extra.get("_fit"))
         self._check_keyframe(self._kf)
 
     def _check_keyframe(self, kf: _Keyframe) -> None:
@@ -296,7 +303,7 @@ class CameraOdometry:
         a0, a1, which = self.track(kf.gray, g1, kf.pts[alive], guess)
         if len(a0) < p.min_tracks:
             return None
-        m_k = self._fit(a0, a1, kf.t, t1, altitude)
+        m_k = self._fit(a0, a1, kf.t, t1, altitude, start=kf.fit_last)
         if not m_k.valid or not m_k.scale_known:
             return None
         T = se3_inverse(kf.T_last) @ m_k.T
@@ -308,19 +315,21 @@ class CameraOdometry:
         last = np.full(kf.pts.shape, np.nan, np.float32)
         last[alive[which]] = a1
         kf.before, kf.last, kf.T_last, kf.t_last, kf.frames = before, last, m_k.T, t1, k
+        kf.fit_last = m_k.extra.get("_fit")
         kf.index_last = None if index is None else index + 1
         self._check_keyframe(kf)
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=m_k.inliers,
                       covariance=cov, valid=True, extra=extra)
 
-    def _fit(self, a0, a1, t0, t1, altitude) -> Motion:
-        """The motion model(s) fitted to tracked pixel pairs a0 -> a1."""
+    def _fit(self, a0, a1, t0, t1, altitude, start=None) -> Motion:
+        """The motion model(s) fitted to tracked pixel pairs a0 -> a1; ``start``: the plane fit's
+        camera (R, t) to start from (the keyframe's previous frame), instead of every branch."""
         n0, n1 = self.normalised(a0), self.normalised(a1)
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
         want_h = self.method in ("homography", "auto")
         want_e = self.method in ("essential", "auto")
         c = time.perf_counter()
-        mh = self._homography(n0, n1, t0, t1, altitude) if want_h else None
+        mh = self._homography(n0, n1, t0, t1, altitude, start) if want_h else None
         c2 = time.perf_counter()
         me = self._essential(n0, n1, t0, t1, parallax) if want_e else None
         c3 = time.perf_counter()
@@ -393,7 +402,7 @@ class CameraOdometry:
         d = altitude + p_bc[2]  # body z is down: a camera above the body origin is nearer the ice
         return n_c, d
 
-    def _homography(self, n0, n1, t0, t1, altitude) -> Motion:
+    def _homography(self, n0, n1, t0, t1, altitude, start=None) -> Motion:
         p = self.p
         if altitude is None or not np.isfinite(altitude) or altitude <= 0:
             return rejected(t0, t1, "no altitude to the ice for the plane model", 0, "homography")
@@ -401,20 +410,24 @@ class CameraOdometry:
         if d <= 0 or n_c[2] <= 0.05:
             return rejected(t0, t1, "the ice plane is not in front of the camera", 0, "homography")
         f = self.K.fx
-        H, inl = cv2.findHomography(n0, n1, cv2.USAC_DEFAULT, p.ransac_px / f)
+        H, inl = cv2.findHomography(n0, n1, cv2.USAC_FAST, p.ransac_px / f)  # its inliers only: the fit is our own
         if H is None:
             return rejected(t0, t1, "no homography", 0, "homography")
         inl = inl.ravel().astype(bool)
         if inl.sum() < p.min_inliers:
             return rejected(t0, t1, f"too few homography inliers ({int(inl.sum())})", int(inl.sum()), "homography")
-        _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
-        # every branch facing the camera as a start; the plane's normal itself is known, not refitted
-        starts = [(R, t.ravel() * d) for R, t, nn in zip(Rs, ts, ns) if float(nn.ravel() @ n_c) > 0]
+        if start is None:
+            _, Rs, ts, ns = cv2.decomposeHomographyMat(H, np.eye(3))
+            # every branch facing the camera as a start; the plane's normal itself is known, not refitted
+            starts = [(R, t.ravel() * d) for R, t, nn in zip(Rs, ts, ns) if float(nn.ravel() @ n_c) > 0]
+        else:
+            starts = [start]
         level = None
         if p.level_rate_deg > 0:
             level = (self.T_bc[:3, :3].T @ np.eye(3)[:, :2]).T  # body x (roll) and y (pitch) axes, camera frame
         fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
-                               np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None)
+                               np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None,
+                               pure_rotation=start is None)
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")
@@ -422,7 +435,8 @@ class CameraOdometry:
         cov = self._body_covariance(fit) * p.covariance_scale ** 2
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
                       covariance=cov, valid=True,
-                      extra={"model": "homography", "rms_px": rms_px, "_H": fit.R + np.outer(fit.t, fit.normal) / d})
+                      extra={"model": "homography", "rms_px": rms_px, "_H": fit.R + np.outer(fit.t, fit.normal) / d,
+                             "_fit": (fit.R, fit.t)})
 
     def _body_covariance(self, fit) -> np.ndarray:
         """Covariance of the body motion (x, y, z, roll, pitch, yaw) from the plane fit's."""

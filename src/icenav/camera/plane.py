@@ -124,18 +124,18 @@ def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
 
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
                      tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3, level_axes: np.ndarray | None = None,
-                     level_sigma: float | None = None) -> PlaneFit:
+                     level_sigma: float | None = None, pure_rotation: bool = True) -> PlaneFit:
     """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0,
     whose normal may tilt by about ``tilt_sigma`` (rad); ``pixel``: one pixel in normalised units
     (1 / focal length), the scale of the priors.  ``starts``: initial (R, t) guesses; the pure
-    rotation is always tried too.  ``level_axes`` (2 x 3, camera frame) and ``level_sigma`` (rad): a
+    rotation is tried too unless ``pure_rotation`` is False.  ``level_axes`` (2 x 3, camera frame) and ``level_sigma`` (rad): a
     prior holding the rotation about those axes (the vehicle's roll and pitch) near zero, which
     separates a small pitch from a small surge (they move the image alike)."""
     X0 = np.column_stack([x0, np.ones(len(x0))])
     n = np.asarray(n, float) / np.linalg.norm(n)
     model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma)
     best = None
-    tried = list(starts) + [(starts[0][0] if starts else np.eye(3), np.zeros(3))]
+    tried = list(starts) + ([(starts[0][0] if starts else np.eye(3), np.zeros(3))] if pure_rotation or not starts else [])
     for R0, t0 in tried:
         out = _refine(nearest_rotation(R0), np.asarray(t0, float).ravel(), model)
         if best is None or out[3] < best[3]:
