@@ -362,8 +362,8 @@ class DiveRun:
         self.cam_est = self.pairs[1].est if 1 in self.pairs else None
         if self.cam_est is not None:
             p, m = self.cam_est.p, cfg.mapping
-            self.share_clahe = ((p.clahe_clip, p.clahe_tiles, p.flatten_sigma, p.smooth_sigma, p.image_scale)
-                                == (m.clahe_clip, m.clahe_tiles, 0.0, 0.0, 1.0))
+            self.share_clahe = ((p.clahe_clip, p.clahe_tiles, p.flatten_sigma, p.image_scale)
+                                == (m.clahe_clip, m.clahe_tiles, 0.0, 1.0))
         self.poses = FinalPoses()
         self.node_table = StreamedFile(self.out / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
         self.fused_table = StreamedFile(self.out / "trajectories" / "fused.tum")

@@ -80,7 +80,6 @@ class CameraOdometryParams:
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
     flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
-    smooth_sigma: float = 0.0  # px: Gaussian blur after CLAHE (pixel noise out of the features and the tracks)
     #: features and tracks on the frame resized by this factor (area average); every other length here is
     #: in pixels of the full frame, except win and min_distance, which are in the resized frame's
     image_scale: float = 1.0
@@ -146,8 +145,6 @@ class CameraOdometry:
             f = g.astype(np.float32)
             g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
         g = self.clahe.apply(g)
-        if self.p.smooth_sigma > 0:
-            g = cv2.GaussianBlur(g, (0, 0), self.p.smooth_sigma)
         self.seconds["preprocess"] += time.perf_counter() - c
         return g
 
