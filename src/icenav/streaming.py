@@ -137,6 +137,21 @@ class StreamWorker:
         self._thread.join(timeout=5)
 
 
+def stream_frames(sensor, indices):
+    """(previous, current) frames of a stream for each of ``indices`` (consecutive), read as needed;
+    previous is None for the stream's first frame.  The current frame's read time is in its seconds."""
+    prev = None
+    for i in indices:
+        if prev is None and i > 0:
+            prev = FrameWork(i - 1, float(sensor.stamps[i - 1]), *read_frame(sensor, i - 1))
+        c = time.perf_counter()
+        w = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
+        w.seconds["read"] = time.perf_counter() - c
+        keep = FrameWork(w.index, w.t, w.image, w.why)  # taken now: the consumer may drop w's pixels
+        yield prev, w
+        prev = keep
+
+
 def _sonar_stream(dataset: str, cfg_json: str, sensor_id: str, indices: list[int], out, stop) -> None:
     """The body of ``SonarProcess``: one sonar stream's frame pairs, in order, as ``FrameWork`` items
     without pixels (the row is the motion; the main loop parses it)."""
@@ -146,21 +161,13 @@ def _sonar_stream(dataset: str, cfg_json: str, sensor_id: str, indices: list[int
         ds = Dataset(dataset, check_images=False)
         sensor = ds.sensors[sensor_id]
         pe = PairEstimator(ds, 0, sensor, cfg)
-        prev = None
-        if indices and indices[0] > 0:
-            j = indices[0] - 1
-            prev = FrameWork(j, float(sensor.stamps[j]), *read_frame(sensor, j))
-        for i in indices:
+        for prev, w in stream_frames(sensor, indices):
             if stop.is_set():
                 return
-            c = time.perf_counter()
-            w = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
-            w.seconds["read"] = time.perf_counter() - c
             if prev is not None:
                 c = time.perf_counter()
                 w.row = pe.row(pe.motion(prev, w))
                 w.seconds["sonar odometry"] = time.perf_counter() - c
-            prev = FrameWork(w.index, w.t, w.image, w.why)
             w.image = None
             out.put(w)
     except BaseException as e:  # noqa: BLE001 - handed to the main loop
@@ -273,12 +280,8 @@ class PairEstimator:
         stream (the camera's keyframe), by estimating again the pairs that state depends on."""
         if self.kind == 0 or index < 1:
             return  # sonar pairs are independent of each other
-        first = self.est.replay_from(index - 1)
-        prev = FrameWork(first, float(self.sensor.stamps[first]), *read_frame(self.sensor, first))
-        for j in range(first + 1, index):
-            cur = FrameWork(j, float(self.sensor.stamps[j]), *read_frame(self.sensor, j))
+        for prev, cur in stream_frames(self.sensor, range(self.est.replay_from(index - 1) + 1, index)):
             self.motion(prev, cur)
-            prev = cur
 
     def row(self, m: Motion) -> list[str]:
         """The table row, as text (what the file will hold)."""
@@ -292,13 +295,7 @@ def odometry_rows(dataset: str | Path, cfg: RunConfig, kind: int, sensor_id: str
     sensor = ds.sensors[sensor_id]
     pe = PairEstimator(ds, kind, sensor, cfg)
     pe.warm_up(first - 1)
-    prev = FrameWork(first - 1, float(sensor.stamps[first - 1]), *read_frame(sensor, first - 1))
-    out = []
-    for i in range(first, last):
-        cur = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
-        out.append(pe.row(pe.motion(prev, cur)))
-        prev = cur
-    return out
+    return [pe.row(pe.motion(prev, cur)) for prev, cur in stream_frames(sensor, range(first, last))]
 
 
 class DiveRun:
