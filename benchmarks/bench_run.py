@@ -23,7 +23,6 @@ t = time.perf_counter()
 res = run_dive(sys.argv[1], sys.argv[2], cfg)
 res["wall_total_s"] = time.perf_counter() - t
 res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-res["child_rss_mb"] = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # the sonar process, once ended
 print(json.dumps(res))
 """
 
@@ -45,12 +44,12 @@ def main():
     ap.add_argument("--dataset", help="use this dataset instead")
     ap.add_argument("--serial-too", action="store_true", help="also without the stream threads")
     ap.add_argument("--no-map-too", action="store_true", help="also without mapping")
-    ap.add_argument("--variants", action="store_true", help="also: sonar on a thread, mapping every 2nd frame")
+    ap.add_argument("--variants", action="store_true", help="also: mapping every 2nd frame, camera on half-size frames")
     args = ap.parse_args()
     ds = dataset(args.distance, args.dataset)
     runs = [("defaults", {})]
     if args.variants:
-        runs += [("sonar on a thread", {"sonar_process": False}), ("map_every 2", {"map_every": 2})]
+        runs += [("map_every 2", {"map_every": 2}), ("camera image_scale 0.5", {"camera": {"image_scale": 0.5}})]
     if args.serial_too:
         runs.append(("serial", {"parallel": False}))
     if args.no_map_too:
@@ -64,11 +63,11 @@ def main():
                 sys.exit(out.stderr)
             rows.append((label, json.loads(out.stdout.strip().splitlines()[-1])))
     print(f"\ndataset {ds}")
-    print("| run | frames | mission s | wall s | x real time | frames/s | peak RSS MB main / sonar process | budget 3x |")
+    print("| run | frames | mission s | wall s | x real time | frames/s | peak RSS MB | budget 3x |")
     print("|---|---|---|---|---|---|---|---|")
     for label, r in rows:
         print(f"| {label} | {r['frames']} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
-              f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} / {r['child_rss_mb']:.0f} | {'ok' if r['real_time_factor'] >= 3 else 'MISSED'} |")
+              f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} | {'ok' if r['real_time_factor'] >= 3 else 'MISSED'} |")
     print("\nseconds per stage (stream threads overlap the main loop; budget: 3x real time = "
           f"{rows[0][1]['mission_s'] / 3:.1f} s wall)")
     stages = sorted({k for _, r in rows for k in r["stage_seconds"]})

@@ -87,11 +87,10 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
         assert all(x[k] == y[k] or abs(float(x[k]) - float(y[k])) < 2e-4 for k in pos)  # TUM-rounded poses
 
 
-def test_map_every_and_threads_only_change_nothing_else(ran, dive, tmp_path):
-    """map_every 2 maps the even frames only; odometry and fusion are the run's own (here with the
-    sonar on a thread instead of its process: the same rows again)."""
+def test_map_every_changes_nothing_else(ran, dive, tmp_path):
+    """map_every 2 maps the even frames only; odometry and fusion are the run's own."""
     cfgf = tmp_path / "run.yaml"
-    cfgf.write_text("checkpoint_every: 1.0\nmap_every: 2\nsonar_process: false\n")
+    cfgf.write_text("checkpoint_every: 1.0\nmap_every: 2\n")
     out = tmp_path / "every2"
     r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
     assert r.exit_code == 0, r.output

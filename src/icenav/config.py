@@ -305,6 +305,17 @@ class CameraOdometryConfig(_Model):
                                   "x 0.84 % / yaw 0.25 % where auto, which falls back to the essential matrix (degenerate "
                                   "over a plane), gave 1.81 % / 0.55 %")
     sensor: str | None = Field(None, description="camera id (default: the first up-looking camera, else the first)")
+    keyframe_max: int = Field(10, ge=0, description="frames a keyframe's features are tracked and fitted against "
+                                                    "(0: every pair frame to frame, as chapter 5)")
+    image_scale: float = Field(1.0, gt=0.1, le=1.0, description="track on frames resized by this factor (0.5: twice "
+                                                               "as fast, fewer valid pairs on faint ice)")
+
+    def params(self) -> dict:
+        """The ``CameraOdometryParams`` this config sets (a resized frame gets LK windows to match)."""
+        out = {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale}
+        if self.image_scale != 1.0:
+            out.update(win=max(5, int(round(21 * self.image_scale)) | 1), min_distance=max(2, int(round(7 * self.image_scale))))
+        return out
 
 
 def _streaming_fusion() -> "FusionConfig":
@@ -327,5 +338,3 @@ class RunConfig(_Model):
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
     parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "
                                              "main loop (same results as serial)")
-    sonar_process: bool = Field(True, description="with parallel: the sonar stream in a process of its own instead of a "
-                                                  "thread (no shared interpreter lock; same results)")

@@ -152,70 +152,6 @@ def stream_frames(sensor, indices):
         prev = keep
 
 
-def _sonar_stream(dataset: str, cfg_json: str, sensor_id: str, indices: list[int], out, stop) -> None:
-    """The body of ``SonarProcess``: one sonar stream's frame pairs, in order, as ``FrameWork`` items
-    without pixels (the row is the motion; the main loop parses it)."""
-    cv2.setNumThreads(1)
-    try:
-        cfg = RunConfig.model_validate_json(cfg_json)
-        ds = Dataset(dataset, check_images=False)
-        sensor = ds.sensors[sensor_id]
-        pe = PairEstimator(ds, 0, sensor, cfg)
-        for prev, w in stream_frames(sensor, indices):
-            if stop.is_set():
-                return
-            if prev is not None:
-                c = time.perf_counter()
-                w.row = pe.row(pe.motion(prev, w))
-                w.seconds["sonar odometry"] = time.perf_counter() - c
-            w.image = None
-            out.put(w)
-    except BaseException as e:  # noqa: BLE001 - handed to the main loop
-        try:
-            pickle.dumps(e)
-        except Exception:  # noqa: BLE001
-            e = RuntimeError(f"{type(e).__name__}: {e}")
-        out.put(_Failed(e))
-
-
-class SonarProcess:
-    """The sonar stream's per-frame work in a process of its own (``StreamWorker``'s interface): its
-    pairs are independent of everything else in the run, and a process does not share the
-    interpreter lock with the camera's thread and the main loop, which threads do for every line of
-    Python between the OpenCV calls."""
-
-    def __init__(self, dataset: str, cfg: RunConfig, sensor_id: str, indices: list[int], depth: int = 16):
-        import multiprocessing as mp
-
-        ctx = mp.get_context("spawn")  # not fork: the parent has threads (the camera's worker, OpenCV's)
-        self.q = ctx.Queue(maxsize=depth)
-        self._stop = ctx.Event()
-        self._proc = ctx.Process(target=_sonar_stream, args=(dataset, cfg.model_dump_json(), sensor_id, indices, self.q, self._stop),
-                                 daemon=True)
-        self._proc.start()
-
-    def get(self):
-        while True:
-            try:
-                r = self.q.get(timeout=1.0)
-                break
-            except queue.Empty:
-                if not self._proc.is_alive():
-                    raise RuntimeError(f"the sonar worker process ended (exit code {self._proc.exitcode})") from None
-        if isinstance(r, _Failed):
-            raise r.exc
-        if r.row is not None:
-            r.motion = as_written("sonar", r.row)
-        return r
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._proc.join(timeout=5)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=5)
-
-
 class FinalPoses:
     """Fused poses that will not change any more, in time order: the mapping's georeference."""
 
@@ -257,7 +193,8 @@ class PairEstimator:
             from .camera.odometry import CameraOdometry
 
             mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
-            self.est = CameraOdometry(sensor.calibration, sensor.T_body_sensor, cfg.camera.method, static_mask=mask)
+            self.est = CameraOdometry(sensor.calibration, sensor.T_body_sensor, cfg.camera.method, static_mask=mask,
+                                      **cfg.camera.params())
 
     def motion(self, a: FrameWork, b: FrameWork) -> Motion:
         if a.image is None or b.image is None:
@@ -383,10 +320,7 @@ class DiveRun:
         if cfg.parallel:
             for kind in self.tables:
                 todo = [i for _, k, i in self.events[self.k:] if k == kind]
-                if kind == 0 and cfg.sonar_process and kind not in self._precomputed and todo:
-                    self.workers[kind] = SonarProcess(str(self.ds_path), cfg, self.sonar_id, todo)
-                else:
-                    self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
+                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
 
     def _on_node(self, node, sources) -> None:
         self.node_table.writerow(fusion_node_row(node, sources))
