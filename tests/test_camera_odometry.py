@@ -227,7 +227,7 @@ def test_keyframe_tracks_span_frames_and_restart_at_multiples(glide, scale):
     pair motions are differences of those fits, so over the glide they add up to the true motion; a
     keyframe is taken at every multiple of keyframe_max.  At half size the tracks are in full-frame px."""
     spec, T, imgs = glide
-    kw = dict(image_scale=0.5, win=11, min_distance=4, max_features=600) if scale != 1.0 else {}
+    kw = dict(image_scale=0.5, max_features=600) if scale != 1.0 else {}  # LK 11 px, min distance 4
     est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, **kw)
     ms = _run(est, imgs, 0, 12)
     assert all(m.valid for m in ms), [m.reason for m in ms]

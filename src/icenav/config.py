@@ -311,11 +311,8 @@ class CameraOdometryConfig(_Model):
                                                                "as fast, fewer valid pairs on faint ice)")
 
     def params(self) -> dict:
-        """The ``CameraOdometryParams`` this config sets (a resized frame gets LK windows to match)."""
-        out = {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale}
-        if self.image_scale != 1.0:
-            out.update(win=max(5, int(round(21 * self.image_scale)) | 1), min_distance=max(2, int(round(7 * self.image_scale))))
-        return out
+        """The ``CameraOdometryParams`` this config sets."""
+        return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale}
 
 
 def _streaming_fusion() -> "FusionConfig":

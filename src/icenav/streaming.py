@@ -139,17 +139,14 @@ class StreamWorker:
 
 def stream_frames(sensor, indices):
     """(previous, current) frames of a stream for each of ``indices`` (consecutive), read as needed;
-    previous is None for the stream's first frame.  The current frame's read time is in its seconds."""
+    previous is None for the stream's first frame."""
     prev = None
     for i in indices:
         if prev is None and i > 0:
             prev = FrameWork(i - 1, float(sensor.stamps[i - 1]), *read_frame(sensor, i - 1))
-        c = time.perf_counter()
         w = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
-        w.seconds["read"] = time.perf_counter() - c
-        keep = FrameWork(w.index, w.t, w.image, w.why)  # taken now: the consumer may drop w's pixels
         yield prev, w
-        prev = keep
+        prev = w
 
 
 class FinalPoses:
@@ -346,7 +343,7 @@ class DiveRun:
         img, why = read_frame(sensor, i)
         w = FrameWork(i, t, img, why)
         w.seconds["read"] = time.perf_counter() - t0
-        mapped = kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0
+        mapped = self._mapped(kind, i)
         if mapped and img is not None:
             t1 = time.perf_counter()
             if self.share_clahe:  # one CLAHE image for odometry and mapping
@@ -369,6 +366,9 @@ class DiveRun:
             w.image = None  # the main loop needs no pixels of this frame
         return w
 
+    def _mapped(self, kind: int, i: int) -> bool:
+        return kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0
+
     def step(self) -> tuple[float, int]:
         t, kind, i = self.events[self.k]
         w = self.workers[kind].get() if self.workers else self._frame_work(kind, i)
@@ -385,7 +385,7 @@ class DiveRun:
             self.fusion.push(name, m)
         c1 = time.perf_counter()
         self.stage_s["fusion"] += c1 - c0
-        if kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0:
+        if self._mapped(kind, i):
             self.pending.extend(self.mapping.push(i, t, w.image, w.features, reason=w.why))
             self.stage_s["mapping"] += time.perf_counter() - c1
         self.prev[kind] = i

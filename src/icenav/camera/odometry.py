@@ -50,8 +50,8 @@ class CameraOdometryParams:
     """Defaults measured on the reference missions (up camera, 10 Hz; batch fusion with the sonar,
     max accumulated error x / y (/ yaw) %): keyframes of 10 at full size with LK 21 px x 3 levels x 10
     iterations: rectangle 600 m camera alone 5.5 / 5.9, fused 0.13 / 0.12; frame to frame (the
-    dissertation's) 9.6 / 9.3 and 0.66 / 0.49; half-size frames (``image_scale`` 0.5, ``win`` 11,
-    ``min_distance`` 3: twice as fast) 42 / 45 and 0.36 / 0.32, because fewer multi-year and
+    dissertation's) 9.6 / 9.3 and 0.66 / 0.49; half-size frames (``image_scale`` 0.5: LK 11 px,
+    twice as fast) 42 / 45 and 0.36 / 0.32, because fewer multi-year and
     first-year pairs are valid (77 and 19 % against 99 and 48 %).  s-curve 377 m: full-size keyframes
     fused 0.38 / 0.56 / 0.30, frame to frame 0.53 / 0.78 / 0.36.  benchmarks/bench_camera_odometry.py
     has the speed."""
@@ -80,8 +80,8 @@ class CameraOdometryParams:
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
     flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
-    #: features and tracks on the frame resized by this factor (area average); every other length here is
-    #: in pixels of the full frame, except win and min_distance, which are in the resized frame's
+    #: features and tracks on the frame resized by this factor (area average); every length here is in
+    #: pixels of the full frame (win and min_distance are scaled with the frame)
     image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
@@ -130,6 +130,9 @@ class CameraOdometry:
         if static_mask is not None and self.p.image_scale != 1.0:
             static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
+        sc = self.p.image_scale
+        self._win = max(5, int(round(self.p.win * sc)) | 1)  # in the resized frame
+        self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
         self._kf: _Keyframe | None = None
         self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
@@ -160,7 +163,7 @@ class CameraOdometry:
                 x0, x1 = i * W // bx, (i + 1) * W // bx
                 y0, y1 = j * H // by, (j + 1) * H // by
                 m = None if self.mask is None else (self.mask[y0:y1, x0:x1] == 0).astype(np.uint8) * 255
-                c = cv2.goodFeaturesToTrack(g[y0:y1, x0:x1], per, self.p.quality, self.p.min_distance, mask=m)
+                c = cv2.goodFeaturesToTrack(g[y0:y1, x0:x1], per, self.p.quality, self._min_distance, mask=m)
                 if c is not None:
                     out.append(c.reshape(-1, 2) + [x0, y0])
         self.seconds["features"] += time.perf_counter() - c0
@@ -199,7 +202,7 @@ class CameraOdometry:
         """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
         check; returns the tracked points of g0 and where they are in g1, and which of ``pts`` they are."""
         iters = self.p.lk_iters if guess is not None else self.p.lk_iters_cold
-        lk = dict(winSize=(self.p.win, self.p.win), maxLevel=self.p.levels,
+        lk = dict(winSize=(self._win, self._win), maxLevel=self.p.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, self.p.lk_eps))
         c = time.perf_counter()
         full = np.asarray(pts, np.float32)
