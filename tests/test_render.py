@@ -137,6 +137,39 @@ def test_speckle_frozen_when_still_and_decorrelates_with_motion():
     assert raw < 0.3 and comp > raw + 0.3, (same, raw, comp)
 
 
+def _range_acf1(img):
+    a = img.astype(float)
+    a -= cv2.GaussianBlur(a, (0, 0), 8)
+    return float((a[:-1] * a[1:]).mean() / np.sqrt((a[:-1] ** 2).mean() * (a[1:] ** 2).mean()))
+
+
+def test_range_point_spread_matches_real_speckle_and_moves_sub_bin():
+    """Intensity correlation at one range bin as in the real ARIS and Oculus samples (0.21-0.24), and a
+    5 mm surge (0.18 bin) is measured as 5 mm: without the range point-spread function the image is
+    white in range (0.03) and aliasing loses about half of a sub-bin shift (measured 2.8 mm)."""
+    from icenav.sonar.odometry import make_estimator
+
+    w = IceWorld("frazil", 3, [], relief_scale=0.0)
+
+    def surge_mm(r):
+        g = r.spec.geometry
+        est = make_estimator("lk-rigid", g)
+        out = []
+        for k, x in enumerate((10.0, 18.0, 26.0)):
+            a, _ = r.render(se3(np.eye(3), [x, 20.0, w.ice_draft + 2.5]), 2 * k)
+            b, _ = r.render(se3(np.eye(3), [x + 0.005, 20.0, w.ice_draft + 2.5]), 2 * k + 1)
+            m = est.estimate(a, b, 2.0 * k, 2.0 * k + 1, 2.5 + g.position[2])
+            assert m.valid, m.reason
+            out.append(m.T[0, 3] * 1000)
+        return np.array(out), _range_acf1(a[150:300])
+
+    mm, acf = surge_mm(_sonar(w))
+    assert 0.15 < acf < 0.32, acf
+    assert np.all(np.abs(mm - 5.0) < 0.4), mm
+    mm0, acf0 = surge_mm(_sonar(w, range_psf=0.0))
+    assert acf0 < 0.1 and np.all(mm0 < 4.0), (mm0, acf0)
+
+
 def test_no_returns_and_out_of_view():
     w = IceWorld("frazil", 0)
     r = _sonar(w)

@@ -176,3 +176,30 @@ def test_other_methods_recover_a_surge_and_reject_noise(frazil, method):
     assert not est.estimate(silent[0], silent[1], 12.0, 12.5, 2.35).valid
     black = np.zeros_like(a)
     assert not est.estimate(black, black, 14.0, 14.5, 2.35).valid
+
+
+def test_gaussian_peak_fit_is_exact_on_a_gaussian_peak():
+    from icenav.sonar.odometry.phase import _gaussian_peak
+
+    for centre in (-0.45, -0.2, 0.0, 0.13, 0.4):
+        v = [np.exp(-0.5 * ((k - centre) / 1.7) ** 2) for k in (-1, 0, 1)]
+        assert abs(_gaussian_peak(*v) - centre) < 1e-9
+
+
+def test_phase_correlation_sub_pixel_on_partly_decorrelated_speckle(frazil):
+    """Surge-and-sway pairs at four places: the Gaussian peak fit keeps the sway within 12 mm rms and
+    the yaw within 0.12 deg rms (cv2.phaseCorrelate's 5x5 centroid locked to whole 2 cm pixels here:
+    24 mm and 0.20 deg)."""
+    w, r = frazil
+    g = r.spec.geometry
+    est = make_estimator("phase-correlation", g)
+    errs = []
+    for k, x0 in enumerate((30.0, 36.0, 42.0, 48.0)):
+        T0 = se3(np.eye(3), [x0, 0.0, w.ice_draft + 2.5])
+        a, _ = r.render(T0, 20 + 2 * k)
+        b, _ = r.render(T0 @ se3(np.eye(3), [0.2, 0.05, 0.0]), 21 + 2 * k)
+        m = est.estimate(a, b, 20.0 + k, 20.5 + k, 2.5 + g.position[2])
+        assert m.valid, m.reason
+        errs.append((m.T[0, 3] - 0.2, m.T[1, 3] - 0.05, np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0])))
+    rms = np.sqrt((np.array(errs) ** 2).mean(0))
+    assert rms[0] < 0.005 and rms[1] < 0.012 and rms[2] < 0.12, rms

@@ -1,7 +1,7 @@
 """Forward-looking imaging sonar image formation from the ice geometry.
 
 For every beam (at its bearing from the sonar's own, non-uniform bearing table) and every slant range
-(two samples per range bin), the point of the ice at that range inside the beam's vertical fan is found
+(``samples_per_bin`` samples per range bin), the point of the ice at that range inside the beam's vertical fan is found
 by Newton's method on the elevation angle.  Its return is
 
     A = sqrt(sigma(theta) * dA * P(elev) * r^(tvg - 40)/10) * z(x, y) * exp(2 i k r)
@@ -11,7 +11,9 @@ a near-specular one for smooth ice), ``dA = r dphi dr / sin theta`` the ensonifi
 ``P`` the two-way elevation beam pattern (-3 dB at the aperture's edges), spreading compensated by a
 time-varied gain of ``tvg`` dB per decade, and ``z`` complex Gaussian scatterers fixed to the ice.
 A point is in acoustic shadow when a nearer point of the same beam is seen at a lower elevation.
-The coherent sum over each bin is spread across neighbouring beams by the horizontal beam pattern;
+The samples are summed coherently into bins through the range point-spread function (the matched
+filter's main lobe: without it the image is white in range and sub-bin range motion aliases) and
+spread across neighbouring beams by the horizontal beam pattern;
 then come the noise floor, near-field ringing and the linear-amplitude 8-bit output.
 
 Because the scatterers are fixed to the ice and the phase follows the two-way path, speckle is frozen
@@ -39,6 +41,26 @@ class SonarSpec:
     ringing: float = 60.0  # near-field ringing amplitude, counts
     ringing_length: float = 0.35  # m beyond the first bin
     elevation_support: float = 0.75  # sample elevations within +/- this many apertures (pattern down 7 dB there)
+    #: range point-spread function (the matched-filter main lobe), FWHM in bins, applied to the complex
+    #: field before detection.  1.3 bins gives the range autocorrelation of real FLS images: intensity
+    #: correlation 0.21-0.24 at one bin in the ARIS and Oculus samples of ../shared/data/real-sonar
+    #: (0.03 without it, and then sub-bin range motion aliases: 0.17 px rendered as 0.09 px)
+    range_psf: float = 1.3
+    samples_per_bin: int = 2  # range samples of the ice per bin (the scatterer field is 2 cm)
+
+
+def range_psf_taps(fwhm_bins: float, n_sub: int) -> tuple[np.ndarray, int]:
+    """Weights of the range samples of the bins from ``pad`` before to ``pad`` after a bin, for a
+    Gaussian point-spread function of ``fwhm_bins``; tap k sits ``(k - pad n_sub - (n_sub - 1) / 2) / n_sub``
+    bins from the bin centre.  Normalised to ``sum w^2 = n_sub`` (independent samples keep their power);
+    FWHM 0 is the plain sum over the bin's own samples."""
+    if fwhm_bins <= 0:
+        return np.ones(n_sub, np.float32), 0
+    sigma = fwhm_bins / (2 * np.sqrt(2 * np.log(2)))
+    pad = int(np.ceil(2.5 * sigma))
+    x = (np.arange((2 * pad + 1) * n_sub) - pad * n_sub - (n_sub - 1) / 2) / n_sub
+    w = np.exp(-0.5 * (x / sigma) ** 2)
+    return (w * np.sqrt(n_sub / (w * w).sum())).astype(np.float32), pad
 
 
 class SonarRenderer:
@@ -49,8 +71,11 @@ class SonarRenderer:
         g = spec.geometry
         self.k2 = 4 * np.pi * g.frequency / g.sound_speed  # two-way wavenumber, rad/m
         dr = g.range_resolution
-        # two samples per bin, at +-dr/4 around the bin centre
-        self.r_samples = (g.ranges[:, None] + np.array([-0.25, 0.25])[None, :] * dr).reshape(-1)
+        # samples_per_bin samples per bin, evenly spread across it
+        n = self.n_sub = max(1, int(spec.samples_per_bin))
+        self.r_samples = (g.ranges[:, None] + ((np.arange(n) + 0.5) / n - 0.5)[None, :] * dr).reshape(-1)
+        self.psf_taps, self.psf_pad = range_psf_taps(spec.range_psf, n)
+        self.psf_sigma = max(spec.range_psf, 1e-6) / (2 * np.sqrt(2 * np.log(2)))
         phase0 = np.mod(self.k2 * self.r_samples, 2 * np.pi)
         self.cos_phase0, self.sin_phase0 = np.cos(phase0).astype(np.float32), np.sin(phase0).astype(np.float32)
         # horizontal beam pattern as a coherent kernel across beams (beams overlap: ~1 deg wide, 0.18 deg apart)
@@ -116,13 +141,17 @@ class SonarRenderer:
                 continue
             amp = np.sqrt(strength * np.exp(-4 * np.log(2) * (elev / g.elevation_aperture) ** 2))
             phase = np.exp(1j * np.mod(self.k2 * r, 2 * np.pi))
-            i, c0 = int(round(row)), int(np.floor(col))
+            # the echo spread over the bins around it by the range point-spread function (peak 1)
+            i0 = int(round(row))
+            rows_ = np.arange(max(i0 - self.psf_pad, 0), min(i0 + self.psf_pad + 1, g.n_bins))
+            wr = np.exp(-0.5 * ((rows_ - row) / self.psf_sigma) ** 2) if self.psf_pad else np.ones(1)
+            c0 = int(np.floor(col))
             lo, hi = info["rows"]
-            info["rows"] = (min(lo, i), max(hi, i + 1)) if hi > lo else (i, i + 1)
+            info["rows"] = (min(lo, rows_[0]), max(hi, rows_[-1] + 1)) if hi > lo else (rows_[0], rows_[-1] + 1)
             f = col - c0
-            out[i, c0] += np.complex64(amp * (1 - f) * phase)
+            out[rows_, c0] += (amp * (1 - f) * phase * wr).astype(np.complex64)
             if c0 + 1 < g.n_beams:
-                out[i, c0 + 1] += np.complex64(amp * f * phase)
+                out[rows_, c0 + 1] += (amp * f * phase * wr).astype(np.complex64)
 
     def _ice_returns(self, T_wb: np.ndarray, out: np.ndarray, info: dict) -> None:
         spec, g, world = self.spec, self.spec.geometry, self.world
@@ -145,8 +174,9 @@ class SonarRenderer:
         r_near = (-height - rmax) / np.sin(alpha_hi)
         r_far = (-height - rmin) / np.sin(alpha_lo) if alpha_lo > 0.01 else np.inf
         rs = self.r_samples
+        n_sub = self.n_sub
         j0, j1 = np.searchsorted(rs, r_near), np.searchsorted(rs, r_far)
-        j0, j1 = j0 - j0 % 2, j1 + j1 % 2  # whole bins (two samples each)
+        j0, j1 = j0 - j0 % n_sub, min(j1 + (-j1) % n_sub, len(rs))  # whole bins
         if j1 <= j0:
             return
         rf = rs[j0:j1].astype(np.float32)[:, None]  # (J, 1)
@@ -201,7 +231,7 @@ class SonarRenderer:
         sigma = refl * (rough * c2 + (1 - rough) * c2 * c2 * c2 * c2)
         pattern = np.exp(np.float32(-4 * np.log(2)) * (e / np.float32(g.elevation_aperture)) ** 2)
         # ensonified area relative to a 5 m sample of a median-width beam
-        area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t
+        area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t * np.float32(2.0 / n_sub)
         power = sigma * area * pattern * rf ** np.float32((spec.tvg_db_per_decade - 40) / 10)
         power = np.where(ok, power, 0.0).astype(np.float32)
         # scatterers fixed to the ice: a complex Gaussian field on a 2 cm grid, interpolated at the
@@ -223,9 +253,21 @@ class SonarRenderer:
         re = amp * (z[..., 0] * cr - z[..., 1] * sr)
         im = amp * (z[..., 0] * sr + z[..., 1] * cr)
         J = re.shape[0]
-        # two samples per bin -> bins
-        b0 = j0 // 2
-        nbins = re.shape[0] // 2
-        info["rows"] = (b0, b0 + nbins)
-        out[b0:b0 + nbins] += (re.reshape(nbins, 2, -1).sum(1) + 1j * im.reshape(nbins, 2, -1).sum(1)).astype(np.complex64)
+        lo, hi = self._to_bins(re + 1j * im, j0 // n_sub, out)
+        info["rows"] = (lo, hi)
         info["returns"] = float(ok.mean()) * J / max(len(self.r_samples), 1)
+
+    def _to_bins(self, samples: np.ndarray, b0: int, out: np.ndarray) -> tuple[int, int]:
+        """Adds complex range samples (whole bins from bin ``b0``, ``samples_per_bin`` each) into ``out``
+        through the range point-spread function; returns the rows it touched."""
+        n_sub, taps, pad = self.n_sub, self.psf_taps, self.psf_pad
+        nb = samples.shape[0] // n_sub
+        n_out = nb + 2 * pad
+        padded = np.zeros((samples.shape[0] + 4 * pad * n_sub, samples.shape[1]), np.complex64)
+        padded[2 * pad * n_sub: 2 * pad * n_sub + samples.shape[0]] = samples
+        acc = np.zeros((n_out, samples.shape[1]), np.complex64)
+        for k, w in enumerate(taps):  # output bin c (bin b0 - pad + c) collects padded sample c * n_sub + k
+            acc += w * padded[k: k + n_out * n_sub: n_sub]
+        lo, hi = max(b0 - pad, 0), min(b0 - pad + n_out, out.shape[0])
+        out[lo:hi] += acc[lo - (b0 - pad): hi - (b0 - pad)]
+        return lo, hi
