@@ -170,6 +170,23 @@ def test_range_point_spread_matches_real_speckle_and_moves_sub_bin():
     assert acf0 < 0.1 and np.all(mm0 < 4.0), (mm0, acf0)
 
 
+def test_ice_returns_fade_in_and_out_without_a_step():
+    """Where the elevation support ends the returns fade to nothing (no sensor-fixed step for a tracker
+    to lock onto): the 5 rows at either end of the returns hold 1-15 % of the peak, not 20-70 %."""
+    w = IceWorld("frazil", 3, [], relief_scale=0.0)
+
+    def ends(r):
+        pings = [r.render(se3(np.eye(3), [10.0 + 5 * k, 20.0, w.ice_draft + 2.5]), k)[0] for k in range(6)]
+        prof = np.mean([p[:, 120:136].astype(float).mean(1) for p in pings], axis=0)
+        rows = np.flatnonzero(prof > 1.0)
+        return prof[rows[:5]].mean() / prof.max(), prof[rows[-5:]].mean() / prof.max()
+
+    near, far = ends(_sonar(w, noise_floor=0.0, ringing=0.0))
+    assert near < 0.2 and far < 0.05, (near, far)
+    near0, far0 = ends(_sonar(w, noise_floor=0.0, ringing=0.0, elevation_taper=0.0))
+    assert near0 > 0.4 and far0 > 0.1, (near0, far0)
+
+
 def test_no_returns_and_out_of_view():
     w = IceWorld("frazil", 0)
     r = _sonar(w)

@@ -1,8 +1,8 @@
 """Forward-looking imaging sonar image formation from the ice geometry.
 
 For every beam (at its bearing from the sonar's own, non-uniform bearing table) and every slant range
-(``samples_per_bin`` samples per range bin), the point of the ice at that range inside the beam's vertical fan is found
-by Newton's method on the elevation angle.  Its return is
+(``samples_per_bin`` samples per range bin), the point of the ice at that range inside the beam's
+vertical fan is found by Newton's method on the elevation angle.  Its return is
 
     A = sqrt(sigma(theta) * dA * P(elev) * r^(tvg - 40)/10) * z(x, y) * exp(2 i k r)
 
@@ -46,7 +46,19 @@ class SonarSpec:
     #: correlation 0.21-0.24 at one bin in the ARIS and Oculus samples of ../shared/data/real-sonar
     #: (0.03 without it, and then sub-bin range motion aliases: 0.17 px rendered as 0.09 px)
     range_psf: float = 1.3
+    #: the pattern is faded to zero over this outer fraction of the elevation support (cos^2), so the
+    #: ice returns have no sensor-fixed step where the support ends; 0 is a hard cut
+    elevation_taper: float = 0.5
     samples_per_bin: int = 2  # range samples of the ice per bin (the scatterer field is 2 cm)
+
+
+def elevation_taper(e, support, fraction: float):
+    """Weight (0-1) of elevations ``e`` inside +/- ``support``: 1 in the inner part, a cos^2 fall to 0
+    over the outer ``fraction`` of the support."""
+    if fraction <= 0:
+        return np.float32(1.0)
+    x = np.clip((np.abs(e) - (1 - fraction) * support) / (fraction * support), 0.0, 1.0)
+    return np.cos(np.float32(np.pi / 2) * x) ** 2
 
 
 def range_psf_taps(fwhm_bins: float, n_sub: int) -> tuple[np.ndarray, int]:
@@ -230,6 +242,7 @@ class SonarRenderer:
         c2 = cos_t * cos_t
         sigma = refl * (rough * c2 + (1 - rough) * c2 * c2 * c2 * c2)
         pattern = np.exp(np.float32(-4 * np.log(2)) * (e / np.float32(g.elevation_aperture)) ** 2)
+        pattern *= elevation_taper(e, E, spec.elevation_taper)
         # ensonified area relative to a 5 m sample of a median-width beam
         area = (rf / np.float32(5.0)) * self.dphi_rel[None, :] / sin_t * np.float32(2.0 / n_sub)
         power = sigma * area * pattern * rf ** np.float32((spec.tvg_db_per_decade - 40) / 10)
