@@ -87,6 +87,16 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
         assert all(x[k] == y[k] or abs(float(x[k]) - float(y[k])) < 2e-4 for k in pos)  # TUM-rounded poses
 
 
+def test_camera_odometry_command_takes_the_run_configs_camera_options(dive, tmp_path):
+    out = tmp_path / "f2f"
+    r = runner.invoke(app, ["odometry", "camera", str(dive), "--out", str(out), "--camera", "cam_up",
+                            "--method", "homography", "--keyframe-max", "0"])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((out / "odometry" / "cam_up.config.yaml").read_text())["keyframe_max"] == 0
+    r = runner.invoke(app, ["odometry", "camera", str(dive), "--out", str(tmp_path / "bad"), "--image-scale", "2"])
+    assert r.exit_code != 0 and "image_scale" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+
+
 def test_map_every_changes_nothing_else(ran, dive, tmp_path):
     """map_every 2 maps the even frames only; odometry and fusion are the run's own."""
     cfgf = tmp_path / "run.yaml"

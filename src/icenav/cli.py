@@ -432,12 +432,18 @@ def odometry_camera(
     camera: Optional[str] = typer.Option(None, help="camera id (default: the first)"),
     method: str = typer.Option("auto", help="auto | homography | essential"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
+    keyframe_max: int = typer.Option(10, help="frames a keyframe is tracked against (0: frame to frame, as chapter 5)"),
+    image_scale: float = typer.Option(1.0, help="track on frames resized by this factor (0.5: twice as fast)"),
 ) -> None:
     """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
+    from .config import CameraOdometryConfig
     from .pipeline import run_camera_odometry
 
+    cfg = _validated(CameraOdometryConfig, {"method": method, "keyframe_max": keyframe_max, "image_scale": image_scale},
+                     None, "icenav odometry camera options")
     res = _with_progress(f"camera odometry ({method})",
-                         lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb))
+                         lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb,
+                                                        params=cfg.params()))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}"
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
 

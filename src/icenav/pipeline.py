@@ -138,22 +138,25 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
 
 
 def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
-                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
+                        params: dict | None = None) -> dict:
     """Camera odometry over a dataset: ``odometry/<camera>.csv`` and a trajectory.  When any accepted
     step has no metric scale (essential matrix), the trajectory is ``<camera>.unscaled.tum``: its
-    translations are directions, never metres."""
+    translations are directions, never metres.  ``params`` are ``CameraOdometryParams`` (as
+    ``CameraOdometryConfig.params()`` gives them), so this and ``icenav run`` estimate alike."""
     from .camera.odometry import CameraOdometry
     from .io.files import read_image
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "camera", camera, "camera")
     mask = read_image(s.static_mask, 0) if s.static_mask is not None else None
-    est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask)
+    est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask, **(params or {}))
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
-                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude})
+                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude,
+                                                           **dict(params or {})})
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)), index=i),
