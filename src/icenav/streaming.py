@@ -23,6 +23,7 @@ import re
 import threading
 import time
 from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -279,7 +280,7 @@ class DiveRun:
 
     # --- live objects ---------------------------------------------------------------------------
     _LIVE = ("ds", "son", "cam", "pairs", "fusion", "poses", "node_table", "fused_table", "cam_est",
-             "last_work", "share_clahe", "extractor", "map_clahe", "workers", "_precomputed")
+             "last_work", "share_clahe", "extractor", "map_clahe", "workers", "_precomputed", "feature_pool")
 
     def _live(self, ds: Dataset | None = None, precomputed: dict | None = None) -> None:
         from .fusion import FusionStream
@@ -314,6 +315,10 @@ class DiveRun:
                     self.pairs[kind].warm_up(i)
                 self.last_work[kind] = FrameWork(i, float(sensor.stamps[i]), *read_frame(sensor, i))
         self.workers: dict[int, StreamWorker] = {}
+        # the mapping's features on a thread of their own: the camera stream's worker is the critical
+        # path (read, odometry) and the features need only the frame (not when they share its CLAHE)
+        self.feature_pool = (ThreadPoolExecutor(1, thread_name_prefix="icenav-features")
+                             if cfg.parallel and self.extractor is not None and not self.share_clahe else None)
         if cfg.parallel:
             for kind in self.tables:
                 todo = [i for _, k, i in self.events[self.k:] if k == kind]
@@ -345,14 +350,16 @@ class DiveRun:
         w.seconds["read"] = time.perf_counter() - t0
         mapped = self._mapped(kind, i)
         if mapped and img is not None:
-            t1 = time.perf_counter()
             if self.share_clahe:  # one CLAHE image for odometry and mapping
+                t1 = time.perf_counter()
                 gray = self.cam_est.prepare(img)
                 self.cam_est.prime(img, t, gray)
-            else:  # the camera's own preprocessing (flattening) is not the mapping's
-                gray = self.map_clahe.apply(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
-            w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
-            w.seconds["features"] = time.perf_counter() - t1
+                w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
+                w.seconds["features"] = time.perf_counter() - t1
+            elif self.feature_pool is not None:
+                w.features = self.feature_pool.submit(self._map_features, img, w.seconds)
+            else:
+                w.features = self._map_features(img, w.seconds)
         prev = self.last_work.get(kind)
         if prev is not None:
             t1 = time.perf_counter()
@@ -366,6 +373,15 @@ class DiveRun:
             w.image = None  # the main loop needs no pixels of this frame
         return w
 
+    def _map_features(self, img: np.ndarray, seconds: dict):
+        """The mapping's own CLAHE and features of a frame (the camera's preprocessing, its flattening,
+        is not the mapping's)."""
+        t1 = time.perf_counter()
+        gray = self.map_clahe.apply(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+        f = self.extractor.extract(gray, self.mapping.mapper.usable)
+        seconds["features"] = time.perf_counter() - t1
+        return f
+
     def _mapped(self, kind: int, i: int) -> bool:
         return kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0
 
@@ -373,6 +389,8 @@ class DiveRun:
         t, kind, i = self.events[self.k]
         w = self.workers[kind].get() if self.workers else self._frame_work(kind, i)
         assert w.index == i, (kind, w.index, i)
+        if isinstance(w.features, Future):
+            w.features = w.features.result()
         self.stage_s.update(w.seconds)
         c0 = time.perf_counter()
         if w.motion is not None:
@@ -449,6 +467,8 @@ class DiveRun:
 
         for w in self.workers.values():
             w.stop()
+        if self.feature_pool is not None:
+            self.feature_pool.shutdown()
         res = self.fusion.finish()
         self.node_table.close()
         self.fused_table.close()
