@@ -4,7 +4,7 @@ Uses the datasets and odometry of ``benchmarks/fusion_data.py`` (made on the fly
 them with each noise model, and prints the maximum accumulated errors of sonar alone, camera alone and
 fused; then iSAM2 against batch, and the dropout mission against the same mission without dropouts.
 
-    .venv/bin/python benchmarks/fusion_reference.py [--only NAME ...] [--noise inliers covariance] [--isam2]
+    .venv/bin/python benchmarks/fusion_reference.py [--data DIR] [--only NAME ...] [--noise inliers covariance] [--isam2]
 """
 
 import argparse
@@ -43,8 +43,8 @@ def _pct(e, k):
     return a.percent
 
 
-def evaluate(name, noises, isam2=False, figures=None):
-    ds_path, run = prepare(name, log=lambda s: print(s, file=sys.stderr, flush=True))
+def evaluate(name, noises, isam2=False, figures=None, data=DATA):
+    ds_path, run = prepare(name, data, log=lambda s: print(s, file=sys.stderr, flush=True))
     ds = Dataset(ds_path, check_images=False)
     truth = ds.truth_poses()
     son = read_sonar_odometry(run / "odometry" / "fls.csv")
@@ -76,13 +76,16 @@ def main():
     ap.add_argument("--only", nargs="*", default=None)
     ap.add_argument("--noise", nargs="*", default=["inliers", "covariance"])
     ap.add_argument("--isam2", action="store_true", help="also run iSAM2 and report its distance to batch")
-    ap.add_argument("--json", type=Path, default=DATA / "fusion_reference.json")
-    ap.add_argument("--figures", type=Path, default=DATA / "figures", help="one trajectory plot per scenario")
+    ap.add_argument("--data", type=Path, default=DATA, help="datasets and odometry of fusion_data.py")
+    ap.add_argument("--json", type=Path, default=None, help="default: DATA/fusion_reference.json")
+    ap.add_argument("--figures", type=Path, default=None, help="one trajectory plot per scenario (default: DATA/figures)")
     args = ap.parse_args()
+    args.json = args.json or args.data / "fusion_reference.json"
+    args.figures = args.figures or args.data / "figures"
     names = args.only or DEFAULT
     results = {}
     for name in names:
-        results[name] = evaluate(name, args.noise, args.isam2, args.figures)
+        results[name] = evaluate(name, args.noise, args.isam2, args.figures, args.data)
     cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
     print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"
           f" targets: fused <= best single sensor, x,y <= {TARGET['x']} %, yaw <= {TARGET['yaw']} %\n")
