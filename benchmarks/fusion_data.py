@@ -1,5 +1,6 @@
 """Reference data for the fusion benchmarks: each scenario simulated with camera and sonar, full length,
-and both odometries run on it (cached; a finished step is never redone).
+and both odometries run on it (cached; a finished step is never redone), the camera's with the
+method and parameters ``icenav run`` uses by default.
 
     .venv/bin/python benchmarks/fusion_data.py [--data DIR] [--only NAME ...] [--distance-scale F]
 
@@ -18,7 +19,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 import cv2  # noqa: E402
 
-from icenav.config import EventConfig  # noqa: E402
+from icenav.config import EventConfig, RunConfig  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import run_camera_odometry, run_sonar_odometry  # noqa: E402
 from icenav.sim.mission import build, simulate  # noqa: E402
@@ -59,7 +60,8 @@ def prepare(name: str, data: Path = DATA, distance_scale: float = 1.0, log=print
     cam = next(s.id for s in ds.sensors.values() if s.type == "camera")
     if not (run / "odometry" / f"{cam}.csv").exists():
         t = time.perf_counter()
-        r = run_camera_odometry(ds, run, cam, "auto")
+        c = RunConfig().camera  # what icenav run does by default
+        r = run_camera_odometry(ds, run, cam, c.method, params=c.params())
         log(f"{tag}: camera odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
     return ds_path, run
 
