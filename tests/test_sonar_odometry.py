@@ -203,3 +203,37 @@ def test_phase_correlation_sub_pixel_on_partly_decorrelated_speckle(frazil):
         errs.append((m.T[0, 3] - 0.2, m.T[1, 3] - 0.05, np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0])))
     rms = np.sqrt((np.array(errs) ** 2).mean(0))
     assert rms[0] < 0.005 and rms[1] < 0.012 and rms[2] < 0.12, rms
+
+
+@pytest.mark.parametrize("noise_model", ["pixel", "plane"])
+def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model):
+    """Ice points seen in the polar image before and after a known body motion (flat ice, lever arm
+    included): both refits return that motion; the pixel-noise refit also from a start 0.5 deg and
+    5 cm off."""
+    from icenav.sonar.odometry.tracks import FitParams, _refit_pixel_noise, motion_from_tracks
+
+    g = SonarGeometry.blueview_p900_45()
+    alt = 2.35
+    Tb0 = se3(np.eye(3), [0.0, 0.0, 0.0])
+    motion = se3(euler_zyx_to_matrix(np.radians(0.8), 0, 0), [0.2, -0.07, 0.0])
+    Ts0, Ts1 = Tb0 @ g.T_body_sensor, Tb0 @ motion @ g.T_body_sensor
+    ice_z = Ts0[2, 3] - alt
+    P = flat_ice_points(g, Ts0, ice_z)[::7, ::5].reshape(-1, 3)
+    P = P[np.isfinite(P[:, 0])]
+    r0, c0 = project_to_polar(g, Ts0, P)
+    r1, c1 = project_to_polar(g, Ts1, P)
+    ok = (r0 >= 0) & (c0 >= 0) & (r1 >= 0) & (c1 >= 0)
+    a0, a1 = np.column_stack([c0, r0])[ok], np.column_stack([c1, r1])[ok]
+    m = motion_from_tracks(g, a0, a1, np.ones(len(a0)), alt, FitParams(noise_model=noise_model),
+                           np.random.default_rng(0), 0.0, 0.5)
+    assert m.valid, m.reason
+    assert np.abs(m.T[:2, 3] - motion[:2, 3]).max() < 1e-6
+    assert abs(matrix_to_euler_zyx(m.T[:3, :3])[0] - np.radians(0.8)) < 1e-8
+    if noise_model == "pixel":
+        q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], alt)
+        q1, _ = polar_to_ground(g, a1[:, 1], a1[:, 0], alt)
+        R_true, t_true = fit_rigid(q0, q1)
+        th = np.arctan2(R_true[1, 0], R_true[0, 0]) + np.radians(0.5)
+        R_off = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        R, t = _refit_pixel_noise(g, q0, q1, a1, np.ones(len(q0)), alt, R_off, t_true + 0.05)
+        assert np.abs(R - R_true).max() < 1e-9 and np.abs(t - t_true).max() < 1e-9

@@ -44,6 +44,16 @@ class FitParams:
     #: rendered pairs (benchmarks/sonar_methods.py): rms errors 3.2 mm, 3.0 mm, 0.028 deg against
     #: predicted 1.1 mm, 1.9 mm, 0.015 deg, i.e. a variance ratio of about 4
     covariance_scale: float = 4.0
+    #: "pixel": the RANSAC inliers are refitted with each track's error ellipse on the ice plane (an
+    #: isotropic error in the polar image, mapped through the projection: bearing errors grow with
+    #: range, range errors with foreshortening); "plane": the plain weighted SVD of eq. 28-37.
+    #: Max accumulated error on the reference missions (benchmarks/sonar_reference.py), plane -> pixel:
+    #: s-curve 0.34/0.55/0.33 -> 0.21/0.28/0.15 %, yaw-only first-year 0.79 -> 0.29 %, frazil 0.24 ->
+    #: 0.14 %, rectangle 0.61/0.72 -> 0.55/0.64 %; surge y 0.97 -> 1.55 % (worse)
+    noise_model: str = "pixel"
+    #: relative track error in (row, col) for "pixel"; (1, 2) gave surge 0.04/0.28 % but s-curve
+    #: 0.42/0.68/0.43 % and first-year yaw 0.84 %
+    pixel_sigma: tuple[float, float] = (1.0, 1.0)
 
 
 def static_mask(g: SonarGeometry, p: PrepParams) -> np.ndarray:
@@ -104,6 +114,8 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     if n_in < p.min_inlier_ratio * len(q0):
         return reject(t0, t1, f"inconsistent tracks: {n_in} of {len(q0)} agree", n_in)
     wi = w[inl]
+    if p.noise_model == "pixel":
+        R, t = _refit_pixel_noise(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma)
     res = q0[inl] @ R.T + t - q1[inl]
     sigma2 = float((wi * (res * res).sum(1)).sum() / wi.sum() / 2)
     rms = np.sqrt(sigma2)
@@ -116,6 +128,46 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     m = body_motion(g, R, t, t0, t1, cov, n_in)
     m.extra = {"residual": rms, **(extra or {})}
     return m
+
+
+def _plane_jacobians(g: SonarGeometry, a: np.ndarray, altitude: float, h: float = 0.25) -> np.ndarray:
+    """(n, 2, 2) d(x, y) / d(row, col) of the ice-plane projection at polar (col, row) points (central
+    differences of ``polar_to_ground``)."""
+    J = np.empty((len(a), 2, 2))
+    for k, (dr, dc) in enumerate(((h, 0.0), (0.0, h))):
+        qp, _ = polar_to_ground(g, a[:, 1] + dr, a[:, 0] + dc, altitude)
+        qm, _ = polar_to_ground(g, a[:, 1] - dr, a[:, 0] - dc, altitude)
+        J[:, :, k] = (qp - qm) / (2 * h)
+    return J
+
+
+def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5):
+    """Gauss-Newton on (theta, tx, ty) of ``q1 ~ R q0 + t`` weighting each residual by the inverse of
+    its error ellipse ``J J^T`` (J: the projection's Jacobian at the track's end, one pixel of error in
+    row and column), started from the SVD fit."""
+    J = _plane_jacobians(g, a1, altitude) * np.asarray(sigma, float)[None, None, :]
+    C = J @ J.transpose(0, 2, 1) + 1e-8 * np.eye(2)
+    L = np.linalg.inv(C) * w[:, None, None]
+    th, tt = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy()
+    for _ in range(iterations):
+        c, s_ = np.cos(th), np.sin(th)
+        Rm = np.array([[c, -s_], [s_, c]])
+        rp = q0 @ Rm.T
+        r = rp + tt - q1
+        A = np.zeros((len(q0), 2, 3))
+        A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
+        A[:, 0, 1] = A[:, 1, 2] = 1.0
+        H = np.einsum("nij,njk,nkl->il", A.transpose(0, 2, 1), L, A)
+        b = np.einsum("nij,njk,nk->i", A.transpose(0, 2, 1), L, r)
+        try:
+            d = -np.linalg.solve(H, b)
+        except np.linalg.LinAlgError:
+            break
+        th, tt = th + d[0], tt + d[1:]
+        if np.abs(d).max() < 1e-12:
+            break
+    c, s_ = np.cos(th), np.sin(th)
+    return np.array([[c, -s_], [s_, c]]), tt
 
 
 class PreparedCache:
