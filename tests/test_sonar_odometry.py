@@ -237,3 +237,8 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
         R_off = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         R, t = _refit_pixel_noise(g, q0, q1, a1, np.ones(len(q0)), alt, R_off, t_true + 0.05)
         assert np.abs(R - R_true).max() < 1e-9 and np.abs(t - t_true).max() < 1e-9
+
+
+def test_unknown_sonar_noise_model_is_a_clear_error():
+    with pytest.raises(ConfigError, match="noise_model"):
+        make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")

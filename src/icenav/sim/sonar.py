@@ -61,18 +61,18 @@ def elevation_taper(e, support, fraction: float):
     return np.cos(np.float32(np.pi / 2) * x) ** 2
 
 
-def range_psf_taps(fwhm_bins: float, n_sub: int) -> tuple[np.ndarray, int]:
+def range_psf_taps(fwhm_bins: float, n_sub: int) -> tuple[np.ndarray, int, float]:
     """Weights of the range samples of the bins from ``pad`` before to ``pad`` after a bin, for a
     Gaussian point-spread function of ``fwhm_bins``; tap k sits ``(k - pad n_sub - (n_sub - 1) / 2) / n_sub``
     bins from the bin centre.  Normalised to ``sum w^2 = n_sub`` (independent samples keep their power);
-    FWHM 0 is the plain sum over the bin's own samples."""
+    FWHM 0 is the plain sum over the bin's own samples.  Returns (taps, pad, sigma in bins)."""
     if fwhm_bins <= 0:
-        return np.ones(n_sub, np.float32), 0
+        return np.ones(n_sub, np.float32), 0, 0.0
     sigma = fwhm_bins / (2 * np.sqrt(2 * np.log(2)))
     pad = int(np.ceil(2.5 * sigma))
     x = (np.arange((2 * pad + 1) * n_sub) - pad * n_sub - (n_sub - 1) / 2) / n_sub
     w = np.exp(-0.5 * (x / sigma) ** 2)
-    return (w * np.sqrt(n_sub / (w * w).sum())).astype(np.float32), pad
+    return (w * np.sqrt(n_sub / (w * w).sum())).astype(np.float32), pad, float(sigma)
 
 
 class SonarRenderer:
@@ -86,8 +86,7 @@ class SonarRenderer:
         # samples_per_bin samples per bin, evenly spread across it
         n = self.n_sub = max(1, int(spec.samples_per_bin))
         self.r_samples = (g.ranges[:, None] + ((np.arange(n) + 0.5) / n - 0.5)[None, :] * dr).reshape(-1)
-        self.psf_taps, self.psf_pad = range_psf_taps(spec.range_psf, n)
-        self.psf_sigma = max(spec.range_psf, 1e-6) / (2 * np.sqrt(2 * np.log(2)))
+        self.psf_taps, self.psf_pad, self.psf_sigma = range_psf_taps(spec.range_psf, n)
         phase0 = np.mod(self.k2 * self.r_samples, 2 * np.pi)
         self.cos_phase0, self.sin_phase0 = np.cos(phase0).astype(np.float32), np.sin(phase0).astype(np.float32)
         # horizontal beam pattern as a coherent kernel across beams (beams overlap: ~1 deg wide, 0.18 deg apart)

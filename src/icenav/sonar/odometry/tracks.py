@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ...core.errors import ConfigError
+from ...core.geometry import rot_z
 from ...core.types import SONAR_AXES, Motion
 from ..geometry import SonarGeometry, polar_to_ground
 from ..rigid import ransac_rigid
@@ -54,6 +56,10 @@ class FitParams:
     #: relative track error in (row, col) for "pixel"; (1, 2) gave surge 0.04/0.28 % but s-curve
     #: 0.42/0.68/0.43 % and first-year yaw 0.84 %
     pixel_sigma: tuple[float, float] = (1.0, 1.0)
+
+    def __post_init__(self):
+        if self.noise_model not in ("pixel", "plane"):
+            raise ConfigError(f"sonar noise_model {self.noise_model!r}: expected pixel or plane")
 
 
 def static_mask(g: SonarGeometry, p: PrepParams) -> np.ndarray:
@@ -150,9 +156,7 @@ def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), itera
     L = np.linalg.inv(C) * w[:, None, None]
     th, tt = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy()
     for _ in range(iterations):
-        c, s_ = np.cos(th), np.sin(th)
-        Rm = np.array([[c, -s_], [s_, c]])
-        rp = q0 @ Rm.T
+        rp = q0 @ rot_z(th)[:2, :2].T
         r = rp + tt - q1
         A = np.zeros((len(q0), 2, 3))
         A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
@@ -166,8 +170,7 @@ def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), itera
         th, tt = th + d[0], tt + d[1:]
         if np.abs(d).max() < 1e-12:
             break
-    c, s_ = np.cos(th), np.sin(th)
-    return np.array([[c, -s_], [s_, c]]), tt
+    return rot_z(th)[:2, :2], tt
 
 
 class PreparedCache:
