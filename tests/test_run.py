@@ -145,6 +145,41 @@ def test_killed_run_resumes_to_the_same_files(ran, dive, tmp_path):
     assert _files(out) == _files(ran)
 
 
+@pytest.mark.parametrize("stop_after", [1, 2, 3])
+def test_resume_after_any_checkpoint_gives_the_same_files(ran, dive, tmp_path, stop_after):
+    """The kill test above stops wherever the signal lands; this one stops right after the first, second
+    and third checkpoint.  Resuming after the first once differed (the camera's keyframe state was
+    rebuilt one pair short)."""
+    from icenav.streaming import DiveRun, run_dive
+
+    out = tmp_path / "stopped"
+    cfg = RunConfig(checkpoint_every=1.0)
+    run = DiveRun(dive, out, cfg)
+    seen = 0
+    while seen < stop_after:
+        t, _ = run.step()
+        if t >= run.next_checkpoint:
+            run.checkpoint()
+            run.next_checkpoint = t + cfg.checkpoint_every
+            seen += 1
+    for w in run.workers.values():
+        w.stop()
+    del run
+    run_dive(None, out, resume=True)
+    assert _files(out) == _files(ran)
+
+
+def test_camera_chunks_starting_anywhere_equal_the_stream(ran, dive):
+    """odometry_rows (a chunk of a long dive on a Dask worker) from every start frame repeats the
+    one-pass table row for row."""
+    from icenav.streaming import odometry_rows
+
+    whole = read_csv(ran / "odometry" / "cam_up.csv")[1]
+    for first in range(1, min(len(whole), 14)):
+        rows = odometry_rows(dive, RunConfig(), 1, "cam_up", first, first + 1)
+        assert rows == [whole[first - 1]], first
+
+
 def _checkpoints_seen(out: Path) -> int:
     """How far the run got: rows of the sonar table on disk, as a proxy for checkpoints passed."""
     p = out / "odometry" / "fls.csv.partial"

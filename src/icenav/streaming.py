@@ -215,7 +215,8 @@ class PairEstimator:
         stream (the camera's keyframe), by estimating again the pairs that state depends on."""
         if self.kind == 0 or index < 1:
             return  # sonar pairs are independent of each other
-        for prev, cur in stream_frames(self.sensor, range(self.est.replay_from(index - 1) + 1, index)):
+        # pairs (r, r + 1) ... (index - 1, index), r the frame that pair's keyframe can be no older than
+        for prev, cur in stream_frames(self.sensor, range(self.est.replay_from(index - 1) + 1, index + 1)):
             self.motion(prev, cur)
 
     def row(self, m: Motion) -> list[str]:
