@@ -478,3 +478,33 @@ def test_robust_kernel_shrugs_off_a_gross_sonar_outlier(kernel):
     err = lambda cfg: np.abs(fuse(son, cam, cfg).trajectory.positions - clean).max()  # noqa: E731
     plain, rob = err(FusionConfig(**base)), err(FusionConfig(robust=kernel, **base))
     assert plain > 0.05 and rob < 0.35 * plain, (plain, rob)
+
+
+def _inflation_after(son, cam, **cfg):
+    from icenav.fusion.steps import StepBuilder
+
+    b = StepBuilder(FusionConfig(noise="covariance", **cfg))
+    for m in son:
+        b.add_sonar(m)
+    for m in cam:
+        b.add_camera(m)
+    b.steps(final=True)
+    return b._inflation
+
+
+def test_a_persistent_camera_bias_inflates_it_through_the_window_and_honest_noise_does_not():
+    son, cam = _streams(duration=60.0)
+    son = _sonar_cov(son, np.diag([1e-8, 1e-8, 1e-8]))
+    rng = np.random.default_rng(3)
+    claim = np.diag([1e-6] * 3 + [1e-6] * 3)  # 1 mm and 1 mrad per pair, as the noise really is
+    biased, honest = [], []
+    for m in cam:
+        n = rng.normal(0, 1e-3, 3)
+        # plus a yaw bias of 0.5 mrad per pair: half the claimed sigma, so per step it hides in the
+        # noise, but over the 5 s window (50 pairs) it sums to 25 mrad against a predicted 7 mrad
+        T = m.T @ se3(rot_z(n[2]), [n[0], n[1], 0])
+        honest.append(Motion(m.t0, m.t1, T, m.axes, True, 300, claim, True, "", m.extra))
+        biased.append(Motion(m.t0, m.t1, T @ se3(rot_z(5e-4), [0, 0, 0]), m.axes, True, 300, claim, True, "", m.extra))
+    assert _inflation_after(son, biased, consistency_window=0.0) < 1.5  # per step it is not seen
+    assert _inflation_after(son, biased) > 2.5  # expected (25^2 / 50 + 1 + 1) / 3 ~ 4.8
+    assert _inflation_after(son, honest) < 1.5  # white noise as claimed stays as claimed when summed

@@ -198,6 +198,9 @@ class FusionConfig(_Model):
                                                        "pitch) above which a camera pair is dropped; 0: off")
     adaptive: bool = Field(True, description="covariance mode: inflate the camera's covariance by the running mean "
                                              "of its normalised disagreement with the sonar (never deflate)")
+    consistency_window: float = Field(5.0, ge=0, description="s; adaptive: the disagreement is also judged summed "
+                                                             "over this window, so a camera bias that lasts seconds "
+                                                             "(faint ice) inflates it, not only per-step noise; 0: per step only")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")
     gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")

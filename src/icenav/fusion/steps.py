@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,6 +156,9 @@ class StepBuilder:
         self._t_start = -math.inf
         self._inflation = 1.0  # camera covariance scale learnt from its disagreement with the sonar
         self._nis_mean = 1.0
+        self._win_mean = 1.0
+        self._window: deque = deque()  # (clock, innovation, camera variance, sonar variance) on x, y, yaw
+        self._clock = 0.0  # s of camera steps compared with the sonar
 
     # -- input ---------------------------------------------------------------------------------------
     def add_sonar(self, m: Motion) -> None:
@@ -356,11 +359,34 @@ class StepBuilder:
             cam_kk = np.diag(cov)[k3] / self._inflation
             f = np.maximum(0.0, e[k3] ** 2 - np.diag(sonar.cov)) / np.maximum(cam_kk, 1e-30)
             self._nis_mean += 0.02 * (min(float(f.mean()), 1e4) - self._nis_mean)
-            self._inflation = max(1.0, self._nis_mean)
+            if cfg.consistency_window > 0:
+                self._windowed(e[k3], cam_kk, np.diag(sonar.cov), dt)
+            self._inflation = max(1.0, self._nis_mean, self._win_mean)
         if cfg.camera_gate > 0 and nis > cfg.camera_gate:
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
             return False
         return True
+
+
+    def _windowed(self, e: np.ndarray, cam_kk: np.ndarray, son_kk: np.ndarray, dt: float) -> None:
+        """Moment estimate of the camera's variance scale from the innovations summed over the last
+        ``consistency_window`` seconds: independent errors add in variance, a bias that persists adds
+        in amplitude, so a sum far above its predicted variance shows a correlated camera error that
+        the per-step estimate averages away (the sonar's own variance is taken as right, as per step)."""
+        w = self._window
+        self._clock += dt
+        w.append((self._clock, e, cam_kk, son_kk))
+        while w and w[0][0] <= self._clock - self.cfg.consistency_window:
+            w.popleft()
+        if w[-1][0] - w[0][0] < 0.8 * self.cfg.consistency_window - dt:
+            return  # the window is not yet full
+        E = sum(x[1] for x in w)
+        C = sum(x[2] for x in w)
+        S = sum(x[3] for x in w)
+        f = np.maximum(0.0, E * E - S) / np.maximum(C, 1e-30)
+        # consecutive windows overlap: average over about ten windows' worth of independent sums
+        rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
+        self._win_mean += rate * (min(float(f.mean()), 1e4) - self._win_mean)
 
 
 def _scaled_motion(T: np.ndarray, f: float) -> np.ndarray:
