@@ -266,3 +266,78 @@ def test_keyframe_off_is_frame_to_frame(glide):
     ms = _run(est, imgs, 0, 4)
     assert all(m.valid and "keyframe" not in m.extra for m in ms)
     assert est.replay_from(3) == 3
+
+
+def test_ecc_refinement_recovers_a_known_homography_from_a_rough_start():
+    import cv2
+
+    from icenav.camera.dense import grid_tracks, refine_homography
+
+    rng = np.random.default_rng(4)
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (480, 640)).astype(np.float32), (0, 0), 3.0)
+    th = np.radians(0.8)  # a turn about a point off the centre, a shift and a little perspective
+    C = np.array([[1, 0, 300.0], [0, 1, 260.0], [0, 0, 1]])
+    R = np.array([[np.cos(th), -np.sin(th), 2.5], [np.sin(th), np.cos(th), -1.5], [2e-6, -1e-6, 1]])
+    H_true = C @ R @ np.linalg.inv(C)  # x1 = H x0
+    # the second frame shows at x1 what the first showed at x0 = H^-1 x1
+    img1 = cv2.warpPerspective(tex, H_true, (640, 480), flags=cv2.INTER_CUBIC)
+    d0, d1 = (cv2.resize(x, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) for x in (tex, img1))
+    mask = np.zeros(d0.shape, np.uint8)
+    mask[20:-20, 20:-20] = 1
+    H, rho = refine_homography(d0, d1, np.eye(3), 0.5, mask, 50, 1e-6)
+    assert H is not None and rho > 0.99
+    g0, g1 = grid_tracks(H, 640, 480, 40, 60)
+    _, t1 = grid_tracks(H_true, 640, 480, 40, 60)
+    assert np.abs(g1 - t1).max() < 0.05  # px, over the frame
+
+
+def _faint_ice_yaw_pairs(n=6):
+    """Rendered 0.5 deg turns on the spot over the yaw-only first-year mission's ice and camera."""
+    from icenav.sim.mission import build
+    from icenav.sim.scenarios import scenario
+
+    m = build(scenario("yaw-firstyear-up"))
+    spec = m.cameras[0]
+    r = CameraRenderer(m.world, spec, seed=0)
+    pairs = []
+    for k in range(n):
+        T0 = se3(euler_zyx_to_matrix(np.radians(53 * k), 0, 0), [0.0, 0.0, m.world.ice_draft + 2.5])  # as the mission turns
+        T1 = T0 @ se3(euler_zyx_to_matrix(np.radians(0.5), 0, 0), [0, 0, 0])
+        pairs.append((r.render(T0, 2 * k)[0], r.render(T1, 2 * k + 1)[0]))
+    return spec, pairs
+
+
+def test_ecc_refinement_removes_the_sparse_tracks_under_turn_on_faint_ice():
+    """First-year ice (3 % albedo contrast): the sparse tracks cannot follow 3-5 px of image motion, so the
+    fit under-turns by about 5 %; aligning the whole frames brings it within 1.5 %."""
+    spec, pairs = _faint_ice_yaw_pairs()
+    ratio = {}
+    for refine in ("none", "ecc"):
+        od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", refine=refine)
+        yaws = []
+        for a, b in pairs:
+            m = od.estimate(a, b, 0.0, 0.1, 2.5)
+            if not m.valid:
+                continue
+            if refine == "ecc":
+                assert m.extra["refine"] == "ecc" and m.extra["ecc_rho"] > 0.6
+            yaws.append(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]))
+        assert len(yaws) >= 4
+        ratio[refine] = float(np.mean(yaws)) / 0.5 - 1
+    assert ratio["none"] < -0.03, ratio
+    assert abs(ratio["ecc"]) < 0.015, ratio
+
+
+def test_ecc_refinement_that_finds_no_texture_is_not_used():
+    spec, pairs = _faint_ice_yaw_pairs(1)
+    a, _ = pairs[0]
+    rng = np.random.default_rng(0)
+    od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography")
+    b = np.clip(a.astype(float) + rng.normal(0, 1.0, a.shape), 0, 255).astype(np.uint8)  # the same frame, new noise
+    m = od.estimate(a, b, 0.0, 0.1, 2.5)
+    assert m.valid and m.extra["refine"] == "ecc"  # no motion: the refinement agrees
+    flat = np.full_like(a, 120)
+    noise = np.clip(flat + rng.normal(0, 6.0, a.shape), 0, 255).astype(np.uint8)
+    noise2 = np.clip(flat + rng.normal(0, 6.0, a.shape), 0, 255).astype(np.uint8)
+    m = od.estimate(noise, noise2, 0.2, 0.3, 2.5)  # texture-free: rejected, or kept sparse with a reason
+    assert not m.valid or m.extra.get("refine", "").startswith("ecc rejected")

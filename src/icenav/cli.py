@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 from typing import Optional
 
@@ -434,12 +433,14 @@ def odometry_camera(
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
     keyframe_max: int = typer.Option(10, help="frames a keyframe is tracked against (0: frame to frame, as chapter 5)"),
     image_scale: float = typer.Option(1.0, help="track on frames resized by this factor (0.5: twice as fast)"),
+    refine: str = typer.Option("ecc", help="ecc: refine each metric fit by aligning the whole frames | none"),
 ) -> None:
     """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
     from .config import CameraOdometryConfig
     from .pipeline import run_camera_odometry
 
-    cfg = _validated(CameraOdometryConfig, {"method": method, "keyframe_max": keyframe_max, "image_scale": image_scale},
+    cfg = _validated(CameraOdometryConfig, {"method": method, "keyframe_max": keyframe_max, "image_scale": image_scale,
+                                            "refine": refine},
                      None, "icenav odometry camera options")
     res = _with_progress(f"camera odometry ({method})",
                          lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb,

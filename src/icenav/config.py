@@ -312,10 +312,13 @@ class CameraOdometryConfig(_Model):
                                                     "(0: every pair frame to frame, as chapter 5)")
     image_scale: float = Field(1.0, gt=0.1, le=1.0, description="track on frames resized by this factor (0.5: twice "
                                                                "as fast, fewer valid pairs on faint ice)")
+    refine: Literal["ecc", "none"] = Field("ecc", description="metric models: refine each fit by aligning the whole "
+                                                              "frames (ECC); sparse tracks under-turn 5 % on faint "
+                                                              "first-year ice.  none: sparse only, ~30 ms/frame faster")
 
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
-        return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale}
+        return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine}
 
 
 def _streaming_fusion() -> "FusionConfig":

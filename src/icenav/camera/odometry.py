@@ -27,6 +27,11 @@ frame index that is a multiple of ``keyframe_max`` (so a run resumed or split in
 repeats the same keyframes: ``warm_up``), and whenever a fit against the keyframe fails (then the pair
 is estimated frame to frame, as before).  ``essential`` is always frame to frame: its translations
 have no length, so two of them cannot be differenced.
+
+Dense refinement (``refine: ecc``, metric models): each fit, frame to frame or against the keyframe, is
+refined by aligning the two whole frames (``camera.dense``: ECC on undistorted, flattened half-size
+frames, started from the homography of the sparse inliers) and fitting the plane motion to that
+alignment sampled on a grid.  The sparse fit's covariance and inlier count are kept.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
 from ..core.types import ALL_AXES, Motion
+from .dense import dense_image, grid_tracks, refine_homography
 from .plane import exp_so3, fit_plane_motion
 
 
@@ -91,6 +97,23 @@ class CameraOdometryParams:
     #: errors are differences of the keyframe fits' errors and cancel pairwise over the keyframe, which
     #: independent odometry factors cannot say; 1 makes k pairs add up to about one fit's uncertainty
     keyframe_cov_power: float = 1.0
+    #: metric models: "ecc" refines each fit by aligning the whole frames (``camera.dense``), started from
+    #: the sparse fit; the sparse tracks cannot follow image motion beyond 2-3 px on faint ice (rendered
+    #: first-year turns: -5.9 % sparse, -0.3 % refined; 360 deg yaw-only missions, camera alone, max
+    #: accumulated yaw 4.91 -> 0.23 % first-year, 0.37 -> 0.12 % platelet).  "none": sparse only
+    refine: str = "ecc"
+    ecc_scale: float = 0.5  # ECC on frames resized by this (0.25 was too coarse: +5.8 %, 5x the noise)
+    ecc_iterations: int = 15
+    ecc_eps: float = 1e-4
+    ecc_grid_px: int = 20  # spacing of the refined motion's sample points, full-frame px
+    #: ECC's correlation coefficient below which the refinement is not used (rendered pairs: 0.91-0.96
+    #: on every ice type of the reference missions; ~0.2 where first-year ice shows no texture at all,
+    #: and ECC then lands anywhere within a degree of its start)
+    ecc_min_rho: float = 0.6
+
+    def __post_init__(self):
+        if self.refine not in ("none", "ecc"):
+            raise ConfigError(f"camera refine {self.refine!r}: expected none or ecc")
 
 
 @dataclass
@@ -109,6 +132,7 @@ class _Keyframe:
     frames: int = 0
     expired: bool = False
     fit_last: tuple | None = None  # the plane fit's camera (R, t), keyframe -> newest frame
+    dense: np.ndarray | None = None  # the keyframe's ECC frame (``refine: ecc``)
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -135,6 +159,7 @@ class CameraOdometry:
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
         self._kf: _Keyframe | None = None
+        self._undistort: tuple | None = None  # ECC frames' undistortion maps and mask, made when first needed
         self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
 
     # --- front end ------------------------------------------------------------------------------
@@ -183,12 +208,13 @@ class CameraOdometry:
         self._prepared(img, t, gray)
 
     def _prepared(self, img, t, gray=None) -> list:
-        """[CLAHE image, its spread, its features (found when first asked for: ``_features``)]."""
+        """[CLAHE image, its spread, its features (found when first asked for: ``_features``), its ECC
+        frame (made when first asked for: ``_dense``)]."""
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
             g = self.prepare(img) if gray is None else gray
-            hit = self._cache[key] = [g, float(g.std()), None]
+            hit = self._cache[key] = [g, float(g.std()), None, None]
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))
         return hit
@@ -197,6 +223,36 @@ class CameraOdometry:
         if hit[2] is None:
             hit[2] = self.features(hit[0])
         return hit[2]
+
+    def _dense(self, hit: list, img: np.ndarray) -> np.ndarray:
+        """The frame's ECC image: ``dense_image``, undistorted to the pinhole of the same K."""
+        if hit[3] is None:
+            c = time.perf_counter()
+            mx, my, _ = self._ecc_maps()
+            hit[3] = cv2.remap(dense_image(img, self.p.ecc_scale, self.p.flatten_sigma), mx, my, cv2.INTER_LINEAR)
+            self.seconds["dense"] += time.perf_counter() - c
+        return hit[3]
+
+    def _ecc_maps(self):
+        """Maps from the undistorted ECC frame to the distorted one (the lens model's own ``distort``,
+        whatever the model), and the mask of pixels that count (inside the frame, off the vehicle's
+        structure, away from the border)."""
+        if self._undistort is None:
+            K, s = self.K, self.p.ecc_scale
+            h, w = int(round(K.height * s)), int(round(K.width * s))
+            v, u = np.mgrid[0:h, 0:w].astype(float)
+            x = ((u + 0.5) / s - 0.5 - K.cx) / K.fx
+            y = ((v + 0.5) / s - 0.5 - K.cy) / K.fy
+            xd, yd = K.distort(x, y)
+            mx = ((K.fx * xd + K.cx + 0.5) * s - 0.5).astype(np.float32)
+            my = ((K.fy * yd + K.cy + 0.5) * s - 0.5).astype(np.float32)
+            b = 6
+            ok = (mx >= b) & (mx < w - 1 - b) & (my >= b) & (my < h - 1 - b)
+            if self.mask is not None:
+                m = cv2.resize(self.mask, (w, h), interpolation=cv2.INTER_NEAREST)
+                ok &= cv2.remap(m, mx, my, cv2.INTER_NEAREST) == 0
+            self._undistort = (mx, my, ok.astype(np.uint8))
+        return self._undistort
 
     def track(self, g0, g1, pts, guess=None):
         """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
@@ -240,20 +296,23 @@ class CameraOdometry:
         if min(h0[1], h1[1]) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
             self._kf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
+        dense = p.refine == "ecc" and self.method != "essential"
+        d0 = self._dense(h0, img0) if dense else None
+        d1 = self._dense(h1, img1) if dense else None
         if p.keyframe_max > 0 and self.method != "essential":
             kf = self._kf
             go_on = (kf is not None and not kf.expired and kf.t_last == t0 and kf.frames < p.keyframe_max
                      and (index is None or (kf.index_last == index and index % p.keyframe_max != 0)))
             if go_on:
-                m = self._from_keyframe(kf, h1[0], t0, t1, altitude, index)
+                m = self._from_keyframe(kf, h1[0], t0, t1, altitude, index, d1)
                 if m is not None:
                     return m
-            m = self._pair(h0, h1, t0, t1, altitude)
+            m = self._pair(h0, h1, t0, t1, altitude, d0, d1)
             self._kf = None
             if m.valid and m.scale_known:
-                self._new_keyframe(h0[0], t0, m, t1, index)
+                self._new_keyframe(h0[0], t0, m, t1, index, d0)
         else:
-            m = self._pair(h0, h1, t0, t1, altitude)
+            m = self._pair(h0, h1, t0, t1, altitude, d0, d1)
         m.extra.pop("_tracks", None)
         return m
 
@@ -264,8 +323,8 @@ class CameraOdometry:
             return index
         return index - index % self.p.keyframe_max
 
-    def _pair(self, h0, h1, t0, t1, altitude) -> Motion:
-        """Frame to frame: img0's features tracked into img1."""
+    def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None) -> Motion:
+        """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0, d1 when given)."""
         p = self.p
         f0 = self._features(h0)
         if len(f0) < p.min_tracks:
@@ -274,17 +333,19 @@ class CameraOdometry:
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
         m = self._fit(a0, a1, t0, t1, altitude)
+        if d0 is not None:
+            m = self._refined(m, d0, d1, a0, a1, t0, t1, altitude)
         if m.valid and self.p.keyframe_max > 0:
             m.extra["_tracks"] = (f0, which, a1)
         return m
 
-    def _new_keyframe(self, g0, t0, m: Motion, t1, index) -> None:
+    def _new_keyframe(self, g0, t0, m: Motion, t1, index, dense=None) -> None:
         """img0 becomes the keyframe; the pair just fitted is its first tracked frame."""
         f0, which, a1 = m.extra.pop("_tracks")
         last = np.full(f0.shape, np.nan, np.float32)
         last[which] = a1
         self._kf = _Keyframe(t0, g0, f0, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1,
-                             fit_last=m.extra.get("_fit"))
+                             fit_last=m.extra.get("_fit"), dense=dense)
         self._check_keyframe(self._kf)
 
     def _check_keyframe(self, kf: _Keyframe) -> None:
@@ -293,7 +354,7 @@ class CameraOdometry:
         kf.expired = (alive.sum() < max(2 * self.p.min_tracks, self.p.keyframe_min_ratio * len(kf.pts))
                       or (moved.size and float(np.median(moved)) > self.p.keyframe_max_px))
 
-    def _from_keyframe(self, kf: _Keyframe, g1, t0, t1, altitude, index) -> Motion | None:
+    def _from_keyframe(self, kf: _Keyframe, g1, t0, t1, altitude, index, d1=None) -> Motion | None:
         """The pair (kf.t_last, t1) as the difference of two fits against the keyframe; None when the
         keyframe cannot serve (the caller then estimates the pair frame to frame)."""
         p = self.p
@@ -304,6 +365,8 @@ class CameraOdometry:
         if len(a0) < p.min_tracks:
             return None
         m_k = self._fit(a0, a1, kf.t, t1, altitude, start=kf.fit_last)
+        if d1 is not None and kf.dense is not None:
+            m_k = self._refined(m_k, kf.dense, d1, a0, a1, kf.t, t1, altitude, start=kf.fit_last)
         if not m_k.valid or not m_k.scale_known:
             return None
         T = se3_inverse(kf.T_last) @ m_k.T
@@ -321,11 +384,45 @@ class CameraOdometry:
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=m_k.inliers,
                       covariance=cov, valid=True, extra=extra)
 
+    def _refined(self, m: Motion, d0, d1, a0, a1, t0, t1, altitude, start=None) -> Motion:
+        """A metric fit ``m`` of the tracks a0 -> a1 refined by ECC between the frames' ECC images: the
+        pixel homography of the tracks' undistorted points, refined, sampled on a grid and fitted
+        again.  The covariance and inlier count stay the sparse fit's (the grid points are not
+        measurements); ``m`` itself when ECC or the refit fails."""
+        if not (m.valid and m.scale_known):
+            return m
+        c = time.perf_counter()
+        p, K = self.p, self.K
+        f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
+        u0, u1 = self.normalised(a0) * f + cc, self.normalised(a1) * f + cc
+        H0, _ = cv2.findHomography(u0, u1, cv2.RANSAC, p.ransac_px)
+        H, rho = (None, 0.0) if H0 is None else refine_homography(d0, d1, H0, p.ecc_scale, self._ecc_maps()[2],
+                                                                 p.ecc_iterations, p.ecc_eps)
+        mr = None
+        if H is not None and rho < p.ecc_min_rho:
+            self.seconds["dense"] += time.perf_counter() - c
+            m.extra["refine"] = f"ecc rejected: correlation {rho:.2f} below {p.ecc_min_rho:.2f}"
+            return m
+        if H is not None:
+            g0, g1 = grid_tracks(H, K.width, K.height, p.ecc_grid_px, p.ecc_grid_px)
+            parallax = float(np.median(np.linalg.norm(g1 - g0, axis=1)))
+            mr = self._fit_normalised((g0 - cc) / f, (g1 - cc) / f, parallax, t0, t1, altitude, start)
+        self.seconds["dense"] += time.perf_counter() - c
+        if mr is None or not mr.valid or not mr.scale_known:
+            m.extra["refine"] = "ecc failed" if mr is None else f"ecc refit rejected: {mr.reason}"
+            return m
+        mr.covariance, mr.inliers = m.covariance, m.inliers
+        mr.extra = {**m.extra, "_fit": mr.extra.get("_fit"), "refine": "ecc", "ecc_rho": rho}
+        return mr
+
     def _fit(self, a0, a1, t0, t1, altitude, start=None) -> Motion:
         """The motion model(s) fitted to tracked pixel pairs a0 -> a1; ``start``: the plane fit's
         camera (R, t) to start from (the keyframe's previous frame), instead of every branch."""
-        n0, n1 = self.normalised(a0), self.normalised(a1)
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
+        return self._fit_normalised(self.normalised(a0), self.normalised(a1), parallax, t0, t1, altitude, start)
+
+    def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None) -> Motion:
+        """``_fit`` on undistorted normalised points; ``parallax``: the tracks' median length, px."""
         want_h = self.method in ("homography", "auto")
         want_e = self.method in ("essential", "auto")
         c = time.perf_counter()

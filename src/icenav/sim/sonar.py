@@ -178,7 +178,6 @@ class SonarRenderer:
         E = spec.elevation_support * g.elevation_aperture
         # which slant ranges can hold ice: between the nearest relief at the highest elevation and the
         # farthest at the lowest, for the steepest and shallowest beam axes of this attitude
-        up_sin = np.sqrt(np.maximum(0.0, 1 - a[2] ** 2))
         alpha_axis = np.arcsin(np.clip(-a[2], -1, 1))
         alpha_hi = np.clip(alpha_axis.max() + E, 1e-3, np.pi / 2)
         alpha_lo = alpha_axis.min() - E
