@@ -27,7 +27,7 @@ from icenav.sim.mission import camera_spec  # noqa: E402
 from icenav.sim.world import IceWorld  # noqa: E402
 
 ICE = ("first-year", "multi-year", "platelet", "frazil")
-STAGES = ("preprocess", "features", "LK", "homography", "essential", "GRIC")
+STAGES = ("preprocess", "features", "LK", "homography", "essential", "GRIC", "dense")
 
 
 def frames(ice: str, n: int):

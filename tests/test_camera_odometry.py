@@ -320,7 +320,7 @@ def test_ecc_refinement_removes_the_sparse_tracks_under_turn_on_faint_ice():
             if not m.valid:
                 continue
             if refine == "ecc":
-                assert m.extra["refine"] == "ecc" and m.extra["ecc_rho"] > 0.6
+                assert m.extra["refine"] == "ecc" and m.extra["ecc_rho"] >= od.p.ecc_min_rho
             yaws.append(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]))
         assert len(yaws) >= 4
         ratio[refine] = float(np.mean(yaws)) / 0.5 - 1

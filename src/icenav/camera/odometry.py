@@ -106,10 +106,12 @@ class CameraOdometryParams:
     ecc_iterations: int = 15
     ecc_eps: float = 1e-4
     ecc_grid_px: int = 20  # spacing of the refined motion's sample points, full-frame px
-    #: ECC's correlation coefficient below which the refinement is not used (rendered pairs: 0.91-0.96
-    #: on every ice type of the reference missions; ~0.2 where first-year ice shows no texture at all,
-    #: and ECC then lands anywhere within a degree of its start)
-    ecc_min_rho: float = 0.6
+    #: ECC's correlation coefficient below which the refinement is not used.  Turning on the spot, every
+    #: ice type of the reference missions gives 0.91-0.96.  Translating over first-year and multi-year
+    #: ice gives 0.71-0.77, and there the refinement was worse than the sparse fit (s-curve pairs:
+    #: multi-year surge scale sd 9.8 against 6.6 %, first-year yaw off by 0.3 deg): relief parallax is no
+    #: homography, and faint texture smears.  ~0.2 where first-year ice shows no texture at all
+    ecc_min_rho: float = 0.85
 
     def __post_init__(self):
         if self.refine not in ("none", "ecc"):
