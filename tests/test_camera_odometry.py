@@ -330,14 +330,34 @@ def test_ecc_refinement_removes_the_sparse_tracks_under_turn_on_faint_ice():
 
 def test_ecc_refinement_that_finds_no_texture_is_not_used():
     spec, pairs = _faint_ice_yaw_pairs(1)
-    a, _ = pairs[0]
+    a, b = pairs[0]
     rng = np.random.default_rng(0)
     od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography")
-    b = np.clip(a.astype(float) + rng.normal(0, 1.0, a.shape), 0, 255).astype(np.uint8)  # the same frame, new noise
     m = od.estimate(a, b, 0.0, 0.1, 2.5)
-    assert m.valid and m.extra["refine"] == "ecc"  # no motion: the refinement agrees
+    assert m.valid and m.extra["refine"] == "ecc"  # a turn over textured ice: refined
     flat = np.full_like(a, 120)
     noise = np.clip(flat + rng.normal(0, 6.0, a.shape), 0, 255).astype(np.uint8)
     noise2 = np.clip(flat + rng.normal(0, 6.0, a.shape), 0, 255).astype(np.uint8)
     m = od.estimate(noise, noise2, 0.2, 0.3, 2.5)  # texture-free: rejected, or kept sparse with a reason
     assert not m.valid or m.extra.get("refine", "").startswith("ecc rejected")
+
+
+def test_ecc_refinement_is_kept_for_turns_and_translation_stays_sparse():
+    """Whole-frame alignment is exact for a turn (no parallax) but not for a shift over relief: a pair
+    whose sparse fit is mostly translation keeps the sparse fit, with the reason in ``extra``."""
+    from icenav.sim.mission import build
+    from icenav.sim.scenarios import scenario
+
+    m = build(scenario("yaw-firstyear-up"))
+    spec = m.cameras[0]
+    r = CameraRenderer(m.world, spec, seed=0)
+    T0 = se3(np.eye(3), [0.0, 0.0, m.world.ice_draft + 2.5])
+    od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography")
+    sparse = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", refine="none")
+    a = r.render(T0, 0)[0]
+    shifted = r.render(T0 @ se3(euler_zyx_to_matrix(np.radians(0.05), 0, 0), [0.04, 0.01, 0]), 1)[0]
+    turned = r.render(T0 @ se3(euler_zyx_to_matrix(np.radians(0.5), 0, 0), [0.005, 0, 0]), 2)[0]
+    ms, mt = od.estimate(a, shifted, 0.0, 0.1, 2.5), od.estimate(a, turned, 0.0, 0.1, 2.5)
+    assert ms.valid and ms.extra["refine"] == "none: translation"
+    assert np.array_equal(ms.T, sparse.estimate(a, shifted, 0.0, 0.1, 2.5).T)
+    assert mt.valid and mt.extra["refine"] == "ecc"

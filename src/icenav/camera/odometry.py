@@ -112,6 +112,12 @@ class CameraOdometryParams:
     #: multi-year surge scale sd 9.8 against 6.6 %, first-year yaw off by 0.3 deg): relief parallax is no
     #: homography, and faint texture smears.  ~0.2 where first-year ice shows no texture at all
     ecc_min_rho: float = 0.85
+    #: refine only pairs whose image motion is mostly rotation: |yaw| / (|yaw| + |t_xy| / altitude) of
+    #: the sparse fit at least this.  A turn makes no parallax, so the whole-frame homography is exact
+    #: over any relief, and turning is where LK under-follows; translating, whole-frame alignment did
+    #: worse than the sparse tracks on first-year ice (the 30 m all-first-year demo dive, camera alone:
+    #: final drift 13.7 % sparse, 17.4 % refined at correlation >= 0.85)
+    ecc_rotation_share: float = 0.5
 
     def __post_init__(self):
         if self.refine not in ("none", "ecc"):
@@ -393,8 +399,13 @@ class CameraOdometry:
         measurements); ``m`` itself when ECC or the refit fails."""
         if not (m.valid and m.scale_known):
             return m
-        c = time.perf_counter()
         p, K = self.p, self.K
+        yaw = abs(float(matrix_to_euler_zyx(m.T[:3, :3])[0]))
+        shift = float(np.linalg.norm(m.T[:2, 3])) / max(float(altitude or 1.0), 0.1)
+        if yaw < p.ecc_rotation_share * (yaw + shift) or yaw == 0.0:
+            m.extra["refine"] = "none: translation"
+            return m
+        c = time.perf_counter()
         f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
         u0, u1 = self.normalised(a0) * f + cc, self.normalised(a1) * f + cc
         H0, _ = cv2.findHomography(u0, u1, cv2.RANSAC, p.ransac_px)
