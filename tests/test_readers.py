@@ -1,8 +1,6 @@
 """Frames from where users keep them: image folders and video files (timestamps or a frame rate);
 a truncated video or an unreadable image is a rejected frame, not a failed run."""
 
-import shutil
-
 import cv2
 import numpy as np
 import pytest

@@ -105,7 +105,6 @@ def test_uniform_ice_amplitude_is_rayleigh():
     w = IceWorld("first-year", 0, [], relief_scale=0.0, texture_scale=0.0)
     r = _sonar(w)
     g = r.spec.geometry
-    T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
     ratios = []
     for i in range(3):
         img, _ = r.render(se3(np.eye(3), [3.0 * i, 0.0, w.ice_draft + 2.5]), index=i)
@@ -207,7 +206,6 @@ def test_deformation_gives_strong_return_and_shadow():
     T = se3(np.eye(3), [0.0, 0.0, w.ice_draft + 2.5])
     a, _ = _sonar(w).render(T)
     b, _ = _sonar(flat).render(T)
-    g = SonarSpec().geometry
     cols = slice(110, 146)
     prof_a = a[:, cols].astype(float).mean(axis=1)
     prof_b = b[:, cols].astype(float).mean(axis=1)
