@@ -1,0 +1,117 @@
+"""Where along a reference mission each sensor's odometry goes wrong: per ice section (from the
+simulator's labels), the accumulated yaw error of sonar alone, camera alone and fused; and per ice
+type, each odometry's valid share, yaw ratio (sum estimated / sum true over valid pairs), yaw error
+rms per pair and step-length ratio.  Uses the datasets and odometry of ``fusion_data.py``.
+
+    .venv/bin/python benchmarks/odometry_by_ice.py [--data DIR] [--mission scurve-all-up] [--noise covariance]
+
+Camera alone integrates rejected pairs as no motion, so its section errors include its gaps; the
+per-pair ratios are over valid pairs only.
+"""
+
+import argparse
+import csv
+import os
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fusion_data import DATA, prepare  # noqa: E402
+
+from icenav.config import FusionConfig  # noqa: E402
+from icenav.core.geometry import matrix_to_euler_zyx, se3_inverse  # noqa: E402
+from icenav.fusion import fuse  # noqa: E402
+from icenav.io.dataset import Dataset  # noqa: E402
+from icenav.io.odometry import read_camera_odometry, read_sonar_odometry  # noqa: E402
+from icenav.pipeline import _nav_series, integrate  # noqa: E402
+
+
+def labels(ds: Dataset):
+    rows = list(csv.DictReader(open(ds.path / "truth" / "labels.csv")))
+    return np.array([float(r["t"]) for r in rows]), [r["ice_type"] for r in rows]
+
+
+def sections(t, ice, min_s=5.0):
+    out, s0 = [], 0
+    for i in range(1, len(ice) + 1):
+        if i == len(ice) or ice[i] != ice[s0]:
+            if t[i - 1] - t[s0] >= min_s:
+                out.append((ice[s0], t[s0], t[i - 1]))
+            s0 = i
+    return out
+
+
+def unwrapped_yaw(traj):
+    return np.asarray(traj.stamps), np.unwrap([matrix_to_euler_zyx(P[:3, :3])[0] for P in traj.poses])
+
+
+def per_pair(motions, truth, t_lab, ice):
+    ts = np.asarray(truth.stamps)
+
+    def pose(t):
+        return truth.poses[int(np.clip(np.searchsorted(ts, t), 0, len(ts) - 1))]
+
+    S = defaultdict(lambda: defaultdict(list))
+    for m in motions:
+        kind = ice[int(np.clip(np.searchsorted(t_lab, m.t0), 0, len(t_lab) - 1))]
+        S[kind]["pairs"].append(1)
+        if not m.valid:
+            continue
+        T = se3_inverse(pose(m.t0)) @ pose(m.t1)
+        S[kind]["ye"].append(matrix_to_euler_zyx(m.T[:3, :3])[0])
+        S[kind]["yt"].append(matrix_to_euler_zyx(T[:3, :3])[0])
+        S[kind]["se"].append(float(np.linalg.norm(m.T[:2, 3])))
+        S[kind]["st"].append(float(np.linalg.norm(T[:2, 3])))
+    return S
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--mission", default="scurve-all-up")
+    ap.add_argument("--noise", default="covariance")
+    args = ap.parse_args()
+    ds_path, run = prepare(args.mission, args.data, log=lambda s: print(s, file=sys.stderr, flush=True))
+    ds = Dataset(ds_path, check_images=False)
+    truth = ds.truth_poses()
+    son = read_sonar_odometry(run / "odometry" / "fls.csv")
+    cam = read_camera_odometry(next((run / "odometry").glob("cam_*.csv")))
+    fused = fuse(son, cam, FusionConfig(noise=args.noise), _nav_series(ds), covariances=False).trajectory
+    trajs = {"sonar": integrate(son, son[0].t0), "camera": integrate(cam, cam[0].t0), f"fused ({args.noise})": fused}
+    yaws = {k: unwrapped_yaw(v) for k, v in {**trajs, "truth": truth}.items()}
+
+    def at(k, t):
+        ts, y = yaws[k]
+        return float(np.interp(t, ts, y))
+
+    t_lab, ice = labels(ds)
+    print(f"\n{args.mission}: accumulated yaw error over each ice section, deg\n")
+    print("| ice | from s | to s | true turn deg | " + " | ".join(trajs) + " |")
+    print("|---|---|---|---|" + "---|" * len(trajs))
+    for kind, a, b in sections(t_lab, ice):
+        turn = at("truth", b) - at("truth", a)
+        errs = [np.degrees((at(k, b) - at(k, a)) - turn) for k in trajs]
+        print(f"| {kind} | {a:.0f} | {b:.0f} | {np.degrees(turn):.2f} | " + " | ".join(f"{e:+.3f}" for e in errs) + " |")
+    print("\nper pair, valid pairs only: yaw ratio = sum estimated / sum true; step ratio likewise\n")
+    print("| odometry | ice | valid | yaw ratio | true turn deg | yaw err rms mdeg | step ratio |")
+    print("|---|---|---|---|---|---|---|")
+    for name, ms in (("sonar", son), ("camera", cam)):
+        for kind, d in per_pair(ms, truth, t_lab, ice).items():
+            ye, yt = np.array(d["ye"]), np.array(d["yt"])
+            if not len(ye):
+                print(f"| {name} | {kind} | 0/{len(d['pairs'])} | - | - | - | - |")
+                continue
+            ratio = f"{ye.sum() / yt.sum():.4f}" if abs(yt.sum()) > 1e-6 else "-"
+            rms = 1e3 * np.degrees(np.sqrt(np.mean((ye - yt) ** 2)))
+            step = f"{np.sum(d['se']) / np.sum(d['st']):.4f}" if np.sum(d["st"]) > 1e-6 else "-"
+            print(f"| {name} | {kind} | {len(ye)}/{len(d['pairs'])} | {ratio} | {np.degrees(yt.sum()):.1f} | {rms:.1f} | {step} |")
+
+
+if __name__ == "__main__":
+    main()
