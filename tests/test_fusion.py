@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from icenav.config import FusionConfig
-from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3
+from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se2_exp, se2_log, se3
 from icenav.core.types import ALL_AXES, SONAR_AXES, Motion
 from icenav.fusion import NavSeries, fuse, node_sigmas
 from icenav.fusion.factors import axis_prior, between6, gaussian, partial_between, world_z_between
@@ -190,8 +190,10 @@ V = np.array([0.5, 0.05, math.radians(2.0)])  # m/s forward, m/s sideways, rad/s
 
 
 def _truth_rel(t0, t1):
-    dt = t1 - t0
-    return se3(rot_z(V[2] * dt), [V[0] * dt, V[1] * dt, 0.0])
+    """The body's motion over [t0, t1] at the constant body twist V (it composes: rel(a, b) rel(b, c) =
+    rel(a, c))."""
+    x, y, yaw = se2_exp(V * (t1 - t0))
+    return se3(rot_z(yaw), [x, y, 0.0])
 
 
 def _streams(duration=20.0, cam_rate=10.0, son_rate=2.0, cam_offset=0.013, son_offset=0.041, unit_camera=False,
@@ -227,8 +229,39 @@ def test_steps_at_camera_stamps_with_the_sonar_subdivided():
     assert len(inner) > 150
     for s in inner:
         dt = s.t1 - s.t0
-        np.testing.assert_allclose(s.sonar.d, V * dt, atol=1e-9)  # eq. 43-44: velocity times the camera interval
+        np.testing.assert_allclose(s.sonar.d, se2_exp(V * dt), atol=1e-9)  # eq. 43-44: velocity times the camera interval
         assert s.sonar.source == "measured" and s.camera.source == "measured" and s.camera.scale == "own"
+
+
+def test_se2_log_and_exp_are_inverse_and_exp_composes():
+    for m in ([0.3, -0.1, 0.0], [0.5, 0.05, 0.2], [-1.0, 2.0, -3.0], [1e-3, 0.0, 1e-12]):
+        np.testing.assert_allclose(se2_exp(se2_log(*m)), m, atol=1e-12)
+    xi = np.array([0.5, 0.05, 0.4])
+    a, b = se2_exp(0.3 * xi), se2_exp(0.7 * xi)
+    whole = se3(rot_z(a[2]), [a[0], a[1], 0]) @ se3(rot_z(b[2]), [b[0], b[1], 0])
+    np.testing.assert_allclose([whole[0, 3], whole[1, 3], math.atan2(whole[1, 0], whole[0, 0])], se2_exp(xi), atol=1e-12)
+
+
+def test_the_parts_of_a_turning_sonar_pair_compose_back_to_it():
+    """2 Hz sonar, 10 Hz camera nodes, a 0.5 m/s surge in a 2 deg/s turn: the sonar-only fused path at
+    the sonar's stamps is the sonar's own integration (splitting x, y and yaw linearly turned each
+    part's translation by the yaw of the parts before it: 0.099 m over 15 m)."""
+    son, cam = _streams(duration=30.0, son_offset=0.013, cam_invalid=lambda t: True)  # camera nodes, sonar-only
+    r = fuse(son, cam, FusionConfig(noise="covariance", aiding={"depth": False}), covariances=False)
+    acc = np.eye(4)
+    ends = {}
+    for m in son:
+        acc = acc @ m.T
+        ends[round(m.t1, 9)] = acc.copy()
+    stamps = np.asarray(r.trajectory.stamps)
+    start = int(np.argmin(np.abs(stamps - son[0].t0)))
+    P0 = np.linalg.inv(r.trajectory.poses[start])
+    worst = 0.0
+    for t, T in ends.items():
+        k = int(np.argmin(np.abs(stamps - t)))
+        assert abs(stamps[k] - t) < 1e-6
+        worst = max(worst, float(np.linalg.norm((P0 @ r.trajectory.poses[k])[:2, 3] - T[:2, 3])))
+    assert worst < 1e-4, worst  # m, over 15 m
 
 
 @pytest.mark.parametrize("rule", ["eq45", "projection"])
@@ -288,7 +321,7 @@ def test_sonar_without_returns_is_held_at_the_robust_velocity():
     held = [s for s in steps if s.sonar.source == "held"]
     assert len(held) >= 25
     for s in held:
-        np.testing.assert_allclose(s.sonar.d, V * (s.t1 - s.t0), atol=1e-9)  # constant velocity: exact
+        np.testing.assert_allclose(s.sonar.d, se2_exp(V * (s.t1 - s.t0)), atol=1e-9)  # constant velocity: exact
         assert s.sonar.cov[0, 0] == sonar_variance(0).translation
 
 

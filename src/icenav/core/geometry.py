@@ -161,6 +161,28 @@ def se2_params(T: np.ndarray) -> tuple[float, float, float]:
     return float(T[0, 2]), float(T[1, 2]), float(np.arctan2(T[1, 0], T[0, 0]))
 
 
+def _se2_V(yaw: float) -> np.ndarray:
+    """The SE(2) exponential's left Jacobian V(yaw): translation = V(yaw) @ (twist's v)."""
+    if abs(yaw) < 1e-9:
+        return np.array([[1.0, -0.5 * yaw], [0.5 * yaw, 1.0]])
+    s, c = np.sin(yaw), np.cos(yaw)
+    return np.array([[s, c - 1.0], [1.0 - c, s]]) / yaw
+
+
+def se2_log(x: float, y: float, yaw: float) -> np.ndarray:
+    """The twist (vx, vy, omega) whose exponential is the motion (x, y, yaw): the constant body
+    velocity (times the duration) that moves a body by (x, y) while it turns by yaw."""
+    v = np.linalg.solve(_se2_V(yaw), [x, y])
+    return np.array([v[0], v[1], yaw])
+
+
+def se2_exp(twist) -> np.ndarray:
+    """(x, y, yaw) reached from the identity at the constant body twist (vx, vy, omega)."""
+    vx, vy, w = (float(a) for a in twist)
+    x, y = _se2_V(w) @ [vx, vy]
+    return np.array([x, y, w])
+
+
 def se3_to_se2_params(T: np.ndarray) -> tuple[float, float, float]:
     """(x, y, yaw) of an SE(3) pose: its horizontal translation and ZYX yaw."""
     yaw, _, _ = matrix_to_euler_zyx(T[:3, :3])

@@ -6,7 +6,10 @@ blind camera never leaves the graph without nodes.  Each step ``[t0, t1]`` gets
 
 - the sonar's x, y, yaw over exactly that interval: the velocity of every sonar pair that overlaps it
   (eq. 43) times the overlap (eq. 44); parts no valid sonar pair covers are bridged by the last robust
-  sonar velocity with a large variance ("held");
+  sonar velocity with a large variance ("held").  The velocity is the pair's constant body twist (the
+  SE(2) logarithm of its motion), so the parts of a pair compose back to exactly its motion; splitting
+  x, y and yaw linearly instead turns each part's translation by the yaw of the parts before it (2 Hz
+  sonar, 10 Hz camera, 0.5 m/s in a 2 deg/s turn: 0.099 m sideways over 15 m, 0.66 %);
 - the camera's 6-DOF motion of that frame pair: metric when the camera measured its own scale
   (plane homography), else its unit translation times the sonar speed (eq. 45-47).  A rejected camera
   pair reuses the last robust camera estimate with the maximum variance in ``inliers`` mode (the
@@ -27,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import FusionConfig
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se2_exp, se2_log, se3
 from ..core.types import Motion
 from .noise import camera_variance, sonar_variance
 
@@ -262,7 +265,7 @@ class StepBuilder:
             if not m.valid:
                 continue
             dur = m.t1 - m.t0
-            v = _sonar_vec(m) / dur
+            v = se2_log(*_sonar_vec(m)) / dur  # the pair's constant body twist: its parts compose back to it
             if m.inliers >= cfg.t_inliers or not self._sonar_seen_valid:
                 self._robust_v = v
                 self._sonar_seen_valid = True
@@ -288,7 +291,7 @@ class StepBuilder:
             sv = sonar_variance(n_min, cfg.t_inliers)  # one variance per step, as the dissertation
             cov = np.diag([sv.translation, sv.translation, sv.rotation])
         source = "measured" if gap <= EPS else ("held" if covered <= EPS else "mixed")
-        return SonarPart(d, cov, source, int(n_min or 0))
+        return SonarPart(se2_exp(d), cov, source, int(n_min or 0))
 
     def _camera_part(self, m: Motion, sonar: SonarPart) -> CameraPart | None:
         cfg = self.cfg
