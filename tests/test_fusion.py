@@ -317,12 +317,16 @@ def test_streaming_arrival_equals_batch_and_late_motions_are_dropped():
 
 def test_sonar_without_returns_is_held_at_the_robust_velocity():
     son, cam = _streams(son_invalid=lambda t: 8.0 < t < 12.0)
-    steps, _ = build_steps(son, cam)
-    held = [s for s in steps if s.sonar.source == "held"]
-    assert len(held) >= 25
-    for s in held:
-        np.testing.assert_allclose(s.sonar.d, se2_exp(V * (s.t1 - s.t0)), atol=1e-9)  # constant velocity: exact
-        assert s.sonar.cov[0, 0] == sonar_variance(0).translation
+    for noise in ("inliers", "covariance"):
+        cfg = FusionConfig(noise=noise)
+        steps, _ = build_steps(son, cam, cfg)
+        held = [s for s in steps if s.sonar.source == "held"]
+        assert len(held) >= 25
+        for s in held:
+            np.testing.assert_allclose(s.sonar.d, se2_exp(V * (s.t1 - s.t0)), atol=1e-9)  # constant velocity: exact
+            want = (sonar_variance(0).translation if noise == "inliers"  # the dissertation's maximum variance
+                    else (cfg.hold_velocity_sigma * (s.t1 - s.t0)) ** 2)  # the velocity's uncertainty over the step
+            assert s.sonar.cov[0, 0] == pytest.approx(want)
 
 
 def test_camera_gap_puts_nodes_on_sonar_stamps():
@@ -337,7 +341,7 @@ def test_camera_gap_puts_nodes_on_sonar_stamps():
 
 def test_rejected_camera_reuses_the_robust_estimate_only_in_inliers_mode():
     son, cam = _streams(cam_invalid=lambda t: 5.0 < t < 6.0)
-    steps, _ = build_steps(son, cam)
+    steps, _ = build_steps(son, cam, FusionConfig(noise="inliers"))
     rob = [s for s in steps if s.camera is not None and s.camera.source == "robust"]
     assert len(rob) == 10 and all(s.camera.inliers == 0 for s in rob)
     steps_c, _ = build_steps(son, cam, FusionConfig(noise="covariance"))
@@ -502,7 +506,7 @@ def test_heading_aiding_bounds_yaw_drift_and_altitude_aiding_follows_the_ice():
 @pytest.mark.parametrize("kernel", ["huber", "cauchy"])
 def test_robust_kernel_shrugs_off_a_gross_sonar_outlier(kernel):
     son, cam = _streams(duration=10.0)
-    base = dict(aiding={"depth": False}, camera_gate=0)
+    base = dict(noise="inliers", aiding={"depth": False}, camera_gate=0)  # the variances of Tables 24-25
     clean = fuse(son, cam, FusionConfig(**base)).trajectory.positions
     k = len(son) // 2
     m = son[k]

@@ -186,8 +186,10 @@ class FusionConfig(_Model):
     lag: float = Field(10.0, gt=0, description="s, fixed-lag window")
     sigmas_every: int = Field(1, ge=1, description="fixed-lag: marginal sigmas of every n-th node (each costs "
                                                    "~0.8 ms; the others are written as nan)")
-    noise: Literal["inliers", "covariance"] = Field("inliers", description="inliers (Tables 24-25) | covariance (each estimator's own, "
-                                                "inlier model where it gives none)")
+    noise: Literal["inliers", "covariance"] = Field("covariance", description="covariance (each estimator's own, "
+                                                "inlier model where it gives none; measured better on every "
+                                                "translating mission) | inliers (eq. 48, Tables 24-25: the "
+                                                "dissertation's; better on turns on the spot)")
     t_inliers: int = Field(200, gt=0, description="inlier count of a robust estimate (dissertation: 200)")
     camera_scale: Literal["eq45", "projection"] = Field("eq45", description="unit camera translations get their length from the sonar: "
                                                   "eq45 (dissertation) | projection (least squares)")
