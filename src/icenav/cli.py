@@ -480,7 +480,7 @@ def fuse_cmd(
     dataset: Optional[Path] = typer.Option(None, help="dataset for nav/ aiding and truth (default: the one the odometry ran on)"),
     config: Optional[Path] = typer.Option(None, help="YAML with a 'fusion:' section (see FusionConfig)"),
     smoother: Optional[str] = typer.Option(None, help="batch | isam2 | fixed-lag"),
-    noise: Optional[str] = typer.Option(None, help="inliers (Tables 24-25) | covariance"),
+    noise: Optional[str] = typer.Option(None, help="covariance (default: each estimator's own) | inliers (Tables 24-25)"),
     robust: Optional[str] = typer.Option(None, help="none | huber | cauchy"),
     lag: Optional[float] = typer.Option(None, help="s, fixed-lag window"),
     sonar: Optional[str] = typer.Option(None, help="sonar table id, when the run has several"),
