@@ -291,14 +291,18 @@ def test_ecc_refinement_recovers_a_known_homography_from_a_rough_start():
     assert np.abs(g1 - t1).max() < 0.05  # px, over the frame
 
 
-def _faint_ice_yaw_pairs(n=6):
-    """Rendered 0.5 deg turns on the spot over the yaw-only first-year mission's ice and camera."""
+def _faint_ice_camera():
+    """The yaw-only first-year mission's world, up camera and a renderer of it."""
     from icenav.sim.mission import build
     from icenav.sim.scenarios import scenario
 
     m = build(scenario("yaw-firstyear-up"))
-    spec = m.cameras[0]
-    r = CameraRenderer(m.world, spec, seed=0)
+    return m, m.cameras[0], CameraRenderer(m.world, m.cameras[0], seed=0)
+
+
+def _faint_ice_yaw_pairs(n=6):
+    """Rendered 0.5 deg turns on the spot over the yaw-only first-year mission's ice and camera."""
+    m, spec, r = _faint_ice_camera()
     pairs = []
     for k in range(n):
         T0 = se3(euler_zyx_to_matrix(np.radians(53 * k), 0, 0), [0.0, 0.0, m.world.ice_draft + 2.5])  # as the mission turns
@@ -345,12 +349,7 @@ def test_ecc_refinement_that_finds_no_texture_is_not_used():
 def test_ecc_refinement_is_kept_for_turns_and_translation_stays_sparse():
     """Whole-frame alignment is exact for a turn (no parallax) but not for a shift over relief: a pair
     whose sparse fit is mostly translation keeps the sparse fit, with the reason in ``extra``."""
-    from icenav.sim.mission import build
-    from icenav.sim.scenarios import scenario
-
-    m = build(scenario("yaw-firstyear-up"))
-    spec = m.cameras[0]
-    r = CameraRenderer(m.world, spec, seed=0)
+    m, spec, r = _faint_ice_camera()
     T0 = se3(np.eye(3), [0.0, 0.0, m.world.ice_draft + 2.5])
     od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography")
     sparse = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", refine="none")

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -140,7 +141,7 @@ class _Keyframe:
     frames: int = 0
     expired: bool = False
     fit_last: tuple | None = None  # the plane fit's camera (R, t), keyframe -> newest frame
-    dense: np.ndarray | None = None  # the keyframe's ECC frame (``refine: ecc``)
+    dense: Callable[[], np.ndarray] | None = None  # the keyframe's ECC frame, made when first needed (``refine: ecc``)
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -305,8 +306,9 @@ class CameraOdometry:
             self._kf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
         dense = p.refine == "ecc" and self.method != "essential"
-        d0 = self._dense(h0, img0) if dense else None
-        d1 = self._dense(h1, img1) if dense else None
+        # the ECC frames, made only when a pair is refined (most translating pairs are not): _dense caches them
+        d0 = (lambda: self._dense(h0, img0)) if dense else None
+        d1 = (lambda: self._dense(h1, img1)) if dense else None
         if p.keyframe_max > 0 and self.method != "essential":
             kf = self._kf
             go_on = (kf is not None and not kf.expired and kf.t_last == t0 and kf.frames < p.keyframe_max
@@ -332,7 +334,7 @@ class CameraOdometry:
         return index - index % self.p.keyframe_max
 
     def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None) -> Motion:
-        """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0, d1 when given)."""
+        """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0(), d1() when given)."""
         p = self.p
         f0 = self._features(h0)
         if len(f0) < p.min_tracks:
@@ -393,7 +395,8 @@ class CameraOdometry:
                       covariance=cov, valid=True, extra=extra)
 
     def _refined(self, m: Motion, d0, d1, a0, a1, t0, t1, altitude, start=None) -> Motion:
-        """A metric fit ``m`` of the tracks a0 -> a1 refined by ECC between the frames' ECC images: the
+        """A metric fit ``m`` of the tracks a0 -> a1 refined by ECC between the frames' ECC images
+        (``d0()``, ``d1()``, made only for a pair that is refined): the
         pixel homography of the tracks' undistorted points, refined, sampled on a grid and fitted
         again.  The covariance and inlier count stay the sparse fit's (the grid points are not
         measurements); ``m`` itself when ECC or the refit fails."""
@@ -409,7 +412,7 @@ class CameraOdometry:
         f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
         u0, u1 = self.normalised(a0) * f + cc, self.normalised(a1) * f + cc
         H0, _ = cv2.findHomography(u0, u1, cv2.RANSAC, p.ransac_px)
-        H, rho = (None, 0.0) if H0 is None else refine_homography(d0, d1, H0, p.ecc_scale, self._ecc_maps()[2],
+        H, rho = (None, 0.0) if H0 is None else refine_homography(d0(), d1(), H0, p.ecc_scale, self._ecc_maps()[2],
                                                                  p.ecc_iterations, p.ecc_eps)
         mr = None
         if H is not None and rho < p.ecc_min_rho:

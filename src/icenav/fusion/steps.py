@@ -153,7 +153,7 @@ class StepBuilder:
         self.cam = _Stream()
         self.t_last: float | None = None
         self.dropped = Counter()
-        self._robust_v = np.zeros(3)  # last robust sonar velocity (x, y, yaw per s)
+        self._robust_v = np.zeros(3)  # last robust sonar body twist (vx, vy, yaw rate), per s
         self._robust_cam: tuple[Motion, float] | None = None  # last robust camera motion and its dt
         self._sonar_seen_valid = False
         self._t_start = -math.inf
