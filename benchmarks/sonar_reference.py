@@ -4,9 +4,11 @@ Simulates each scenario with the sonar alone (the cameras do not change the sona
 odometry and prints the maximum accumulated and average frame-to-frame errors, and pairs/s.
 
     .venv/bin/python benchmarks/sonar_reference.py [--method lk-rigid] [--data DIR] [--distance-scale F]
+        [--only NAME ...] [--param key=value ...]
 """
 
 import argparse
+import json
 import os
 import time
 from pathlib import Path
@@ -38,7 +40,10 @@ def main():
     ap.add_argument("--data", type=Path, default=Path("/tmp/icenav-sonar-reference"))
     ap.add_argument("--distance-scale", type=float, default=1.0, help="shorten every scenario (1 = full length)")
     ap.add_argument("--only", nargs="*", default=None)
+    ap.add_argument("--param", action="append", default=[], help="estimator parameter, key=value (JSON value)")
     args = ap.parse_args()
+    params = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.param)}
+    tag = "".join(f"-{k}{v}" for k, v in params.items())
     cv2.setNumThreads(1)
     rows = []
     for name in args.only or TABLE22:
@@ -51,11 +56,11 @@ def main():
             simulate(cfg, ds_path, overwrite=True)
         ds = Dataset(ds_path)
         t = time.perf_counter()
-        res = run_sonar_odometry(ds, args.data / "runs" / f"{name}-{args.method}", args.method)
+        res = run_sonar_odometry(ds, args.data / "runs" / f"{name}-{args.method}{tag}", args.method, params=params)
         pps = res["pairs"] / (time.perf_counter() - t)
         e = dissertation_errors(res["trajectory"], ds.truth_poses())
         rows.append((name, e, res, pps))
-    print(f"\nsonar odometry '{args.method}', max accumulated error (% of distance; yaw % of rotation), "
+    print(f"\nsonar odometry '{args.method}'{' ' + json.dumps(params) if params else ''}, max accumulated error (% of distance; yaw % of rotation), "
           "ours / dissertation Table 22 / issue target\n")
     print("| scenario | distance | valid pairs | x | y | yaw | frame-to-frame x, y (mm), yaw (deg) | pairs/s |")
     print("|---|---|---|---|---|---|---|---|")

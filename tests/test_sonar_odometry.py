@@ -242,3 +242,51 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
 def test_unknown_sonar_noise_model_is_a_clear_error():
     with pytest.raises(ConfigError, match="noise_model"):
         make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")
+
+
+def _sway_tracks(monkeypatch, **params):
+    """lk-rigid's tracks over rendered flat, noise-free first-year ice while the sonar sways 10.5 mm
+    (what a 1 deg turn moves it, 0.6 m ahead of the body origin), beside where the ice truly went:
+    (LK row displacement, true row displacement) of every track."""
+    import icenav.sonar.odometry.lk_rigid as lk_module
+
+    world = IceWorld("first-year", 3, [], relief_scale=0.0)
+    spec = SonarSpec(noise_floor=0.0, ringing=0.0)
+    g = spec.geometry
+    r = SonarRenderer(world, spec, seed=3)
+    z = world.ice_draft + 2.5
+    poses = [se3(euler_zyx_to_matrix(np.pi / 2, 0, 0), [50.0 + 0.0105 * i, 0.0, z]) for i in range(3)]
+    frames = [r.render(T, i)[0] for i, T in enumerate(poses)]
+    seen = []
+    real = lk_module.motion_from_tracks
+    monkeypatch.setattr(lk_module, "motion_from_tracks", lambda g_, a0, a1, *a, **k: seen.append((a0, a1)) or real(g_, a0, a1, *a, **k))
+    est = make_estimator("lk-rigid", g, **params)
+    lk, truth = [], []
+    for i in range(2):
+        est.estimate(frames[i], frames[i + 1], 0.2 * i, 0.2 * i + 0.2, 2.5 + float(g.T_body_sensor[2, 3]))
+        a0, a1 = seen[-1]
+        P = flat_ice_points(g, poses[i] @ g.T_body_sensor, world.ice_draft)
+        rows, cols = np.round(a0[:, 1]).astype(int), np.round(a0[:, 0]).astype(int)
+        # the ice point under each track's start (cell centre), and where it is seen next
+        r0, c0 = project_to_polar(g, poses[i] @ g.T_body_sensor, P[rows, cols])
+        r1, _ = project_to_polar(g, poses[i + 1] @ g.T_body_sensor, P[rows, cols])
+        ok = np.isfinite(r1) & (r0 >= 0) & (r1 >= 0)
+        lk.append((a1[:, 1] - a0[:, 1])[ok])
+        truth.append((r1 - r0)[ok])
+    return np.concatenate(lk), np.concatenate(truth)
+
+
+def test_sub_bin_range_motion_is_tracked_at_its_size(monkeypatch):
+    """A sway moves the ice by -0.15..+0.15 range bins across the fan.  With the light blur alone
+    (0.5 px) LK reads those sub-bin motions 13 % too long (the range speckle is critically sampled),
+    and the fit turns that into yaw: 1 deg turns measured 0.5 % short.  A 1.0 px range blur reads them
+    within 5 %; the default 1.3 px (best on the translating reference missions) 5-8 % short."""
+
+    def slope(**params):
+        lk, truth = _sway_tracks(monkeypatch, **params)
+        assert np.abs(truth).max() > 0.1
+        return float(np.sum(lk * truth) / np.sum(truth * truth))
+
+    assert slope(range_blur_sigma=0.5) > 1.08
+    assert 0.95 < slope(range_blur_sigma=1.0) < 1.06
+    assert 0.9 < slope() < 0.97

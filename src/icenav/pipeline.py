@@ -113,19 +113,21 @@ def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress
 
 
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
-                       altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+                       altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
+                       params: dict | None = None) -> dict:
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
-    ``trajectories/<sonar>.tum``.  Returns a summary (pairs, valid, paths)."""
+    ``trajectories/<sonar>.tum``.  ``params``: the estimator's own parameters (e.g. ``LKRigidParams``,
+    prep and fit fields included).  Returns a summary (pairs, valid, paths)."""
     from .sonar.odometry import make_estimator
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
-    est = make_estimator(method, s.geometry)
+    est = make_estimator(method, s.geometry, **(params or {}))
     alt_at = _altitude_series(ds, altitude)
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "params": params or {}, "sensor": s.id, "dataset": str(ds.path),
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude})
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
@@ -154,7 +156,7 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "params": params or {}, "sensor": s.id, "dataset": str(ds.path),
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude,
                                                            **dict(params or {})})
 

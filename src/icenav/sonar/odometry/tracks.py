@@ -29,6 +29,22 @@ from .base import body_motion, rigid_fit_covariance
 @dataclass
 class PrepParams:
     blur_sigma: float = 0.5  # light: speckle is the texture that is tracked (swept: 0.5-0.8 best, 2.0 doubles the yaw error)
+    #: px along range (rows); None: ``blur_sigma``.  Range speckle is critically sampled (the matched
+    #: filter's 1.3-bin lobe) and LK's bilinear interpolation misreads sub-bin range motion on it: with
+    #: 0.5 px a sway's -0.15..+0.15-bin range motions were read 13 % long (2x cubic upsampling: 28 %
+    #: short), and the fit turned that into yaw, because on a 45 deg fan sway and yaw are nearly one
+    #: direction: 1 deg turns 0.5 % short (tests/test_sonar_odometry.py).  Swept on the reference
+    #: missions (benchmarks/sonar_reference.py --param range_blur_sigma=S), max accumulated error %:
+    #:
+    #:   S    yaw-only FY / MY / platelet / frazil   s-curve x / y / yaw   rectangle x / y   surge x / y
+    #:   0.5  0.285 / 0.421 / 0.203 / 0.136         0.212 / 0.283 / 0.154  0.556 / 0.639      0.050 / 1.550
+    #:   1.0  0.145 / 0.325 / 0.166 / 0.105         0.231 / 0.218 / 0.131  0.459 / 0.303      0.071 / 0.885
+    #:   1.3  0.140 / 0.329 / 0.204 / 0.139         0.282 / 0.217 / 0.137  0.323 / 0.141      0.092 / 0.411
+    #:   1.6  0.156 / 0.392 / 0.239 / 0.205         0.397 / 0.192 / 0.168  0.459 / 0.539      0.122 / 0.155
+    #:
+    #: More blur steadies the yaw while translating (surge final yaw 2.50, 1.72, 1.19, 0.69 deg) but
+    #: scales x (surge, s-curve x grow) and, past 1.0-1.3, loses yaw turning on the spot
+    range_blur_sigma: float | None = 1.3
     flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
     near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives (at most a tenth of the window)
     edge_beams: int = 4  # beams at each fan border left out
@@ -75,7 +91,8 @@ def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
-    blur = cv2.GaussianBlur(img, (0, 0), p.blur_sigma) if p.blur_sigma > 0 else img
+    sy = p.blur_sigma if p.range_blur_sigma is None else p.range_blur_sigma
+    blur = cv2.GaussianBlur(img, (0, 0), p.blur_sigma, sigmaY=sy) if max(p.blur_sigma, sy) > 0 else img
     signal = (blur >= p.signal_min).astype(np.uint8) * 255
     mask = cv2.erode(cv2.bitwise_and(signal, fixed_mask), np.ones((5, 5), np.uint8))
     if p.flatten_sigma > 0:
