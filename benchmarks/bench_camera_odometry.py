@@ -79,7 +79,7 @@ def main():
             print(f"| {method} | {ice} | {fps:.1f} | {1e3 / fps:.1f} | {st} | {valid}/{args.frames} | {rms(ey, 1e3)} | {rms(et, 1e3)} | {ok} |")
         n = args.frames * len(data)
         print(f"| {method} | all | {n / total:.1f} | {1e3 * total / n:.1f} |" + " |" * len(STAGES) + " | | | "
-              + ("ok" if method != "auto" or n / total >= 30 else "MISSED") + " |")
+              + ("" if method != "auto" else "ok" if n / total >= 30 else "MISSED") + " |")
 
 
 if __name__ == "__main__":
