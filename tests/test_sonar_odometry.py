@@ -290,3 +290,24 @@ def test_sub_bin_range_motion_is_tracked_at_its_size(monkeypatch):
     assert slope(range_blur_sigma=0.5) > 1.08
     assert 0.95 < slope(range_blur_sigma=1.0) < 1.06
     assert 0.9 < slope() < 0.97
+
+
+def test_run_config_and_estimator_agree_on_the_range_blur():
+    from icenav.config import RunConfig
+    from icenav.sonar.odometry.tracks import PrepParams
+
+    assert RunConfig().sonar.range_blur_sigma == PrepParams().range_blur_sigma
+
+
+def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny_dataset):
+    import yaml
+    from typer.testing import CliRunner
+
+    from icenav.cli import app
+
+    runner = CliRunner()
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "a"), "--range-blur", "0.8"])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((tmp_path / "a" / "odometry" / "fls.config.yaml").read_text())["params"] == {"range_blur_sigma": 0.8}
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "b"), "--range-blur", "-1"])
+    assert r.exit_code != 0 and "range_blur_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output

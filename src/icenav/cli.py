@@ -398,12 +398,18 @@ def odometry_sonar(
     method: str = typer.Option("lk-rigid", help="lk-rigid | farneback | ecc | phase-correlation"),
     sensor: Optional[str] = typer.Option(None, help="sonar id (default: the first)"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
+    range_blur: Optional[float] = typer.Option(None, help="px, Gaussian sigma along range before tracking (0.5 across "
+                                                          "beams; default: the run config's, `icenav config dump`)"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
+    from .config import SonarOdometryConfig
     from .pipeline import run_sonar_odometry
 
+    given = {"range_blur_sigma": range_blur} if range_blur is not None else {}
+    cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
-                         lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb))
+                         lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
+                                                       params=cfg.params()))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 

@@ -301,6 +301,13 @@ class SonarOdometryConfig(_Model):
     method: Literal["lk-rigid", "farneback", "ecc", "phase-correlation"] = Field(
         "lk-rigid", description="sonar motion estimator (chapter 7; phase-correlation: Hurtos et al. 2015)")
     sensor: str | None = Field(None, description="sonar id (default: the dataset's first)")
+    range_blur_sigma: float = Field(1.3, ge=0, description="px, Gaussian sigma along range before tracking (0.5 across "
+                                                           "beams): range speckle is critically sampled and lighter blur "
+                                                           "misreads sub-bin range motion, which the fit turns into yaw")
+
+    def params(self) -> dict:
+        """The estimator parameters this config sets."""
+        return {"range_blur_sigma": self.range_blur_sigma}
 
 
 class CameraOdometryConfig(_Model):

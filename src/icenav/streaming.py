@@ -185,7 +185,7 @@ class PairEstimator:
         if kind == 0:
             from .sonar.odometry import make_estimator
 
-            self.est = make_estimator(cfg.sonar.method, sensor.geometry)
+            self.est = make_estimator(cfg.sonar.method, sensor.geometry, **cfg.sonar.params())
             self.lever_z = float(sensor.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
         else:
             from .camera.odometry import CameraOdometry
