@@ -5,7 +5,7 @@ uniform light, with the Lucas-Kanade tracks compared with the exact projections 
 sparse and ECC-refined (the refinement's motion gate off; "ECC kept": pairs whose refinement passed
 its correlation gate, the others are the sparse fit).
 
-    .venv/bin/python benchmarks/camera_track_bias.py [--ice platelet ...] [--pairs 20] [--relief 0]
+    .venv/bin/python benchmarks/camera_track_bias.py [--ice platelet ...] [--pairs 20] [--relief 0] [--param key=value ...]
 
 Measured 2026-12-15 (platelet, flat, 30 pairs of 0.25 deg + 5 cm): tracks short of the motion by
 0.148 px of 9.2 px under the lamp, 0.002 px under uniform light, so the fitted turn was 1.7 % short
@@ -15,6 +15,7 @@ change the yaw or step ratios at all (the step ratio there, 0.976, is the relief
 """
 
 import argparse
+import json
 import dataclasses
 import os
 
@@ -56,12 +57,13 @@ def exact_pixels(K, px, C0, C1, ice_z):
     return np.column_stack([K.fx * ud + K.cx, K.fy * vd + K.cy])
 
 
-def measure(ice: str, lighting: str, motion: str, n: int, relief: float) -> dict:
+def measure(ice: str, lighting: str, motion: str, n: int, relief: float, params: dict | None = None) -> dict:
     world = IceWorld(ice, 3, [], relief_scale=relief)
     spec, r = renderer(world, lighting)
     K, Tbc = spec.intrinsics, spec.T_body_sensor
-    ests = {"sparse": CameraOdometry(K, Tbc, "homography", keyframe_max=0, refine="none"),
-            "ecc": CameraOdometry(K, Tbc, "homography", keyframe_max=0, ecc_rotation_share=0.0)}
+    p = {"keyframe_max": 0, **(params or {})}
+    ests = {"sparse": CameraOdometry(K, Tbc, "homography", **{**p, "refine": "none"}),
+            "ecc": CameraOdometry(K, Tbc, "homography", **{"ecc_rotation_share": 0.0, **p})}
     dyaw, step = MOTIONS[motion]
     out = {k: {"yaw": [], "step": []} for k in ests}
     bias, valid, refined = [], 0, 0
@@ -98,7 +100,9 @@ def main():
     ap.add_argument("--ice", nargs="*", default=["platelet"])
     ap.add_argument("--pairs", type=int, default=20)
     ap.add_argument("--relief", type=float, default=0.0, help="relief scale (0: flat ice, tracks checked against exact motion)")
+    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (JSON value)")
     args = ap.parse_args()
+    params = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.param)}
     cv2.setNumThreads(1)
     print(f"\nrendered pairs, {args.pairs} per row, relief {args.relief:g}: turn 0.25 deg, surge 5 cm, both; "
           "ratios estimated / true (turn rows: step in mm; surge rows: yaw in mdeg)\n")
@@ -107,7 +111,7 @@ def main():
     for ice in args.ice:
         for lighting in ("lamp", "uniform"):
             for motion in MOTIONS:
-                r = measure(ice, lighting, motion, args.pairs, args.relief)
+                r = measure(ice, lighting, motion, args.pairs, args.relief, params)
                 print(f"| {ice} | {lighting} | {motion} | {r['valid']}/{args.pairs} | {r['refined']} | {r['bias_px']:+.3f} | "
                       f"{r['yaw sparse']:.4f} | {r['yaw ecc']:.4f} | {r['step sparse']:.4f} | {r['step ecc']:.4f} |", flush=True)
 
