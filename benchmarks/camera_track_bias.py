@@ -12,6 +12,10 @@ Measured 2026-12-15 (platelet, flat, 30 pairs of 0.25 deg + 5 cm): tracks short 
 (0.1 % under uniform light); a flat field from the mean of 16 frames removed two thirds of the track
 bias but only a third of the yaw bias, and on the s-curve mission's own platelet frames it did not
 change the yaw or step ratios at all (the step ratio there, 0.976, is the relief and the altimeter).
+Measured 2026-12-16, ``--param flatten_sigma=8`` (default 20): platelet track bias -0.151 -> -0.015 px,
+yaw 0.977 -> 0.996, step 1.016 -> 1.002 (turn + surge, lamp); frazil unchanged; but camera odometry of
+the whole s-curve mission with it: platelet yaw ratio 0.984 -> 0.986, step 0.968 -> 0.970, fused
+0.296/0.213/0.140 -> 0.291/0.214/0.138 % (noise), so the default stays.
 """
 
 import argparse
