@@ -5,6 +5,7 @@ them with each noise model, and prints the maximum accumulated errors of sonar a
 fused; then iSAM2 against batch, and the dropout mission against the same mission without dropouts.
 
     .venv/bin/python benchmarks/fusion_reference.py [--data DIR] [--only NAME ...] [--noise inliers covariance] [--isam2]
+        [--set key=value ...]   (FusionConfig overrides, JSON values: --set camera_gate=12.59)
 """
 
 import argparse
@@ -43,7 +44,7 @@ def _pct(e, k):
     return a.percent
 
 
-def evaluate(name, noises, isam2=False, figures=None, data=DATA):
+def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None):
     ds_path, run = prepare(name, data, log=lambda s: print(s, file=sys.stderr, flush=True))
     ds = Dataset(ds_path, check_images=False)
     truth = ds.truth_poses()
@@ -56,13 +57,13 @@ def evaluate(name, noises, isam2=False, figures=None, data=DATA):
     extra = {}
     trajs = {"truth": truth, "sonar": integrate(son, son[0].t0), "camera": integrate(cam, cam[0].t0)}
     for noise in noises:
-        r = fuse(son, cam, FusionConfig(noise=noise), nav, covariances=False)
+        r = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise}), nav, covariances=False)
         trajs[f"fused {noise}"] = r.trajectory
         out[f"fused-{noise}"] = dissertation_errors(r.trajectory, truth)
         extra[f"camera gated {noise}"] = sum(v for k, v in r.dropped.items() if "gated" in k)
         extra[f"nodes/s {noise}"] = r.nodes / r.seconds
         if isam2:
-            ri = fuse(son, cam, FusionConfig(noise=noise, smoother="isam2"), nav, covariances=False)
+            ri = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise, "smoother": "isam2"}), nav, covariances=False)
             extra[f"isam2-batch mm {noise}"] = 1000 * float(np.abs(ri.trajectory.positions - r.trajectory.positions).max())
     if figures is not None:
         from icenav.evaluation.figures import trajectory_figure
@@ -79,14 +80,18 @@ def main():
     ap.add_argument("--data", type=Path, default=DATA, help="datasets and odometry of fusion_data.py")
     ap.add_argument("--json", type=Path, default=None, help="default: DATA/fusion_reference.json")
     ap.add_argument("--figures", type=Path, default=None, help="one trajectory plot per scenario (default: DATA/figures)")
+    ap.add_argument("--set", action="append", default=[], help="FusionConfig override, key=value (JSON value)")
     args = ap.parse_args()
+    overrides = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.set)}
     args.json = args.json or args.data / "fusion_reference.json"
     args.figures = args.figures or args.data / "figures"
     names = args.only or DEFAULT
     results = {}
     for name in names:
-        results[name] = evaluate(name, args.noise, args.isam2, args.figures, args.data)
+        results[name] = evaluate(name, args.noise, args.isam2, args.figures, args.data, overrides)
     cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
+    if overrides:
+        print(f"\nfusion config overrides: {json.dumps(overrides)}")
     print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"
           f" targets: fused <= best single sensor, x,y <= {TARGET['x']} %, yaw <= {TARGET['yaw']} %\n")
     fcols = [c for c in cols if c.startswith("fused")]
