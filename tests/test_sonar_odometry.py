@@ -308,6 +308,22 @@ def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny
     runner = CliRunner()
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "a"), "--range-blur", "0.8"])
     assert r.exit_code == 0, r.output
-    assert yaml.safe_load((tmp_path / "a" / "odometry" / "fls.config.yaml").read_text())["params"] == {"range_blur_sigma": 0.8}
+    assert yaml.safe_load((tmp_path / "a" / "odometry" / "fls.config.yaml").read_text())["range_blur_sigma"] == 0.8
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "b"), "--range-blur", "-1"])
     assert r.exit_code != 0 and "range_blur_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+
+
+@pytest.mark.parametrize("sx, sy", [(0.0, 1.3), (0.5, 0.0), (0.0, 0.0)])
+def test_a_zero_blur_on_either_axis_is_no_blur_there(sx, sy):
+    """A blur along one axis leaves a frame that varies only along the other untouched."""
+    from icenav.sonar.odometry.tracks import PrepParams, prepare, static_mask
+
+    g = SonarGeometry.blueview_p900_45()
+    rng = np.random.default_rng(0)
+    p = PrepParams(blur_sigma=sx, range_blur_sigma=sy, flatten_sigma=0.0)
+    across = np.tile(rng.integers(0, 255, g.n_beams).astype(np.uint8), (g.n_bins, 1))  # varies across beams only
+    along = np.tile(rng.integers(0, 255, (g.n_bins, 1)).astype(np.uint8), (1, g.n_beams))  # along range only
+    if sx == 0:
+        assert np.array_equal(prepare(across, p, static_mask(g, p))[0], across)
+    if sy == 0:
+        assert np.array_equal(prepare(along, p, static_mask(g, p))[0], along)

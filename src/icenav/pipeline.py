@@ -127,8 +127,9 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "params": params or {}, "sensor": s.id, "dataset": str(ds.path),
-                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude})
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
+                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude,
+                                                           **dict(params or {})})
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
@@ -156,7 +157,7 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "params": params or {}, "sensor": s.id, "dataset": str(ds.path),
+    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
                                                            "altitude": "nav/altitude.csv" if altitude is None else altitude,
                                                            **dict(params or {})})
 

@@ -29,7 +29,7 @@ from .base import body_motion, rigid_fit_covariance
 @dataclass
 class PrepParams:
     blur_sigma: float = 0.5  # light: speckle is the texture that is tracked (swept: 0.5-0.8 best, 2.0 doubles the yaw error)
-    #: px along range (rows); None: ``blur_sigma``.  Range speckle is critically sampled (the matched
+    #: px along range (rows; ``blur_sigma`` is across beams).  Range speckle is critically sampled (the matched
     #: filter's 1.3-bin lobe) and LK's bilinear interpolation misreads sub-bin range motion on it: with
     #: 0.5 px a sway's -0.15..+0.15-bin range motions were read 13 % long (2x cubic upsampling: 28 %
     #: short), and the fit turned that into yaw, because on a 45 deg fan sway and yaw are nearly one
@@ -44,7 +44,7 @@ class PrepParams:
     #:
     #: More blur steadies the yaw while translating (surge final yaw 2.50, 1.72, 1.19, 0.69 deg) but
     #: scales x (surge, s-curve x grow) and, past 1.0-1.3, loses yaw turning on the spot
-    range_blur_sigma: float | None = 1.3
+    range_blur_sigma: float = 1.3
     flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
     near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives (at most a tenth of the window)
     edge_beams: int = 4  # beams at each fan border left out
@@ -91,8 +91,9 @@ def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if img.dtype != np.uint8:
         img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
-    sy = p.blur_sigma if p.range_blur_sigma is None else p.range_blur_sigma
-    blur = cv2.GaussianBlur(img, (0, 0), p.blur_sigma, sigmaY=sy) if max(p.blur_sigma, sy) > 0 else img
+    sx, sy = p.blur_sigma, p.range_blur_sigma
+    # a zero sigma is no blur on that axis (a 1-tap kernel: OpenCV cannot size a kernel from sigma 0)
+    blur = cv2.GaussianBlur(img, (0 if sx > 0 else 1, 0 if sy > 0 else 1), sx, sigmaY=sy) if max(sx, sy) > 0 else img
     signal = (blur >= p.signal_min).astype(np.uint8) * 255
     mask = cv2.erode(cv2.bitwise_and(signal, fixed_mask), np.ones((5, 5), np.uint8))
     if p.flatten_sigma > 0:
