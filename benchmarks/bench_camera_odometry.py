@@ -20,7 +20,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from icenav.camera.odometry import CameraOdometry  # noqa: E402
-from icenav.config import CameraConfig  # noqa: E402
+from icenav.config import CameraConfig, parse_assignments  # noqa: E402
 from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3, se3_inverse  # noqa: E402
 from icenav.sim.camera import CameraRenderer  # noqa: E402
 from icenav.sim.mission import camera_spec  # noqa: E402
@@ -46,10 +46,10 @@ def frames(ice: str, n: int):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=60, help="frames per ice type")
-    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (JSON value)")
+    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (YAML value: 1.3, plane, [1, 2])")
     args = ap.parse_args()
     cv2.setNumThreads(1)
-    params = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.param)}
+    params = parse_assignments(args.param)
     data = {ice: frames(ice, args.frames) for ice in ICE}
     print(f"\ncamera odometry on one core, 640 x 480, {args.frames} pairs per ice type in stream order"
           f"{' ' + json.dumps(params) if params else ''} (budget: auto >= 30 frames/s)\n")

@@ -19,7 +19,6 @@ the whole s-curve mission with it: platelet yaw ratio 0.984 -> 0.986, step 0.968
 """
 
 import argparse
-import json
 import dataclasses
 import os
 
@@ -30,7 +29,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from icenav.camera.odometry import CameraOdometry  # noqa: E402
-from icenav.config import CameraConfig  # noqa: E402
+from icenav.config import CameraConfig, parse_assignments  # noqa: E402
 from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3, se3_inverse  # noqa: E402
 from icenav.sim.camera import CameraRenderer  # noqa: E402
 from icenav.sim.mission import camera_spec  # noqa: E402
@@ -104,9 +103,9 @@ def main():
     ap.add_argument("--ice", nargs="*", default=["platelet"])
     ap.add_argument("--pairs", type=int, default=20)
     ap.add_argument("--relief", type=float, default=0.0, help="relief scale (0: flat ice, tracks checked against exact motion)")
-    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (JSON value)")
+    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (YAML value: 1.3, plane, [1, 2])")
     args = ap.parse_args()
-    params = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.param)}
+    params = parse_assignments(args.param)
     cv2.setNumThreads(1)
     print(f"\nrendered pairs, {args.pairs} per row, relief {args.relief:g}: turn 0.25 deg, surge 5 cm, both; "
           "ratios estimated / true (turn rows: step in mm; surge rows: yaw in mdeg)\n")

@@ -5,7 +5,7 @@ them with each noise model, and prints the maximum accumulated errors of sonar a
 fused; then iSAM2 against batch, and the dropout mission against the same mission without dropouts.
 
     .venv/bin/python benchmarks/fusion_reference.py [--data DIR] [--only NAME ...] [--noise inliers covariance] [--isam2]
-        [--set key=value ...]   (FusionConfig overrides, JSON values: --set camera_gate=12.59)
+        [--set key=value ...]   (FusionConfig overrides, YAML values: --set camera_gate=12.59)
 """
 
 import argparse
@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 from fusion_data import DATA, DEFAULT, prepare  # noqa: E402
 
-from icenav.config import FusionConfig  # noqa: E402
+from icenav.config import FusionConfig, parse_assignments  # noqa: E402
 from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
@@ -80,9 +80,9 @@ def main():
     ap.add_argument("--data", type=Path, default=DATA, help="datasets and odometry of fusion_data.py")
     ap.add_argument("--json", type=Path, default=None, help="default: DATA/fusion_reference.json")
     ap.add_argument("--figures", type=Path, default=None, help="one trajectory plot per scenario (default: DATA/figures)")
-    ap.add_argument("--set", action="append", default=[], help="FusionConfig override, key=value (JSON value)")
+    ap.add_argument("--set", action="append", default=[], help="FusionConfig override, key=value (YAML value: 1.3, plane, [1, 2])")
     args = ap.parse_args()
-    overrides = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.set)}
+    overrides = parse_assignments(args.set)
     args.json = args.json or args.data / "fusion_reference.json"
     args.figures = args.figures or args.data / "figures"
     names = args.only or DEFAULT

@@ -18,6 +18,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 
 import cv2  # noqa: E402
 
+from icenav.config import parse_assignments  # noqa: E402
 from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
 from icenav.evaluation.metrics import TABLE22  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
@@ -40,9 +41,9 @@ def main():
     ap.add_argument("--data", type=Path, default=Path("/tmp/icenav-sonar-reference"))
     ap.add_argument("--distance-scale", type=float, default=1.0, help="shorten every scenario (1 = full length)")
     ap.add_argument("--only", nargs="*", default=None)
-    ap.add_argument("--param", action="append", default=[], help="estimator parameter, key=value (JSON value)")
+    ap.add_argument("--param", action="append", default=[], help="estimator parameter, key=value (YAML value: 1.3, plane, [1, 2])")
     args = ap.parse_args()
-    params = {k: json.loads(v) for k, v in (p.split("=", 1) for p in args.param)}
+    params = parse_assignments(args.param)
     tag = "".join(f"-{k}{v}" for k, v in params.items())
     cv2.setNumThreads(1)
     rows = []

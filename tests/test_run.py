@@ -16,7 +16,8 @@ from typer.testing import CliRunner
 
 from conftest import tiny_config
 from icenav.cli import app
-from icenav.config import RunConfig
+from icenav.config import RunConfig, parse_assignments
+from icenav.core.errors import ConfigError
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry
 from icenav.io.tables import read_csv
 from icenav.io.tum import read_tum
@@ -220,6 +221,14 @@ def test_config_dump_round_trips():
     r = runner.invoke(app, ["config", "dump"])
     assert r.exit_code == 0
     assert RunConfig(**yaml.safe_load(r.output)) == RunConfig()
+
+
+def test_parameter_assignments_read_yaml_values():
+    got = parse_assignments(["range_blur_sigma=1.3", "noise_model=plane", "pixel_sigma=[1, 2]", "adaptive=false"])
+    assert got == {"range_blur_sigma": 1.3, "noise_model": "plane", "pixel_sigma": [1, 2], "adaptive": False}
+    for bad in ("range_blur_sigma", "=3", "x=[1,"):
+        with pytest.raises(ConfigError, match="--param"):
+            parse_assignments([bad])
 
 
 def test_merged_events_put_sonar_first_on_a_tie():

@@ -157,6 +157,21 @@ def load_yaml_config(path: str | Path, model: type[_Model], base: dict | None = 
         raise ConfigError(format_validation_error(str(path), e)) from None
 
 
+def parse_assignments(items, source: str = "--param") -> dict:
+    """``["key=value", ...]`` -> ``{key: value}``, each value read as a YAML scalar or list (``1.3``,
+    ``plane``, ``[1, 2]``, ``true``), so a bare word needs no JSON quotes."""
+    out = {}
+    for item in items or ():
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ConfigError(f"{source} {item!r}: expected key=value")
+        try:
+            out[key.strip()] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ConfigError(f"{source} {item!r}: value is not valid YAML") from None
+    return out
+
+
 def deep_merge(a: dict, b: dict) -> dict:
     out = dict(a)
     for k, v in b.items():
