@@ -433,6 +433,19 @@ def _sonar_cov(motions, c3):
     return out
 
 
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_sonar_correlation_share_is_kept_and_variances_are_untouched(share):
+    son, cam = _streams(duration=5.0)
+    c3 = np.array([[1e-6, 0.0, 0.0], [0.0, 4e-6, -3e-7], [0.0, -3e-7, 5e-8]])  # sway-yaw correlation -0.67
+    steps, _ = build_steps(_sonar_cov(son, c3), [], FusionConfig(noise="covariance", sonar_correlation=share))
+    inner = [s for s in steps if s.sonar.source == "measured"]
+    assert inner
+    for s in inner:
+        f = s.sonar.cov[0, 0] / 1e-6  # the step's share of its pairs' durations
+        np.testing.assert_allclose(np.diag(s.sonar.cov), f * np.diag(c3), rtol=1e-9)
+        np.testing.assert_allclose(s.sonar.cov[1, 2], f * share * c3[1, 2], rtol=1e-9, atol=1e-20)
+
+
 def test_wild_camera_pairs_are_gated_and_a_consistent_camera_is_not():
     son, cam = _streams(duration=20.0)
     son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-7]))

@@ -271,6 +271,9 @@ class StepBuilder:
                 self._sonar_seen_valid = True
             d += v * ov
             c = _sonar_cov(m)
+            if c is not None and cfg.sonar_correlation < 1:
+                var = np.diag(np.diag(c))
+                c = var + cfg.sonar_correlation * (c - var)
             if cfg.noise == "covariance" and c is not None:
                 cov += c * (ov / dur)
             else:
