@@ -8,7 +8,9 @@ from typer.testing import CliRunner
 
 from icenav.cli import app
 from icenav.core.errors import FileFormatError
+from icenav.core.geometry import se3_inverse
 from icenav.io.dataset import Dataset
+from icenav.io.odometry import read_sonar_odometry
 from icenav.io.sonar_files import read_aris, read_oculus, read_sonar_file
 from icenav.pipeline import run_sonar_odometry
 
@@ -52,8 +54,15 @@ def test_import_and_odometry_on_real_samples(tmp_path):
         ds = Dataset(tmp_path / name)
         out = run_sonar_odometry(ds, tmp_path / f"run-{name}")
         assert out["valid"] == out["pairs"] > 0  # near-static scenes: every pair valid ...
-        for T in np.diff(out["trajectory"].positions, axis=0):
-            assert np.linalg.norm(T) < 0.05  # ... and near-zero motion (< 5 cm per frame)
+        # ... and near-zero motion of what the sonar sees: the point at the middle of the fan moves
+        # < 3 cm per frame (measured 0.5-2.0 cm on the ARIS sample, 0.01-0.03 cm on the Oculus pings).
+        # The body's own step is looser: the ARIS fan is narrow, so a sway and a yaw about the fan's
+        # middle look alike (1-6 cm of sway with the matching yaw on this sample)
+        g = next(iter(ds.sensors.values())).geometry
+        mid = np.array([g.position[0] + 0.5 * (g.ranges[0] + g.ranges[-1]), g.position[1], 0.0, 1.0])
+        for m in read_sonar_odometry(out["csv"]):
+            assert np.linalg.norm((se3_inverse(m.T) @ mid - mid)[:3]) < 0.03
+            assert np.linalg.norm(m.T[:3, 3]) < 0.10
 
 
 def test_readers_reject_other_files(tmp_path):

@@ -280,15 +280,19 @@ def test_sub_bin_range_motion_is_tracked_at_its_size(monkeypatch):
     """A sway moves the ice by -0.15..+0.15 range bins across the fan.  With the light blur alone
     (0.5 px) LK reads those sub-bin motions 13 % too long (the range speckle is critically sampled),
     and the fit turns that into yaw: 1 deg turns measured 0.5 % short.  A 1.0 px range blur reads them
-    within 5 %; the default 1.3 px (best on the translating reference missions) 5-8 % short."""
+    within 5 %; the default 1.3 px (best on the translating reference missions) 5-8 % short.  Part of
+    the over-reading was the sensor-fixed range envelope: with each row divided by its mean (the
+    default ``range_profile``) the light blur reads 5 % long."""
 
     def slope(**params):
         lk, truth = _sway_tracks(monkeypatch, **params)
         assert np.abs(truth).max() > 0.1
         return float(np.sum(lk * truth) / np.sum(truth * truth))
 
-    assert slope(range_blur_sigma=0.5) > 1.08
-    assert 0.95 < slope(range_blur_sigma=1.0) < 1.06
+    assert slope(range_blur_sigma=0.5, range_profile=False) > 1.08
+    assert 0.95 < slope(range_blur_sigma=1.0, range_profile=False) < 1.06
+    assert 0.9 < slope(range_profile=False) < 0.97
+    assert 1.02 < slope(range_blur_sigma=0.5) < 1.08
     assert 0.9 < slope() < 0.97
 
 
@@ -297,6 +301,7 @@ def test_run_config_and_estimator_agree_on_the_range_blur():
     from icenav.sonar.odometry.tracks import PrepParams
 
     assert RunConfig().sonar.range_blur_sigma == PrepParams().range_blur_sigma
+    assert RunConfig().sonar.range_profile == PrepParams().range_profile
 
 
 def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny_dataset):
@@ -309,6 +314,9 @@ def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "a"), "--range-blur", "0.8"])
     assert r.exit_code == 0, r.output
     assert yaml.safe_load((tmp_path / "a" / "odometry" / "fls.config.yaml").read_text())["range_blur_sigma"] == 0.8
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "c"), "--no-range-profile"])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((tmp_path / "c" / "odometry" / "fls.config.yaml").read_text())["range_profile"] is False
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "b"), "--range-blur", "-1"])
     assert r.exit_code != 0 and "range_blur_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
 
@@ -320,10 +328,33 @@ def test_a_zero_blur_on_either_axis_is_no_blur_there(sx, sy):
 
     g = SonarGeometry.blueview_p900_45()
     rng = np.random.default_rng(0)
-    p = PrepParams(blur_sigma=sx, range_blur_sigma=sy, flatten_sigma=0.0)
+    p = PrepParams(blur_sigma=sx, range_blur_sigma=sy, flatten_sigma=0.0, range_profile=False)
     across = np.tile(rng.integers(0, 255, g.n_beams).astype(np.uint8), (g.n_bins, 1))  # varies across beams only
     along = np.tile(rng.integers(0, 255, (g.n_bins, 1)).astype(np.uint8), (1, g.n_beams))  # along range only
     if sx == 0:
         assert np.array_equal(prepare(across, p, static_mask(g, p))[0], across)
     if sy == 0:
         assert np.array_equal(prepare(along, p, static_mask(g, p))[0], along)
+
+
+def test_range_profile_division_removes_a_sensor_fixed_range_envelope():
+    """A texture under a range envelope comes out with every lit row at one mean level, unchanged in
+    its shape across beams; rows without returns are not amplified past the floor."""
+    from icenav.sonar.odometry.tracks import PrepParams, _divide_range_profile, static_mask
+
+    g = SonarGeometry.blueview_p900_45()
+    p = PrepParams()
+    fixed = static_mask(g, p)
+    rng = np.random.default_rng(1)
+    texture = rng.uniform(0.5, 1.5, (g.n_bins, g.n_beams))
+    rows = np.arange(g.n_bins)
+    envelope = np.where(rows < 400, 20.0 + 60.0 * np.exp(-rows / 150.0), 0.5)  # lit to row 400, then water
+    img = envelope[:, None] * texture
+    out = _divide_range_profile(img, fixed, p.signal_min)
+    cols = fixed.any(axis=0)
+    means = out[:, cols].mean(axis=1)
+    lit = envelope > p.signal_min
+    np.testing.assert_allclose(means[lit], means[lit].mean(), rtol=1e-4)
+    np.testing.assert_allclose(out[lit] / means[lit, None], img[lit] / img[lit][:, cols].mean(axis=1)[:, None], rtol=1e-5)
+    np.testing.assert_allclose(out[~lit], img[~lit] / 0.05, rtol=1e-5)  # water: divided by the floor only
+    assert make_estimator("lk-rigid", g, range_profile=True).p.prep.range_profile  # reachable by name

@@ -400,12 +400,16 @@ def odometry_sonar(
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
     range_blur: Optional[float] = typer.Option(None, help="px, Gaussian sigma along range before tracking (0.5 across "
                                                           "beams; default: the run config's, `icenav config dump`)"),
+    range_profile: Optional[bool] = typer.Option(None, "--range-profile/--no-range-profile",
+                                                 help="divide each range row by its mean over the beams (default: on)"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
     from .pipeline import run_sonar_odometry
 
     given = {"range_blur_sigma": range_blur} if range_blur is not None else {}
+    if range_profile is not None:
+        given["range_profile"] = range_profile
     cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,

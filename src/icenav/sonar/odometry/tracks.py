@@ -46,6 +46,25 @@ class PrepParams:
     #: scales x (surge, s-curve x grow) and, past 1.0-1.3, loses yaw turning on the spot
     range_blur_sigma: float = 1.3
     flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
+    #: divide each row (range) by its mean over the beams first (the insonification compensation of FLS
+    #: mosaicing, Hurtos et al. 2015, from the frame itself): the elevation pattern, TVG and incidence make
+    #: a range envelope fixed to the sensor, which the local flattening leaves partly inside each LK
+    #: window, holding tracks back toward zero motion.  Rendered flat-ice sways of 0.25 m: yaw error
+    #: +-2.0 -> +-1.2 mdeg per pair (300 pairs); 1 deg turns 0.9967 -> 0.9983 of the turn.  On the
+    #: reference missions (benchmarks/sonar_reference.py, max accumulated error %), off -> on:
+    #:
+    #:   yaw-only FY / MY / platelet / frazil   0.140 / 0.329 / 0.204 / 0.139 -> 0.105 / 0.286 / 0.071 / 0.019
+    #:   s-curve x / y / yaw                    0.282 / 0.217 / 0.137 -> 0.169 / 0.259 / 0.133
+    #:   rectangle x / y                        0.323 / 0.141 -> 0.413 / 0.126
+    #:   surge x / y                            0.092 / 0.411 -> 0.068 / 0.377
+    #:
+    #: (the rectangle's sway-to-yaw coupling went 0.0026 -> 0.0001 deg per m of sway; its x is worse
+    #: from yaw errors that follow the ice patches, not the motion)
+    range_profile: bool = True
+    #: rows, Gaussian sigma of that profile along range, for fans of few beams whose row means still hold
+    #: the scene (ARIS: 48).  10 rows on the 256-beam reference missions: yaw-only 0.110 / 0.288 / 0.131 /
+    #: 0.070 % (worse than none); on the ARIS sample the fan middle's motion changed only within its noise
+    range_profile_smooth: float = 0.0
     near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives (at most a tenth of the window)
     edge_beams: int = 4  # beams at each fan border left out
     signal_min: float = 4.0  # counts: only where the ice returns
@@ -96,11 +115,32 @@ def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.
     blur = cv2.GaussianBlur(img, (0 if sx > 0 else 1, 0 if sy > 0 else 1), sx, sigmaY=sy) if max(sx, sy) > 0 else img
     signal = (blur >= p.signal_min).astype(np.uint8) * 255
     mask = cv2.erode(cv2.bitwise_and(signal, fixed_mask), np.ones((5, 5), np.uint8))
+    if p.range_profile:
+        blur = _divide_range_profile(blur, fixed_mask, p.signal_min, smooth=p.range_profile_smooth)
     if p.flatten_sigma > 0:
         f = blur.astype(np.float32)
         env = cv2.GaussianBlur(f, (0, 0), p.flatten_sigma) + 2.0
         blur = cv2.convertScaleAbs(f / env, alpha=80.0)
+    elif blur.dtype != np.uint8:
+        blur = cv2.convertScaleAbs(blur)
     return blur, mask
+
+
+def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: float, floor: float = 0.05,
+                          smooth: float = 0.0) -> np.ndarray:
+    """``img`` with each row divided by its mean over the fan's beams, relative to the mean level of the
+    rows with ice returns (mean above ``signal_min``); a row is never divided by less than ``floor``
+    times that level (the far-range fade is flattened too, the water beyond it is not amplified)."""
+    f = img.astype(np.float32)
+    cols = fixed_mask.any(axis=0)
+    prof = f[:, cols].mean(axis=1) if cols.any() else f.mean(axis=1)
+    if smooth > 0:  # the envelope, not the scene: a row mean over few beams (ARIS: 48) still holds the scene
+        prof = cv2.GaussianBlur(prof.reshape(-1, 1), (1, 0), 0, sigmaY=smooth).ravel()
+    lit = prof >= signal_min
+    if not lit.any():
+        return f
+    level = float(prof[lit].mean())
+    return f / np.maximum(prof / level, floor)[:, None]
 
 
 def check_pair(g: SonarGeometry, img0, img1, t0: float, t1: float, altitude: float) -> Motion | None:
