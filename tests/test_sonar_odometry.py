@@ -301,7 +301,10 @@ def test_run_config_and_estimator_agree_on_the_range_blur():
     from icenav.sonar.odometry.tracks import PrepParams
 
     assert RunConfig().sonar.range_blur_sigma == PrepParams().range_blur_sigma
-    assert RunConfig().sonar.range_profile == PrepParams().range_profile
+    assert RunConfig().sonar.range_profile is None and PrepParams().range_profile  # None: the method's own
+    for method, on in (("lk-rigid", True), ("farneback", True), ("phase-correlation", True), ("ecc", False)):
+        est = make_estimator(method, SonarGeometry.blueview_p900_45(), **RunConfig().sonar.params())
+        assert (est.p.prep if hasattr(est, "p") else est.prep).range_profile is on
 
 
 def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny_dataset):

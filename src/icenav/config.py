@@ -324,13 +324,15 @@ class SonarOdometryConfig(_Model):
     range_blur_sigma: float = Field(1.3, ge=0, description="px, Gaussian sigma along range before tracking (0.5 across "
                                                            "beams): range speckle is critically sampled and lighter blur "
                                                            "misreads sub-bin range motion, which the fit turns into yaw")
-    range_profile: bool = Field(True, description="divide each range row by its mean over the beams before tracking "
-                                                  "(the sensor-fixed range envelope held tracks back; yaw-only "
-                                                  "platelet 0.204 -> 0.071 % of rotation)")
+    range_profile: bool | None = Field(None, description="divide each range row by its mean over the beams before "
+                                                         "tracking (the sensor-fixed range envelope held tracks back; "
+                                                         "yaw-only platelet 0.204 -> 0.071 % of rotation); default: "
+                                                         "the method's (on, off for ecc)")
 
     def params(self) -> dict:
         """The estimator parameters this config sets."""
-        return {"range_blur_sigma": self.range_blur_sigma, "range_profile": self.range_profile}
+        given = {} if self.range_profile is None else {"range_profile": self.range_profile}
+        return {"range_blur_sigma": self.range_blur_sigma, **given}
 
 
 class CameraOdometryConfig(_Model):

@@ -28,13 +28,14 @@ def _grid(mask: np.ndarray, step: int = GRID) -> np.ndarray:
 
 class _Dense:
     min_points = 40
+    prep_defaults: dict = {}  # PrepParams this method changes by default
 
     def __init__(self, geometry: SonarGeometry, **params):
         prep = {k: params.pop(k) for k in list(params) if k in PrepParams.__dataclass_fields__}
         fit = {k: params.pop(k) for k in list(params) if k in FitParams.__dataclass_fields__}
         if params:
             raise TypeError(f"unknown parameter(s) {', '.join(params)}")
-        self.g, self.prep, self.fit = geometry, PrepParams(**prep), FitParams(**fit)
+        self.g, self.prep, self.fit = geometry, PrepParams(**{**self.prep_defaults, **prep}), FitParams(**fit)
         self.static_mask = static_mask(geometry, self.prep)
         self._cache = PreparedCache()
 
@@ -82,6 +83,10 @@ class Farneback(_Dense):
 @register("ecc")
 class ECC(_Dense):
     name = "ecc"
+    #: the whole-image alignment did not converge on any of 60 surge pairs with the range rows divided by
+    #: their mean (benchmarks/bench_sonar_odometry.py: the dim far-range rows, raised to the mean level,
+    #: weigh as much as the ice), 60/60 without
+    prep_defaults = {"range_profile": False}
 
     def _correspond(self, f0, f1, m0, a0):
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 60, 1e-5)
