@@ -213,8 +213,9 @@ class FusionConfig(_Model):
     sonar_correlation: float = Field(0.0, ge=0, le=1, description="share of the sonar's off-diagonal covariance kept "
                                      "(its sway-yaw correlation: a fan cannot tell a yaw from a rotation about its own "
                                      "centre); 0: variances only.  Kept, it turns any disagreement of the camera on sway "
-                                     "into a yaw correction (rectangle 0.36/0.28 % with 1, 0.30/0.25 with 0.5, 0.25/0.21 "
-                                     "with 0; yaw-only multi-year 0.39/0.42/0.45: benchmarks/fusion_reference.py)")
+                                     "into a yaw correction: 600 m rectangle fused 0.375/0.258 % with 1, 0.321/0.069 "
+                                     "with 0 (sonar alone 0.309/0.076); yaw-only multi-year 0.342 with 1, 0.392 with 0 "
+                                     "(benchmarks/fusion_reference.py)")
     camera_gate: float = Field(22.46, ge=0, description="chi-square (6 dof; 22.46 = p 0.999) of the camera's motion "
                                                        "against the sonar (x, y, yaw) and the motion model (z, roll, "
                                                        "pitch) above which a camera pair is dropped; 0: off")
