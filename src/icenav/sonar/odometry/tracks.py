@@ -130,7 +130,8 @@ def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: f
                           smooth: float = 0.0) -> np.ndarray:
     """``img`` with each row divided by its mean over the fan's beams, relative to the mean level of the
     rows with ice returns (mean above ``signal_min``); a row is never divided by less than ``floor``
-    times that level (the far-range fade is flattened too, the water beyond it is not amplified)."""
+    times that level (the far-range fade is flattened too; the water beyond it is raised at most 1 /
+    ``floor``-fold, and no feature is taken there: the mask comes from the undivided frame)."""
     f = img.astype(np.float32)
     cols = fixed_mask.any(axis=0)
     prof = f[:, cols].mean(axis=1) if cols.any() else f.mean(axis=1)
