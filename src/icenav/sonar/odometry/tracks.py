@@ -45,7 +45,12 @@ class PrepParams:
     #: More blur steadies the yaw while translating (surge final yaw 2.50, 1.72, 1.19, 0.69 deg) but
     #: scales x (surge, s-curve x grow) and, past 1.0-1.3, loses yaw turning on the spot
     range_blur_sigma: float = 1.3
-    flatten_sigma: float = 6.0  # px; 0 keeps the raw brightness envelope
+    #: px; 0 keeps the raw brightness envelope.  With range_profile, max accumulated % (yaw-only FY / MY /
+    #: platelet / frazil; s-curve x / y / yaw; rectangle x / y; surge x / y):
+    #:   4   0.095 / 0.292 / 0.059 / 0.022; 0.212 / 0.226 / 0.126; 0.305 / 0.386; 0.050 / 0.800
+    #:   6   0.105 / 0.286 / 0.071 / 0.019; 0.169 / 0.259 / 0.133; 0.413 / 0.126; 0.068 / 0.377
+    #:   10  0.114 / 0.282 / 0.054 / 0.024; 0.355 / 0.354 / 0.172; 0.366 / 0.155; 0.086 / 0.385
+    flatten_sigma: float = 6.0
     #: divide each row (range) by its mean over the beams first (the insonification compensation of FLS
     #: mosaicing, Hurtos et al. 2015, from the frame itself): the elevation pattern, TVG and incidence make
     #: a range envelope fixed to the sensor, which the local flattening leaves partly inside each LK
