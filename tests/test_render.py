@@ -214,3 +214,16 @@ def test_deformation_gives_strong_return_and_shadow():
     peak = int(np.argmax(prof_a))
     behind = slice(peak + 5, peak + 60)
     assert (prof_a[behind] < 0.5 * prof_b[behind]).sum() >= 5
+
+
+def test_camera_noise_is_fresh_in_every_frame():
+    """Two dark frames (noise only) share no pattern at any shift: noise cut from one fixed bank made
+    them shifted copies (phase-correlation response 0.73 at an offset of 178, 81 px)."""
+    from icenav.config import CameraConfig
+    from icenav.sim.mission import camera_spec
+
+    r = CameraRenderer(IceWorld("first-year", 3, []), camera_spec(CameraConfig(id="up", tilt_deg=90)), seed=3)
+    grey = [cv2.cvtColor(r.render(np.eye(4), i, black=True)[0], cv2.COLOR_BGR2GRAY).astype(np.float32) for i in (1, 2)]
+    assert min(g.std() for g in grey) > 0.3  # there is noise to compare
+    _, response = cv2.phaseCorrelate(grey[0] - grey[0].mean(), grey[1] - grey[1].mean())
+    assert response < 0.1

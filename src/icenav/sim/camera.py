@@ -113,8 +113,6 @@ class CameraRenderer:
         self.gain = (o.exposure * rays[..., 2] ** 4).astype(np.float32).reshape(-1)
         self.mask = structure_mask(spec.structure, K.width, K.height)
         self.lut = (np.linspace(0.0, 1.0, 4096) ** o.gamma * 255.0 + 0.5).astype(np.uint8)
-        self._bank = np.random.default_rng(salt_of(self.seed, "bank", spec.id) & 0xFFFFFFFF).standard_normal(
-            4 * K.width * K.height, dtype=np.float32)
         self.c = np.asarray(o.attenuation, np.float32)
         self.W = np.asarray(o.water_colour, np.float32)
         self.B = np.asarray(o.backscatter, np.float32)
@@ -208,12 +206,10 @@ class CameraRenderer:
         return out, self._truth(vis, ice, anom, t)
 
     def _noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """n standard normal samples: a random window of a fixed bank (drawing ~1M normals per frame
-        would cost more than the rest of the rendering)."""
-        bank = self._bank
-        start = int(rng.integers(0, bank.size - n)) if n < bank.size else 0
-        if n <= bank.size:
-            return bank[start:start + n]
+        """n standard normal samples, fresh for each frame (~9 ms for a 640 x 480 colour frame).  Windows
+        of one fixed bank, as before, made every frame's noise a shifted copy of every other's: on faint
+        first-year ice, where the noise is most of the image, phase correlation of two frames locked onto
+        the bank offset (e.g. 206, -29 px at response 0.81) instead of the 9 px the camera had moved."""
         return rng.standard_normal(n, dtype=np.float32)
 
     def _intersect(self, level, org, rays, t0, idx, t, geom, optic, ice, anom) -> None:
