@@ -65,11 +65,9 @@ class PrepParams:
     #:
     #: (the rectangle's sway-to-yaw coupling went 0.0026 -> 0.0001 deg per m of sway; its x is worse
     #: from yaw errors that follow the ice patches, not the motion)
+    #: (The profile is used as it is: smoothing it along range by 10 rows made the missions worse, yaw-only
+    #: 0.110 / 0.288 / 0.131 / 0.070 %, surge y 1.48; on the 48-beam ARIS sample it changed nothing beyond noise.)
     range_profile: bool = True
-    #: rows, Gaussian sigma of that profile along range, for fans of few beams whose row means still hold
-    #: the scene (ARIS: 48).  10 rows on the 256-beam reference missions: yaw-only 0.110 / 0.288 / 0.131 /
-    #: 0.070 % (worse than none); on the ARIS sample the fan middle's motion changed only within its noise
-    range_profile_smooth: float = 0.0
     near_skip: float = 0.6  # m beyond the first bin where near-field ringing lives (at most a tenth of the window)
     edge_beams: int = 4  # beams at each fan border left out
     signal_min: float = 4.0  # counts: only where the ice returns
@@ -121,9 +119,9 @@ def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.
     signal = (blur >= p.signal_min).astype(np.uint8) * 255
     mask = cv2.erode(cv2.bitwise_and(signal, fixed_mask), np.ones((5, 5), np.uint8))
     if p.range_profile:
-        blur = _divide_range_profile(blur, fixed_mask, p.signal_min, smooth=p.range_profile_smooth)
+        blur = _divide_range_profile(blur, fixed_mask, p.signal_min)
     if p.flatten_sigma > 0:
-        f = blur.astype(np.float32)
+        f = blur.astype(np.float32, copy=False)  # already float after the range profile
         env = cv2.GaussianBlur(f, (0, 0), p.flatten_sigma) + 2.0
         blur = cv2.convertScaleAbs(f / env, alpha=80.0)
     elif blur.dtype != np.uint8:
@@ -131,8 +129,7 @@ def prepare(img: np.ndarray, p: PrepParams, fixed_mask: np.ndarray) -> tuple[np.
     return blur, mask
 
 
-def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: float, floor: float = 0.05,
-                          smooth: float = 0.0) -> np.ndarray:
+def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: float, floor: float = 0.05) -> np.ndarray:
     """``img`` with each row divided by its mean over the fan's beams, relative to the mean level of the
     rows with ice returns (mean above ``signal_min``); a row is never divided by less than ``floor``
     times that level (the far-range fade is flattened too; the water beyond it is raised at most 1 /
@@ -140,8 +137,6 @@ def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: f
     f = img.astype(np.float32)
     cols = fixed_mask.any(axis=0)
     prof = f[:, cols].mean(axis=1) if cols.any() else f.mean(axis=1)
-    if smooth > 0:  # the envelope, not the scene: a row mean over few beams (ARIS: 48) still holds the scene
-        prof = cv2.GaussianBlur(prof.reshape(-1, 1), (1, 0), 0, sigmaY=smooth).ravel()
     lit = prof >= signal_min
     if not lit.any():
         return f
