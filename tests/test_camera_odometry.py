@@ -248,8 +248,10 @@ def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
     """A stream resumed (or a chunk started) at any frame gives the same pairs as the uninterrupted
     stream once the pairs from ``replay_from`` have been estimated again."""
     spec, T, imgs = glide
-    make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5)  # noqa: E731
+    make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, faint="none")  # noqa: E731
     whole = _run(make(), imgs, 0, 10)
+    assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5,
+                          faint_frames=3).replay_from(7) == 2  # and the light pattern's frames before that keyframe
     for start in (5, 7, 9):
         est = make()
         first = est.replay_from(start)
@@ -265,7 +267,7 @@ def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
 
 def test_keyframe_off_is_frame_to_frame(glide):
     spec, T, imgs = glide
-    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0)
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0, faint="none")
     ms = _run(est, imgs, 0, 4)
     assert all(m.valid and "keyframe" not in m.extra for m in ms)
     assert est.replay_from(3) == 3

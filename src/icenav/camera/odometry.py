@@ -39,7 +39,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -47,8 +47,10 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
-from ..core.types import ALL_AXES, Motion
-from .dense import dense_image, grid_tracks, refine_homography
+from ..core.types import ALL_AXES, PLANAR_AXES, Motion
+from . import faint
+from .dense import _scaled, dense_image, grid_tracks, refine_homography
+from .faint import SequenceFlat
 from .plane import exp_so3, fit_plane_motion
 
 
@@ -119,10 +121,42 @@ class CameraOdometryParams:
     #: worse than the sparse tracks on first-year ice (the 30 m all-first-year demo dive, camera alone:
     #: final drift 13.7 % sparse, 17.4 % refined at correlation >= 0.85)
     ecc_rotation_share: float = 0.5
+    #: metric models: "dense" estimates a pair the sparse fit rejects by aligning the whole frames
+    #: against the camera-fixed light pattern learnt from the frames before (``camera.faint``): x, y
+    #: and yaw only, for a camera facing the ice.  Rendered up-looking first-year ice at 0.5 m/s (400
+    #: frames, 2.5 m): every pair estimated; per pair yaw error rms 0.33 deg, step error 5 mm (10 %) sd
+    #: and -2.3 mm (-4.5 %) mean (the lamp-lit shading moves with the camera, not the ice: the same
+    #: with the exact light pattern); 20 m camera alone, keyframes of 10: 0.76 m off, heading within
+    #: 3.4 deg, frame to frame 1.55 m and 8 deg.  "none": such pairs stay rejected
+    faint: str = "dense"
+    faint_scale: float = 0.25  # frames resized by this (area average: the pixel noise / 4)
+    faint_frames: int = 100  # frames in the light pattern's window (40: -8 % step bias on first-year ice, 100: -4.5 %)
+    #: ... before it is used: frames enough for the ice to have moved on (10 frames at 5 cm: the
+    #: pattern is then mostly the scene itself, and multi-year relief passes the contrast gate below)
+    faint_min_frames: int = 50
+    #: a valid sparse fit (not refined by ECC) is replaced on faint frames when it has fewer inliers
+    #: than this (multi-year pairs: median 76, 5 % below 45)
+    faint_replace_inliers: int = 50
+    faint_smooth: float = 2.0  # px of the resized frame (1: correlation 0.80 against 0.93, yaw sd 0.31 vs 0.31 deg)
+    faint_iterations: int = 50
+    faint_eps: float = 1e-5
+    faint_min_rho: float = 0.5  # ECC correlation below which the alignment is not used
+    faint_max_tilt_deg: float = 25.0  # the camera's optical axis at most this far from the ice normal
+    #: the Gauss-Newton sigmas of the warp's (angle, translation) times these: measured against the
+    #: truth on the rendered first-year frames above (angle 2.3 x, translation 1.0 x the predicted sigma)
+    faint_sigma_scale: tuple[float, float] = (2.3, 1.0)
+    faint_max_yaw_sd_deg: float = 1.5  # a pair whose yaw sigma is above this is rejected
+    #: ... and a frame whose contrast (robust sd of the flattened frame) is above this: on relief the
+    #: lamp-lit shading, which moves with the camera, dominates the whole-frame alignment (rendered
+    #: multi-year pairs: step -33 %, platelet -4 %).  Rendered first-year 0.0066 (p95 0.0097),
+    #: multi-year 0.038 (p5 0.033), platelet 0.046 (p5 0.043)
+    faint_max_contrast: float = 0.02
 
     def __post_init__(self):
         if self.refine not in ("none", "ecc"):
             raise ConfigError(f"camera refine {self.refine!r}: expected none or ecc")
+        if self.faint not in ("none", "dense"):
+            raise ConfigError(f"camera faint {self.faint!r}: expected none or dense")
 
 
 @dataclass
@@ -142,6 +176,21 @@ class _Keyframe:
     expired: bool = False
     fit_last: tuple | None = None  # the plane fit's camera (R, t), keyframe -> newest frame
     dense: Callable[[], np.ndarray] | None = None  # the keyframe's ECC frame, made when first needed (``refine: ecc``)
+
+
+@dataclass
+class _FaintKeyframe:
+    """The keyframe of the faint-ice alignment: its flattened frame and the last fits against it."""
+
+    t: float
+    image: np.ndarray  # flattened, undistorted, resized (``camera.faint``)
+    t_last: float
+    index_last: int | None
+    T_last: np.ndarray = field(default_factory=lambda: np.eye(4))  # body motion keyframe -> newest frame
+    W_last: np.ndarray | None = None  # the warp keyframe -> newest frame, and the one before
+    W_before: np.ndarray | None = None
+    fit_last: tuple | None = None
+    frames: int = 0
 
 
 def rejected(t0, t1, why, n=0, model=""):
@@ -168,7 +217,9 @@ class CameraOdometry:
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
         self._kf: _Keyframe | None = None
-        self._undistort: tuple | None = None  # ECC frames' undistortion maps and mask, made when first needed
+        self._undistort: dict = {}  # per scale: the ECC frames' undistortion maps and mask, made when first needed
+        self._flat = SequenceFlat(self.p.faint_frames, self.p.faint_min_frames)
+        self._fkf: _FaintKeyframe | None = None
         self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
 
     # --- front end ------------------------------------------------------------------------------
@@ -218,12 +269,13 @@ class CameraOdometry:
 
     def _prepared(self, img, t, gray=None) -> list:
         """[CLAHE image, its spread, its features (found when first asked for: ``_features``), its ECC
-        frame (made when first asked for: ``_dense``)]."""
+        frame (made when first asked for: ``_dense``), its small grey frame for the faint-ice alignment
+        (``_small``), the key]."""
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
             g = self.prepare(img) if gray is None else gray
-            hit = self._cache[key] = [g, float(g.std()), None, None]
+            hit = self._cache[key] = [g, float(g.std()), None, None, None, key]
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))
         return hit
@@ -242,12 +294,13 @@ class CameraOdometry:
             self.seconds["dense"] += time.perf_counter() - c
         return hit[3]
 
-    def _ecc_maps(self):
-        """Maps from the undistorted ECC frame to the distorted one (the lens model's own ``distort``,
-        whatever the model), and the mask of pixels that count (inside the frame, off the vehicle's
-        structure, away from the border)."""
-        if self._undistort is None:
-            K, s = self.K, self.p.ecc_scale
+    def _ecc_maps(self, scale: float | None = None):
+        """Maps from the undistorted ECC frame (resized by ``scale``, default ``ecc_scale``) to the
+        distorted one (the lens model's own ``distort``, whatever the model), and the mask of pixels
+        that count (inside the frame, off the vehicle's structure, away from the border)."""
+        s = self.p.ecc_scale if scale is None else scale
+        if s not in self._undistort:
+            K = self.K
             h, w = int(round(K.height * s)), int(round(K.width * s))
             v, u = np.mgrid[0:h, 0:w].astype(float)
             x = ((u + 0.5) / s - 0.5 - K.cx) / K.fx
@@ -260,8 +313,8 @@ class CameraOdometry:
             if self.mask is not None:
                 m = cv2.resize(self.mask, (w, h), interpolation=cv2.INTER_NEAREST)
                 ok &= cv2.remap(m, mx, my, cv2.INTER_NEAREST) == 0
-            self._undistort = (mx, my, ok.astype(np.uint8))
-        return self._undistort
+            self._undistort[s] = (mx, my, ok.astype(np.uint8))
+        return self._undistort[s]
 
     def track(self, g0, g1, pts, guess=None):
         """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
@@ -299,12 +352,35 @@ class CameraOdometry:
         come in stream order: a keyframe is then taken at every multiple of ``keyframe_max``."""
         p = self.p
         if img0 is None or img1 is None or img0.shape != img1.shape or img0.shape[:2] != (self.K.height, self.K.width):
-            self._kf = None
+            self._kf = self._fkf = None
             return rejected(t0, t1, "frame missing or of the wrong size")
         h0, h1 = self._prepared(img0, t0), self._prepared(img1, t1)
         if min(h0[1], h1[1]) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
-            self._kf = None
+            self._kf = self._fkf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
+        faint = self._faint_on()
+        if faint:  # every frame of the stream goes into the light pattern's window, in order
+            self._flat.push(h0[5], self._small(h0, img0))
+            self._flat.push(h1[5], self._small(h1, img1))
+        m = self._sparse(h0, h1, img0, img1, t0, t1, altitude, index)
+        m.extra.pop("_tracks", None)
+        # on faint ice the whole-frame alignment replaces a rejected sparse fit, and a weak one that ECC
+        # did not refine (translating: rendered first-year pairs, the few valid sparse fits had 25-36
+        # inliers and step errors of -45 % mean; refined turns are good, 0.23 % of 360 deg)
+        if faint and not (m.valid and (m.extra.get("refine") == "ecc" or m.inliers >= p.faint_replace_inliers)):
+            d = self._faint_pair(h0, h1, t0, t1, altitude, index)
+            if d.valid:
+                d.extra["sparse"] = m.reason or f"replaced ({m.inliers} inliers, not refined)"
+                return d
+            if not m.valid:
+                m.reason += f"; dense: {d.reason}"
+        if faint:
+            self._fkf = None
+        return m
+
+    def _sparse(self, h0, h1, img0, img1, t0, t1, altitude, index) -> Motion:
+        """The pair from tracked features: against the keyframe when it can serve, else frame to frame."""
+        p = self.p
         dense = p.refine == "ecc" and self.method != "essential"
         # the ECC frames, made only when a pair is refined (most translating pairs are not): _dense caches them
         d0 = (lambda: self._dense(h0, img0)) if dense else None
@@ -321,17 +397,17 @@ class CameraOdometry:
             self._kf = None
             if m.valid and m.scale_known:
                 self._new_keyframe(h0[0], t0, m, t1, index, d0)
-        else:
-            m = self._pair(h0, h1, t0, t1, altitude, d0, d1)
-        m.extra.pop("_tracks", None)
-        return m
+            return m
+        return self._pair(h0, h1, t0, t1, altitude, d0, d1)
 
     def replay_from(self, index: int) -> int:
         """The first frame from which the pairs up to (index, index + 1) must be estimated to give that
         pair exactly what an uninterrupted stream gives it (its keyframe is never older)."""
-        if self.p.keyframe_max <= 0 or self.method == "essential":
-            return index
-        return index - index % self.p.keyframe_max
+        p = self.p
+        r = index if p.keyframe_max <= 0 or self.method == "essential" else index - index % p.keyframe_max
+        if self._faint_on():  # the light pattern of that keyframe's frame: the frames before it
+            r = max(0, r - p.faint_frames)
+        return r
 
     def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None) -> Motion:
         """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0(), d1() when given)."""
@@ -430,6 +506,119 @@ class CameraOdometry:
         mr.covariance, mr.inliers = m.covariance, m.inliers
         mr.extra = {**m.extra, "_fit": mr.extra.get("_fit"), "refine": "ecc", "ecc_rho": rho}
         return mr
+
+    # --- faint ice: whole-frame alignment against the learnt light pattern (``camera.faint``) ----
+    def _faint_on(self) -> bool:
+        """Whether pairs the sparse fit rejects get the faint-ice alignment: ``faint: dense``, a metric
+        model, and a camera facing the ice."""
+        if self.p.faint != "dense" or self.method == "essential":
+            return False
+        n_c, _ = self._plane_in_camera(1.0)
+        return bool(n_c[2] >= np.cos(np.radians(self.p.faint_max_tilt_deg)))
+
+    def _small(self, hit: list, img: np.ndarray) -> np.ndarray:
+        if hit[4] is None:
+            hit[4] = faint.small_frame(img, self.p.faint_scale)
+        return hit[4]
+
+    def _faint_image(self, hit: list, flat: np.ndarray) -> np.ndarray:
+        mx, my, _ = self._ecc_maps(self.p.faint_scale)
+        return cv2.remap(faint.flattened(hit[4], flat, self.p.faint_smooth), mx, my, cv2.INTER_LINEAR)
+
+    def _faint_pair(self, h0, h1, t0, t1, altitude, index) -> Motion:
+        """The pair from the whole frames: against the faint keyframe when it can serve, else a new
+        keyframe at img0; rejected with the reason when the alignment cannot be made or is not trusted."""
+        p = self.p
+        c = time.perf_counter()
+        try:
+            if altitude is None or not np.isfinite(altitude) or altitude <= 0:
+                return rejected(t0, t1, "no altitude", 0, "dense")
+            flat = self._flat.flat()
+            if flat is None:
+                return rejected(t0, t1, f"light pattern from {self._flat.count} of {p.faint_min_frames} frames", 0, "dense")
+            d1 = self._faint_image(h1, flat)
+            contrast = faint.contrast(d1, self._ecc_maps(p.faint_scale)[2])
+            if contrast > p.faint_max_contrast:
+                return rejected(t0, t1, f"contrast {contrast:.3f} above {p.faint_max_contrast:.3f}", 0, "dense")
+            kf = self._fkf
+            go_on = (kf is not None and kf.t_last == t0 and kf.frames < p.keyframe_max
+                     and (index is None or (kf.index_last == index and index % p.keyframe_max != 0)))
+            if go_on:
+                m = self._faint_fit(kf, d1, t0, t1, altitude, index)
+                if m.valid:
+                    return m
+            kf = _FaintKeyframe(t0, self._faint_image(h0, flat), t0, index)
+            m = self._faint_fit(kf, d1, t0, t1, altitude, index)
+            self._fkf = kf if m.valid else None
+            return m
+        finally:
+            self.seconds["faint"] += time.perf_counter() - c
+
+    def _faint_fit(self, kf: _FaintKeyframe, d1, t0, t1, altitude, index) -> Motion:
+        """Align d1 with the keyframe's frame; the pair (kf.t_last, t1) as the difference of two fits
+        against the keyframe.  Updates ``kf`` when valid."""
+        p = self.p
+        mask = self._ecc_maps(p.faint_scale)[2]
+        start = None if kf.W_last is None else 2.0 * kf.W_last - (kf.W_before if kf.W_before is not None else np.eye(2, 3))
+        W, rho = faint.align(kf.image, d1, mask, start, p.faint_iterations, p.faint_eps)
+        if W is None:
+            return rejected(t0, t1, "alignment did not converge", 0, "dense")
+        if rho < p.faint_min_rho:
+            return rejected(t0, t1, f"alignment correlation {rho:.2f} below {p.faint_min_rho:.2f}", 0, "dense")
+        out = self._faint_motion(W, t0, t1, altitude, kf.fit_last)
+        if out is None:
+            return rejected(t0, t1, "the ice plane does not explain the alignment", 0, "dense")
+        T_k, J, fit = out
+        sy, st = p.faint_sigma_scale
+        D = np.diag([sy, st, st])  # on the warp's (angle, tx, ty): the angle's error reaches x, y through the lever arm
+        C = D @ faint.covariance(kf.image, d1, W, mask, p.faint_smooth) @ D
+        k = kf.frames + 1
+        cov3 = J @ C @ J.T / k ** p.keyframe_cov_power
+        if not np.all(np.isfinite(cov3)):
+            return rejected(t0, t1, "alignment covariance is singular", 0, "dense")
+        yaw_sd = float(np.degrees(np.sqrt(max(cov3[2, 2], 0.0))))
+        if yaw_sd > p.faint_max_yaw_sd_deg:
+            return rejected(t0, t1, f"alignment too uncertain (yaw sd {yaw_sd:.2f} deg)", 0, "dense")
+        T = se3_inverse(kf.T_last) @ T_k
+        cov = np.full((6, 6), np.nan)
+        cov[np.ix_([0, 1, 5], [0, 1, 5])] = cov3
+        kf.W_before, kf.W_last, kf.T_last, kf.t_last, kf.frames, kf.fit_last = kf.W_last, W, T_k, t1, k, fit
+        kf.index_last = None if index is None else index + 1
+        return Motion(t0=t0, t1=t1, T=T, axes=PLANAR_AXES.copy(), scale_known=True, inliers=0, covariance=cov,
+                      valid=True, extra={"model": "dense", "ecc_rho": rho, "keyframe": kf.t, "keyframe_frames": k})
+
+    def _faint_motion(self, W, t0, t1, altitude, start=None):
+        """Body motion of the Euclidean warp ``W`` (resized, undistorted frame) through the plane fit
+        of the grid it moves, and the Jacobian of its (x, y, yaw) with respect to W's (angle, tx,
+        ty); None when the plane fit fails."""
+        p, K = self.p, self.K
+        f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
+
+        def fit(Wx, start):
+            H = _scaled(np.vstack([Wx, [0.0, 0.0, 1.0]]), 1.0 / p.faint_scale)
+            g0, g1 = grid_tracks(H, K.width, K.height, p.ecc_grid_px, p.ecc_grid_px)
+            m = self._homography((g0 - cc) / f, (g1 - cc) / f, t0, t1, altitude, start)
+            return m if m.valid else None
+
+        def xy_yaw(T):
+            return np.array([T[0, 3], T[1, 3], matrix_to_euler_zyx(T[:3, :3])[0]])
+
+        m = fit(W, start)
+        if m is None:
+            return None
+        base, f0 = xy_yaw(m.T), m.extra.get("_fit")
+        J = np.empty((3, 3))
+        for j, h in enumerate((1e-4, 0.05, 0.05)):  # angle (rad), tx, ty (px of the resized frame)
+            a, dW = np.arctan2(W[1, 0], W[0, 0]) + (h if j == 0 else 0.0), W.copy()
+            if j == 0:
+                dW[:, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+            else:
+                dW[j - 1, 2] += h
+            mj = fit(dW, f0)
+            if mj is None:
+                return None
+            J[:, j] = (xy_yaw(mj.T) - base) / h
+        return m.T, J, f0
 
     def _fit(self, a0, a1, t0, t1, altitude, start=None) -> Motion:
         """The motion model(s) fitted to tracked pixel pairs a0 -> a1; ``start``: the plane fit's

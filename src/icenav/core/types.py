@@ -13,7 +13,9 @@ from .geometry import matrix_to_quat, quat_to_matrix, se3_inverse
 
 #: Axis order of a Motion's mask and covariance: translation then rotation (about body x, y, z).
 MOTION_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
-SONAR_AXES = np.array([True, True, False, False, False, True])
+#: x, y and yaw: what a forward-looking sonar measures, and a camera's whole-frame alignment on faint ice
+PLANAR_AXES = np.array([True, True, False, False, False, True])
+SONAR_AXES = PLANAR_AXES
 ALL_AXES = np.ones(6, dtype=bool)
 
 

@@ -2,8 +2,9 @@
 
 Per step ``k-1 -> k``:
 - the sonar's x, y, yaw as a 3-component factor (:func:`~icenav.fusion.factors.partial_between`);
-- the camera's 6-DOF ``BetweenFactorPose3`` when the step has one;
-- where no camera constrains the step, a weak random walk on z, roll and pitch only, so the graph
+- the camera's 6-DOF ``BetweenFactorPose3`` when the step has one (x, y, yaw like the sonar's when
+  that is all the camera measured: its whole-frame alignment on faint ice);
+- where no camera constrains z, roll and pitch, a weak random walk on z, roll and pitch only, so the graph
   stays well-posed without pretending any sensor measured them;
 - optional absolute aiding from ``nav/``: depth (z), heading (yaw), and altitude change (dz);
 - a weak "level" prior on roll and pitch (15 deg by default): vehicles are passively stable in both,
@@ -138,9 +139,16 @@ class GraphEmitter:
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         s = step.sonar
         g.add(partial_between(i, j, ["x", "y", "yaw"], s.d, robust(gaussian(s.cov), cfg.robust, cfg.robust_k)))
-        if step.camera is not None:
-            g.add(between6(i, j, step.camera.T, step.camera.cov, cfg.robust, cfg.robust_k))
+        cam = step.camera
+        if cam is not None and cam.axes.all():
+            g.add(between6(i, j, cam.T, cam.cov, cfg.robust, cfg.robust_k))
         else:
+            if cam is not None:  # x, y, yaw only (faint ice): as the sonar's, plus the walk below
+                k = np.flatnonzero(cam.axes)
+                yaw = matrix_to_euler_zyx(cam.T[:3, :3])[0]
+                meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], 0.0, 0.0, yaw])[k]
+                g.add(partial_between(i, j, cam.axes, meas,
+                                      robust(gaussian(cam.cov[np.ix_(k, k)]), cfg.robust, cfg.robust_k)))
             dt = max(step.t1 - step.t0, 1e-3)
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
             g.add(partial_between(i, j, ["z", "roll", "pitch"], [0.0, 0.0, 0.0],
@@ -151,7 +159,6 @@ class GraphEmitter:
         self._init_last = init
         self.count += 1
         self.last_stamp = step.t1
-        cam = step.camera
         self.sources[j] = (s.source, cam.source if cam else "none", cam.scale if cam else "")
         self._aiding(j, step.t1, g)
         return NewFactors(g, v, {j: step.t1})

@@ -48,11 +48,13 @@ class SonarPart:
 @dataclass
 class CameraPart:
     T: np.ndarray  # 4x4 T_body0_body1
-    cov: np.ndarray  # 6x6, axis order x y z roll pitch yaw
+    cov: np.ndarray  # 6x6, axis order x y z roll pitch yaw (only ``axes`` rows and columns mean anything)
     source: str  # measured | robust
     scale: str  # own (metric from the camera) | sonar (eq. 45-47)
     inliers: int
     model: str
+    #: the axes the camera measured: all six, or x, y, yaw (the whole-frame alignment on faint ice)
+    axes: np.ndarray = field(default_factory=lambda: np.ones(6, bool))
 
 
 @dataclass
@@ -324,22 +326,25 @@ class StepBuilder:
             speed = camera_speed(unit, sonar.d[:2] / dt, cfg.camera_scale) if n > 1e-12 else 0.0
             T[:3, 3] = dt * speed * unit  # eq. 46-47
             var = camera_variance(inliers, sonar_t, cfg.t_inliers)
-        if cfg.noise == "covariance" and m.covariance is not None and np.all(np.isfinite(m.covariance)):
-            cov = np.asarray(m.covariance, float) * self._inflation
+        axes = np.asarray(m.axes, bool)
+        k = np.ix_(axes, axes)
+        if cfg.noise == "covariance" and m.covariance is not None and np.all(np.isfinite(np.asarray(m.covariance)[k])):
+            cov = np.where(np.outer(axes, axes), np.asarray(m.covariance, float), 0.0) * self._inflation
         else:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
-        if source == "measured" and not self._consistent(T, cov, sonar, dt):
+        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes):
             return None
-        return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")))
+        return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
-    def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float) -> bool:
+    def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray) -> bool:
         """Gate the camera's motion against what else is known of the step: its x, y, yaw against the
         sonar's, its z, roll and pitch against the vehicle's motion model (``heave_walk``,
-        ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof.  In
-        covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation) inflates
-        the camera covariances that follow when the camera proves over-confident."""
+        ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof (with
+        as many as the camera measured axes, ``camera_gate`` taken at the same tail probability).
+        In covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation)
+        inflates the camera covariances that follow when the camera proves over-confident."""
         cfg = self.cfg
         if sonar.source != "measured":
             return True
@@ -354,8 +359,9 @@ class StepBuilder:
         S[2, 2] += cfg.heave_walk ** 2 * dt
         S[3, 3] += att
         S[4, 4] += att
+        k = np.flatnonzero(axes)
         try:
-            nis = float(e @ np.linalg.solve(S, e))
+            nis = float(e[k] @ np.linalg.solve(S[np.ix_(k, k)], e[k]))
         except np.linalg.LinAlgError:
             return True
         if cfg.noise == "covariance" and cfg.adaptive:
@@ -368,7 +374,7 @@ class StepBuilder:
             if cfg.consistency_window > 0:
                 self._windowed(e[k3], cam_kk, np.diag(sonar.cov), dt)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
-        if cfg.camera_gate > 0 and nis > cfg.camera_gate:
+        if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(k)):
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
             return False
         return True
@@ -393,6 +399,15 @@ class StepBuilder:
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
         self._win_mean += rate * (min(float(f.mean()), 1e4) - self._win_mean)
+
+
+def _gate(gate6: float, dof: int) -> float:
+    """The chi-square threshold of ``dof`` degrees of freedom with the tail probability ``gate6`` has with 6."""
+    if dof == 6:
+        return gate6
+    from scipy.stats import chi2
+
+    return float(chi2.isf(chi2.sf(gate6, 6), dof))
 
 
 def _scaled_motion(T: np.ndarray, f: float) -> np.ndarray:

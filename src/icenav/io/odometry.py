@@ -58,8 +58,9 @@ def _num(path, line, row, *names):
         raise FileFormatError(path, f"row {line}: {', '.join(names)} must be numbers") from None
 
 
-def _covariance(path, line, text: str, n: int) -> np.ndarray | None:
-    """An n x n covariance written as n*n numbers; empty or non-finite: None (no covariance)."""
+def _covariance(path, line, text: str, n: int, partial: bool = False) -> np.ndarray | None:
+    """An n x n covariance written as n*n numbers; empty or non-finite: None (no covariance).
+    ``partial``: NaN rows and columns (axes not measured) are kept; None only when nothing is finite."""
     fields = text.split()
     if not fields:
         return None
@@ -69,6 +70,9 @@ def _covariance(path, line, text: str, n: int) -> np.ndarray | None:
         c = np.array([float(v) for v in fields]).reshape(n, n)
     except ValueError:
         raise FileFormatError(path, f"row {line}: covariance must be {n * n} numbers") from None
+    if partial:
+        k = np.isfinite(np.diag(c))
+        return c if k.any() and np.all(np.isfinite(c[np.ix_(k, k)])) else None
     return c if np.all(np.isfinite(c)) else None
 
 
@@ -90,8 +94,10 @@ def camera_motion(r: dict, path: Path | str = "<row>", line: int = 0) -> Motion:
     t0, t1, dx, dy, dz, roll, pitch, yaw, scale_known, inliers, valid = _num(
         path, line, r, "t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "valid")
     T = se3(euler_zyx_to_matrix(yaw, pitch, roll), [dx, dy, dz])
-    cov = _covariance(path, line, r.get("covariance", ""), 6)
-    return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=bool(scale_known), inliers=int(inliers),
+    cov = _covariance(path, line, r.get("covariance", ""), 6, partial=True)
+    # the axes the camera measured: those with a variance (the faint-ice alignment gives x, y, yaw)
+    axes = ALL_AXES.copy() if cov is None else np.isfinite(np.diag(cov))
+    return Motion(t0=t0, t1=t1, T=T, axes=axes, scale_known=bool(scale_known), inliers=int(inliers),
                   covariance=cov, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]})
 
 
