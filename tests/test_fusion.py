@@ -558,3 +558,39 @@ def test_a_persistent_camera_bias_inflates_it_through_the_window_and_honest_nois
     assert _inflation_after(son, biased, consistency_window=0.0) < 1.5  # per step it is not seen
     assert _inflation_after(son, biased) > 2.5  # expected (25^2 / 50 + 1 + 1) / 3 ~ 4.8
     assert _inflation_after(son, honest) < 1.5  # white noise as claimed stays as claimed when summed
+
+
+def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():
+    """The camera's whole-frame alignment on faint ice measures x, y and yaw only (NaN covariance on
+    the rest): its step part keeps those axes, the graph gets a 3-component factor plus the walk on
+    z, roll and pitch (no pretended z measurement), and a pair that disagrees is gated at the 3-dof
+    threshold of the same tail probability as the 6-dof gate."""
+    from icenav.fusion.graph import GraphEmitter
+    from icenav.fusion.steps import _gate
+
+    assert _gate(22.46, 6) == 22.46
+    assert _gate(22.46, 3) == pytest.approx(16.27, abs=0.02)  # chi-square p = 0.999
+    son, cam = _streams(duration=6.0)
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-7]))
+    c3 = np.diag([4e-6, 4e-6, 4e-7])
+    planar = []
+    for k, m in enumerate(cam):
+        T = m.T.copy()
+        T[2, 3] = 0.5  # a z the camera did not measure: must not reach the graph
+        if k == 20:  # 3 sigma of yaw on each of three axes: NIS 27 > 16.3
+            T = T @ se3(rot_z(3 * np.sqrt(4e-7 + 1e-7 * 0.2)), [3 * np.sqrt(4.2e-6), 3 * np.sqrt(4.2e-6), 0.0])
+        cov = np.full((6, 6), np.nan)
+        cov[np.ix_([0, 1, 5], [0, 1, 5])] = c3
+        planar.append(Motion(m.t0, m.t1, T, SONAR_AXES.copy(), True, 0, cov, True, "", {"model": "dense"}))
+    cfg = FusionConfig(noise="covariance", adaptive=False, aiding={"depth": False})
+    steps, dropped = build_steps(son, planar, cfg)
+    assert dropped["camera gated (disagrees with sonar and motion model)"] == 1
+    parts = [s.camera for s in steps if s.camera is not None]
+    assert parts and all(np.array_equal(p.axes, SONAR_AXES) for p in parts)
+    em = GraphEmitter(cfg)
+    em.start(steps[0].t0)
+    nf = em.add(next(s for s in steps if s.camera is not None))
+    dims = sorted(nf.graph.at(k).dim() for k in range(nf.graph.size()))
+    assert dims[:2] == [3, 3]  # sonar x, y, yaw and camera x, y, yaw, plus the z/roll/pitch walk
+    r = fuse(son, planar, cfg)
+    assert np.abs(r.trajectory.positions[:, 2]).max() < 0.05  # the camera's 0.5 m "z" steps are not used
