@@ -181,3 +181,20 @@ def test_faint_state_is_rebuilt_exactly_from_replay_from(first_year_glide):
         again = _run(est, imgs, start, 30)
         for a, b in zip(whole[start:], again):
             assert a.valid == b.valid and np.array_equal(a.T, b.T), (a.reason, b.reason)
+
+
+def test_translation_only_alignment_measures_x_and_y(first_year_glide):
+    """``faint_model: translation``: the whole-frame alignment gives x and y only (yaw NaN in the
+    covariance, left to the other sensors), and the turn of the glide is not in its motion."""
+    spec, imgs = first_year_glide
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint_min_frames=8, faint_model="translation")
+    dense = [m for m in _run(est, imgs, 0, 30) if m.valid and m.extra["model"] == "dense"]
+    assert len(dense) >= 15
+    for m in dense:
+        assert m.axes.tolist() == [True, True, False, False, False, False]
+        assert np.all(np.isfinite(m.covariance[:2, :2])) and np.isnan(m.covariance[5, 5])
+        assert abs(matrix_to_euler_zyx(m.T[:3, :3])[0]) < 1e-6
+    step = np.array([m.T[0, 3] for m in dense])
+    assert abs(step.mean() - 0.05) < 0.012 and step.std() < 0.015, (step.mean(), step.std())
+    back = as_written("camera", camera_row(dense[0]))
+    assert back.axes.tolist() == [True, True, False, False, False, False]

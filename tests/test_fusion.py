@@ -594,3 +594,25 @@ def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():
     assert dims[:2] == [3, 3]  # sonar x, y, yaw and camera x, y, yaw, plus the z/roll/pitch walk
     r = fuse(son, planar, cfg)
     assert np.abs(r.trajectory.positions[:, 2]).max() < 0.05  # the camera's 0.5 m "z" steps are not used
+
+
+def test_a_camera_motion_of_x_and_y_only_leaves_yaw_to_the_sonar():
+    """A camera rotation that the camera did not measure (x, y only) changes nothing: not the factors,
+    not the initial guess."""
+    son, cam = _streams(duration=6.0)
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-7]))
+    cfg = FusionConfig(noise="covariance", aiding={"depth": False})
+    ends = []
+    for wrong in (0.0, 0.05):
+        xy = []
+        for m in cam:
+            T = m.T @ se3(rot_z(wrong), [0.0, 0.0, 0.0])
+            cov = np.full((6, 6), np.nan)
+            cov[:2, :2] = np.diag([4e-6, 4e-6])
+            xy.append(Motion(m.t0, m.t1, T, np.array([True, True, False, False, False, False]), True, 0, cov, True, "",
+                             {"model": "dense"}))
+        steps, dropped = build_steps(son, xy, cfg)
+        assert not dropped
+        assert all(s.camera.axes.tolist() == [True, True, False, False, False, False] for s in steps if s.camera)
+        ends.append(fuse(son, xy, cfg).trajectory.poses[-1])
+    assert np.allclose(ends[0], ends[1], atol=1e-9)

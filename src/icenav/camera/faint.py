@@ -98,9 +98,9 @@ def contrast(d: np.ndarray, mask: np.ndarray) -> float:
 
 
 def align(d0: np.ndarray, d1: np.ndarray, mask: np.ndarray, start: np.ndarray | None, iterations: int,
-          eps: float) -> tuple[np.ndarray | None, float]:
+          eps: float, rotation: bool = True) -> tuple[np.ndarray | None, float]:
     """Euclidean warp ``W`` (2 x 3, float64) with ``d0(x) ~ d1(W x)`` and ECC's correlation
-    coefficient; (None, 0) when ECC converges from no start.  Starts: ``start`` (a 2 x 3 warp) when
+    coefficient; (None, 0) when ECC converges from no start.  ``rotation`` False: translation only.  Starts: ``start`` (a 2 x 3 warp) when
     given, else the translation of the phase-correlation peak; then no motion."""
     if start is None:
         win = cv2.createHanningWindow(d0.shape[::-1], cv2.CV_64F)
@@ -108,8 +108,10 @@ def align(d0: np.ndarray, d1: np.ndarray, mask: np.ndarray, start: np.ndarray | 
         start = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
     for s0 in (start, np.eye(2, 3)):
         W = np.asarray(s0, np.float32).copy()
+        if not rotation:
+            W[:, :2] = np.eye(2)
         try:
-            rho, W = cv2.findTransformECC(d0, d1, W, cv2.MOTION_EUCLIDEAN,
+            rho, W = cv2.findTransformECC(d0, d1, W, cv2.MOTION_EUCLIDEAN if rotation else cv2.MOTION_TRANSLATION,
                                           (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iterations, eps), mask, 1)
         except cv2.error:  # no convergence, or a singular update
             continue
@@ -118,11 +120,13 @@ def align(d0: np.ndarray, d1: np.ndarray, mask: np.ndarray, start: np.ndarray | 
     return None, 0.0
 
 
-def covariance(d0: np.ndarray, d1: np.ndarray, W: np.ndarray, mask: np.ndarray, smooth: float) -> np.ndarray:
+def covariance(d0: np.ndarray, d1: np.ndarray, W: np.ndarray, mask: np.ndarray, smooth: float,
+               rotation: bool = True) -> np.ndarray:
     """3 x 3 covariance of the warp's (angle rad, tx px, ty px): sigma^2 (J^T J)^-1 over the masked
     pixels, with J the warped frame's gradient times the warp's derivatives, sigma^2 the residual
     variance after a gain and offset fit, times ``4 pi smooth^2`` (at least 1), the area of
-    neighbouring pixels the smoothing makes share one noise sample."""
+    neighbouring pixels the smoothing makes share one noise sample.  ``rotation`` False: the warp was
+    a translation (the angle's row and column are 0)."""
     h, w = d0.shape
     d1w = cv2.warpAffine(d1, W.astype(np.float32), (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
     gx = cv2.Sobel(d1w, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
@@ -146,8 +150,10 @@ def covariance(d0: np.ndarray, d1: np.ndarray, W: np.ndarray, mask: np.ndarray, 
     dxa = -s * xs - c * ys
     dya = c * xs - s * ys
     J = np.column_stack([g1x * dxa + g1y * dya, g1x, g1y])
+    k = slice(0, 3) if rotation else slice(1, 3)
+    cov = np.zeros((3, 3))
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        cov[k, k] = s2 * np.linalg.inv(J[:, k].T @ J[:, k])
     except np.linalg.LinAlgError:
         return np.full((3, 3), np.inf)
     return cov * max(1.0, 4.0 * np.pi * smooth * smooth)

@@ -47,7 +47,7 @@ import numpy as np
 from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
-from ..core.types import ALL_AXES, PLANAR_AXES, Motion
+from ..core.types import ALL_AXES, Motion
 from . import faint
 from .dense import _scaled, dense_image, grid_tracks, refine_homography
 from .faint import SequenceFlat
@@ -146,6 +146,8 @@ class CameraOdometryParams:
     #: truth on the rendered first-year frames above (angle 2.3 x, translation 1.0 x the predicted sigma)
     faint_sigma_scale: tuple[float, float] = (2.3, 1.0)
     faint_max_yaw_sd_deg: float = 1.5  # a pair whose yaw sigma is above this is rejected
+    #: "euclidean": x, y and yaw; "translation": x and y only (yaw left to other sensors)
+    faint_model: str = "euclidean"
     #: ... and a frame whose contrast (robust sd of the flattened frame) is above this: on relief the
     #: lamp-lit shading, which moves with the camera, dominates the whole-frame alignment (rendered
     #: multi-year pairs: step -33 %, platelet -4 %).  Rendered first-year 0.0066 (p95 0.0097),
@@ -157,6 +159,8 @@ class CameraOdometryParams:
             raise ConfigError(f"camera refine {self.refine!r}: expected none or ecc")
         if self.faint not in ("none", "dense"):
             raise ConfigError(f"camera faint {self.faint!r}: expected none or dense")
+        if self.faint_model not in ("euclidean", "translation"):
+            raise ConfigError(f"camera faint_model {self.faint_model!r}: expected euclidean or translation")
 
 
 @dataclass
@@ -560,7 +564,8 @@ class CameraOdometry:
         p = self.p
         mask = self._ecc_maps(p.faint_scale)[2]
         start = None if kf.W_last is None else 2.0 * kf.W_last - (kf.W_before if kf.W_before is not None else np.eye(2, 3))
-        W, rho = faint.align(kf.image, d1, mask, start, p.faint_iterations, p.faint_eps)
+        rot = p.faint_model == "euclidean"
+        W, rho = faint.align(kf.image, d1, mask, start, p.faint_iterations, p.faint_eps, rot)
         if W is None:
             return rejected(t0, t1, "alignment did not converge", 0, "dense")
         if rho < p.faint_min_rho:
@@ -571,20 +576,23 @@ class CameraOdometry:
         T_k, J, fit = out
         sy, st = p.faint_sigma_scale
         D = np.diag([sy, st, st])  # on the warp's (angle, tx, ty): the angle's error reaches x, y through the lever arm
-        C = D @ faint.covariance(kf.image, d1, W, mask, p.faint_smooth) @ D
+        C = D @ faint.covariance(kf.image, d1, W, mask, p.faint_smooth, rot) @ D
         k = kf.frames + 1
         cov3 = J @ C @ J.T / k ** p.keyframe_cov_power
         if not np.all(np.isfinite(cov3)):
             return rejected(t0, t1, "alignment covariance is singular", 0, "dense")
         yaw_sd = float(np.degrees(np.sqrt(max(cov3[2, 2], 0.0))))
-        if yaw_sd > p.faint_max_yaw_sd_deg:
+        if rot and yaw_sd > p.faint_max_yaw_sd_deg:
             return rejected(t0, t1, f"alignment too uncertain (yaw sd {yaw_sd:.2f} deg)", 0, "dense")
         T = se3_inverse(kf.T_last) @ T_k
+        axes = [0, 1, 5] if rot else [0, 1]
         cov = np.full((6, 6), np.nan)
-        cov[np.ix_([0, 1, 5], [0, 1, 5])] = cov3
+        cov[np.ix_(axes, axes)] = cov3[:len(axes), :len(axes)]
         kf.W_before, kf.W_last, kf.T_last, kf.t_last, kf.frames, kf.fit_last = kf.W_last, W, T_k, t1, k, fit
         kf.index_last = None if index is None else index + 1
-        return Motion(t0=t0, t1=t1, T=T, axes=PLANAR_AXES.copy(), scale_known=True, inliers=0, covariance=cov,
+        measured = np.zeros(6, bool)
+        measured[axes] = True
+        return Motion(t0=t0, t1=t1, T=T, axes=measured, scale_known=True, inliers=0, covariance=cov,
                       valid=True, extra={"model": "dense", "ecc_rho": rho, "keyframe": kf.t, "keyframe_frames": k})
 
     def _faint_motion(self, W, t0, t1, altitude, start=None):

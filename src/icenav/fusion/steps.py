@@ -66,14 +66,14 @@ class Step:
 
     def initial(self) -> np.ndarray:
         """Initial relative pose: the average of both sensors where both measured (section 8.3)."""
-        x, y, yaw = self.sonar.d
-        z = roll = pitch = 0.0
+        v = np.array([*self.sonar.d[:2], 0.0, 0.0, 0.0, self.sonar.d[2]])  # x y z roll pitch yaw
         if self.camera is not None:
             cy, cp, cr = matrix_to_euler_zyx(self.camera.T[:3, :3])
-            cx, cyy, z = self.camera.T[:3, 3]
-            x, y, yaw = 0.5 * (x + cx), 0.5 * (y + cyy), 0.5 * (yaw + cy)
-            roll, pitch = cr, cp
-        return se3(euler_zyx_to_matrix(yaw, pitch, roll), [x, y, z])
+            c = np.array([*self.camera.T[:3, 3], cr, cp, cy])
+            a = self.camera.axes  # only what the camera measured
+            both = a & np.array([True, True, False, False, False, True])
+            v = np.where(both, 0.5 * (v + c), np.where(a, c, v))
+        return se3(euler_zyx_to_matrix(v[5], v[4], v[3]), v[:3])
 
 
 def _sonar_vec(m: Motion) -> np.ndarray:
@@ -369,10 +369,13 @@ class StepBuilder:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance
             k3 = [0, 1, 5]
             cam_kk = np.diag(cov)[k3] / self._inflation
-            f = np.maximum(0.0, e[k3] ** 2 - np.diag(sonar.cov)) / np.maximum(cam_kk, 1e-30)
+            son_kk = np.diag(sonar.cov).copy()
+            m3 = axes[k3]  # an axis the camera did not measure tells nothing of its variance
+            e3, cam_kk, son_kk = np.where(m3, e[k3], 0.0), np.where(m3, cam_kk, 0.0), np.where(m3, son_kk, 0.0)
+            f = (np.maximum(0.0, e3 ** 2 - son_kk) / np.maximum(cam_kk, 1e-30))[m3]
             self._nis_mean += 0.02 * (min(float(f.mean()), 1e4) - self._nis_mean)
             if cfg.consistency_window > 0:
-                self._windowed(e[k3], cam_kk, np.diag(sonar.cov), dt)
+                self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
         if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(k)):
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
@@ -380,14 +383,15 @@ class StepBuilder:
         return True
 
 
-    def _windowed(self, e: np.ndarray, cam_kk: np.ndarray, son_kk: np.ndarray, dt: float) -> None:
+    def _windowed(self, e: np.ndarray, cam_kk: np.ndarray, son_kk: np.ndarray, dt: float, measured: np.ndarray) -> None:
         """Moment estimate of the camera's variance scale from the innovations summed over the last
         ``consistency_window`` seconds: independent errors add in variance, a bias that persists adds
         in amplitude, so a sum far above its predicted variance shows a correlated camera error that
-        the per-step estimate averages away (the sonar's own variance is taken as right, as per step)."""
+        the per-step estimate averages away (the sonar's own variance is taken as right, as per step).
+        ``measured``: which of x, y, yaw the camera measured (the others are zeros and not counted)."""
         w = self._window
         self._clock += dt
-        w.append((self._clock, e, cam_kk, son_kk))
+        w.append((self._clock, e, cam_kk, son_kk, measured))
         while w and w[0][0] <= self._clock - self.cfg.consistency_window:
             w.popleft()
         if w[-1][0] - w[0][0] < 0.8 * self.cfg.consistency_window - dt:
@@ -395,7 +399,8 @@ class StepBuilder:
         E = sum(x[1] for x in w)
         C = sum(x[2] for x in w)
         S = sum(x[3] for x in w)
-        f = np.maximum(0.0, E * E - S) / np.maximum(C, 1e-30)
+        seen = sum(x[4].astype(int) for x in w) > 0
+        f = (np.maximum(0.0, E * E - S) / np.maximum(C, 1e-30))[seen]
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
         self._win_mean += rate * (min(float(f.mean()), 1e4) - self._win_mean)
