@@ -351,9 +351,17 @@ class CameraOdometryConfig(_Model):
                                                               "frames (ECC); sparse tracks under-turn 5 % on faint "
                                                               "first-year ice.  none: sparse only, ~30 ms/frame faster")
 
+    faint: Literal["dense", "none"] = Field("dense", description="metric models: estimate the pairs the sparse fit "
+                                                                 "rejects on faint ice by aligning the whole frames "
+                                                                 "against the learnt light pattern (x, y, yaw; first-year "
+                                                                 "pairs valid while translating 37 -> 94 % on the s-curve)")
+    faint_model: Literal["euclidean", "translation"] = Field("euclidean", description="faint-ice alignment: x, y and "
+                                                                                      "yaw, or x and y only")
+
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
-        return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine}
+        return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine,
+                "faint": self.faint, "faint_model": self.faint_model}
 
 
 def _streaming_fusion() -> "FusionConfig":

@@ -127,7 +127,14 @@ class CameraOdometryParams:
     #: frames, 2.5 m): every pair estimated; per pair yaw error rms 0.33 deg, step error 5 mm (10 %) sd
     #: and -2.3 mm (-4.5 %) mean (the lamp-lit shading moves with the camera, not the ice: the same
     #: with the exact light pattern); 20 m camera alone, keyframes of 10: 0.76 m off, heading within
-    #: 3.4 deg, frame to frame 1.55 m and 8 deg.  "none": such pairs stay rejected
+    #: 3.4 deg, frame to frame 1.55 m and 8 deg.  "none": such pairs stay rejected.  On the reference
+    #: missions (benchmarks/fusion_data.py, fresh camera noise) first-year pairs valid while translating:
+    #: s-curve 37.6 -> 93.9 %, rectangle 96.8 %, surge 96.1 %; fused max accumulated error unchanged
+    #: within 0.003 % (s-curve x / y / yaw none 0.132 / 0.257 / 0.130, dense 0.135 / 0.256 / 0.128);
+    #: camera alone s-curve 30.6 / 11.7 / 9.9 -> 17.8 / 12.9 / 5.6 % but rectangle 23.6 / 12.9 %: the
+    #: Euclidean yaw has a bias that grows with the translation (0.2-0.6 deg per metre, +62 deg summed
+    #: over the rectangle's first-year legs).  ``faint_model: translation`` (x, y only) avoids it:
+    #: rectangle camera alone 4.1 / 9.7 %, but turns on first-year ice are then missed (s-curve 57 / 30 / 12 %)
     faint: str = "dense"
     faint_scale: float = 0.25  # frames resized by this (area average: the pixel noise / 4)
     faint_frames: int = 100  # frames in the light pattern's window (40: -8 % step bias on first-year ice, 100: -4.5 %)
