@@ -111,9 +111,9 @@ def test_first_year_pairs_get_a_planar_estimate_where_the_sparse_fit_fails(first
     frames is estimated, as x, y and yaw with a covariance on those axes only; measured step error
     -6 mm mean, 6 mm sd; yaw 0.37 deg rms (the simulator's first-year texture is below one grey level)."""
     spec, imgs = first_year_glide
-    sparse = _run(CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="none"), imgs, 0, 40)
+    sparse = _run(CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography"), imgs, 0, 40)  # the default
     assert sum(m.valid for m in sparse) <= 12
-    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint_min_frames=8)
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="dense", faint_min_frames=8)
     ms = _run(est, imgs, 0, 40)
     warm = ms[:9]
     assert all("light pattern" in m.reason for m in warm if not m.valid)
@@ -134,7 +134,7 @@ def test_first_year_pairs_get_a_planar_estimate_where_the_sparse_fit_fails(first
 
 def test_dense_rows_read_back_with_their_axes(first_year_glide):
     spec, imgs = first_year_glide
-    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint_min_frames=8)
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="dense", faint_min_frames=8)
     m = next(m for m in _run(est, imgs, 0, 20) if m.valid and m.extra["model"] == "dense")
     back = as_written("camera", camera_row(m))
     assert np.array_equal(back.axes, PLANAR_AXES) and back.extra["model"] == "dense"
@@ -148,7 +148,7 @@ def test_frames_from_different_places_and_textured_ice_are_not_aligned(first_yea
     fails are not aligned whole either: their contrast is the lamp's shading of the relief, which
     moves with the camera (rendered multi-year pairs: step -33 %)."""
     spec, imgs = first_year_glide
-    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint_min_frames=8)
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="dense", faint_min_frames=8)
     _run(est, imgs, 0, 15)
     w = IceWorld("first-year", 5, [])
     far = CameraRenderer(w, spec, seed=1).render(se3(np.eye(3), [70.0, 30.0, w.ice_draft + 2.5]), 99)[0]
@@ -159,7 +159,7 @@ def test_frames_from_different_places_and_textured_ice_are_not_aligned(first_yea
     T0 = se3(np.eye(3), [20.0, 0.0, mw.ice_draft + 2.5])
     n = CameraOdometry(spec.intrinsics, spec.T_body_sensor).p.faint_min_frames + 4
     frames = [r.render(T0 @ se3(np.eye(3), [0.05 * k, 0.0, 0.0]), k)[0] for k in range(n)]
-    blind = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", min_tracks=10 ** 6)
+    blind = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="dense", min_tracks=10 ** 6)
     ms = _run(blind, frames, 0, n - 1)
     assert not any(m.valid for m in ms)
     assert all("contrast" in m.reason for m in ms[-3:]), ms[-1].reason
@@ -170,7 +170,7 @@ def test_faint_state_is_rebuilt_exactly_from_replay_from(first_year_glide):
     ``replay_from`` (the keyframe's, and the light pattern's frames before it) are estimated again."""
     spec, imgs = first_year_glide
     make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5,  # noqa: E731
-                                  faint_frames=10, faint_min_frames=6)
+                                  faint="dense", faint_frames=10, faint_min_frames=6)
     whole = _run(make(), imgs, 0, 30)
     assert sum(m.valid and m.extra["model"] == "dense" for m in whole[20:30]) >= 8
     for start in (23, 27):
@@ -187,7 +187,8 @@ def test_translation_only_alignment_measures_x_and_y(first_year_glide):
     """``faint_model: translation``: the whole-frame alignment gives x and y only (yaw NaN in the
     covariance, left to the other sensors), and the turn of the glide is not in its motion."""
     spec, imgs = first_year_glide
-    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint_min_frames=8, faint_model="translation")
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", faint="dense", faint_min_frames=8,
+                         faint_model="translation")
     dense = [m for m in _run(est, imgs, 0, 30) if m.valid and m.extra["model"] == "dense"]
     assert len(dense) >= 15
     for m in dense:

@@ -250,7 +250,7 @@ def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
     spec, T, imgs = glide
     make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, faint="none")  # noqa: E731
     whole = _run(make(), imgs, 0, 10)
-    assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5,
+    assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, faint="dense",
                           faint_frames=3).replay_from(7) == 2  # and the light pattern's frames before that keyframe
     for start in (5, 7, 9):
         est = make()

@@ -351,10 +351,11 @@ class CameraOdometryConfig(_Model):
                                                               "frames (ECC); sparse tracks under-turn 5 % on faint "
                                                               "first-year ice.  none: sparse only, ~30 ms/frame faster")
 
-    faint: Literal["dense", "none"] = Field("dense", description="metric models: estimate the pairs the sparse fit "
-                                                                 "rejects on faint ice by aligning the whole frames "
-                                                                 "against the learnt light pattern (x, y, yaw; first-year "
-                                                                 "pairs valid while translating 37 -> 94 % on the s-curve)")
+    faint: Literal["dense", "none"] = Field("none", description="dense: estimate the pairs the sparse fit rejects on "
+                                                                "faint ice by aligning the whole frames against the "
+                                                                "learnt light pattern (x, y, yaw; first-year pairs valid "
+                                                                "while translating 37 -> 94 % on the s-curve, fused "
+                                                                "unchanged there but the demo's fused drift 0.08 -> 0.16 %)")
     faint_model: Literal["euclidean", "translation"] = Field("euclidean", description="faint-ice alignment: x, y and "
                                                                                       "yaw, or x and y only")
 

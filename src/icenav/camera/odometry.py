@@ -134,8 +134,11 @@ class CameraOdometryParams:
     #: camera alone s-curve 30.6 / 11.7 / 9.9 -> 17.8 / 12.9 / 5.6 % but rectangle 23.6 / 12.9 %: the
     #: Euclidean yaw has a bias that grows with the translation (0.2-0.6 deg per metre, +62 deg summed
     #: over the rectangle's first-year legs).  ``faint_model: translation`` (x, y only) avoids it:
-    #: rectangle camera alone 4.1 / 9.7 %, but turns on first-year ice are then missed (s-curve 57 / 30 / 12 %)
-    faint: str = "dense"
+    #: rectangle camera alone 4.1 / 9.7 %, but turns on first-year ice are then missed (s-curve 57 / 30 / 12 %).
+    #: Off by default: on the demo dive (140 s all-ice s-curve, streaming fixed-lag fusion) it made the
+    #: fused final drift 0.16 % (APE 0.024 m) against 0.08 % (0.017 m) without, the camera alone 5.2 %
+    #: against 25.6 %
+    faint: str = "none"
     faint_scale: float = 0.25  # frames resized by this (area average: the pixel noise / 4)
     faint_frames: int = 100  # frames in the light pattern's window (40: -8 % step bias on first-year ice, 100: -4.5 %)
     #: ... before it is used: frames enough for the ice to have moved on (10 frames at 5 cm: the
