@@ -131,10 +131,11 @@ class CameraOdometryParams:
     #: missions (benchmarks/fusion_data.py, fresh camera noise) first-year pairs valid while translating:
     #: s-curve 37.6 -> 93.9 %, rectangle 96.8 %, surge 96.1 %; fused max accumulated error unchanged
     #: within 0.003 % (s-curve x / y / yaw none 0.132 / 0.257 / 0.130, dense 0.135 / 0.256 / 0.128);
-    #: camera alone s-curve 30.6 / 11.7 / 9.9 -> 17.8 / 12.9 / 5.6 % but rectangle 23.6 / 12.9 %: the
-    #: Euclidean yaw has a bias that grows with the translation (0.2-0.6 deg per metre, +62 deg summed
-    #: over the rectangle's first-year legs).  ``faint_model: translation`` (x, y only) avoids it:
-    #: rectangle camera alone 4.1 / 9.7 %, but turns on first-year ice are then missed (s-curve 57 / 30 / 12 %).
+    #: rectangle 0.326 / 0.083 -> 0.323 / 0.076; camera alone s-curve 30.6 / 11.7 / 9.9 -> 17.8 / 12.9 /
+    #: 5.6 %, rectangle 18.4 / 14.4 -> 23.6 / 12.9 %: the Euclidean yaw has a bias that grows with the
+    #: translation (0.2-0.6 deg per metre, +62 deg summed over the rectangle's first-year legs).
+    #: ``faint_model: translation`` (x, y only) avoids it: rectangle camera alone 4.1 / 9.7 %, fused
+    #: 0.321 / 0.070, but turns on first-year ice are then missed (s-curve camera 57 / 30 / 12 %).
     #: Off by default: on the demo dive (140 s all-ice s-curve, streaming fixed-lag fusion) it made the
     #: fused final drift 0.16 % (APE 0.024 m) against 0.08 % (0.017 m) without, the camera alone 5.2 %
     #: against 25.6 %
