@@ -402,9 +402,7 @@ class CameraOdometry:
         d1 = (lambda: self._dense(h1, img1)) if dense else None
         if p.keyframe_max > 0 and self.method != "essential":
             kf = self._kf
-            go_on = (kf is not None and not kf.expired and kf.t_last == t0 and kf.frames < p.keyframe_max
-                     and (index is None or (kf.index_last == index and index % p.keyframe_max != 0)))
-            if go_on:
+            if kf is not None and not kf.expired and self._continues(kf, t0, index):
                 m = self._from_keyframe(kf, h1[0], t0, t1, altitude, index, d1)
                 if m is not None:
                     return m
@@ -414,6 +412,13 @@ class CameraOdometry:
                 self._new_keyframe(h0[0], t0, m, t1, index, d0)
             return m
         return self._pair(h0, h1, t0, t1, altitude, d0, d1)
+
+    def _continues(self, kf, t0: float, index: int | None) -> bool:
+        """Whether keyframe ``kf`` (sparse or faint) serves the pair starting at ``t0``: it was fitted up
+        to that frame, has frames left, and ``index`` is not a multiple of ``keyframe_max``."""
+        k = self.p.keyframe_max
+        return (kf.t_last == t0 and kf.frames < k
+                and (index is None or (kf.index_last == index and index % k != 0)))
 
     def replay_from(self, index: int) -> int:
         """The first frame from which the pairs up to (index, index + 1) must be estimated to give that
@@ -556,9 +561,7 @@ class CameraOdometry:
             if contrast > p.faint_max_contrast:
                 return rejected(t0, t1, f"contrast {contrast:.3f} above {p.faint_max_contrast:.3f}", 0, "dense")
             kf = self._fkf
-            go_on = (kf is not None and kf.t_last == t0 and kf.frames < p.keyframe_max
-                     and (index is None or (kf.index_last == index and index % p.keyframe_max != 0)))
-            if go_on:
+            if kf is not None and self._continues(kf, t0, index):
                 m = self._faint_fit(kf, d1, t0, t1, altitude, index)
                 if m.valid:
                     return m
