@@ -154,6 +154,31 @@ def test_log_so3_inverts_exp_so3():
         np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-9)
 
 
+def test_plane_model_jacobian_matches_central_differences():
+    """The plane fit's analytic Jacobian (transfer rows, tilt prior, level prior through the inverse
+    right Jacobian of SO(3)) against central differences of its residual, at a generic state."""
+    from icenav.camera.plane import _Model, exp_so3, log_so3, right_jacobian_inv
+
+    rng = np.random.default_rng(7)
+    X0 = np.column_stack([rng.normal(0, 0.4, (40, 2)), np.ones(40)])
+    n = np.array([0.05, -0.1, -1.0]) / np.linalg.norm([0.05, -0.1, -1.0])
+    model = _Model(X0, rng.normal(0, 0.4, (40, 2)), n, 2.5, np.radians(5), 1e-3,
+                   np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1))
+    R, t, tilt = exp_so3(np.array([0.02, -0.03, 0.3])), np.array([0.1, -0.05, 0.02]), np.array([0.01, -0.02])
+    J = model.jacobian(R, t, tilt)
+    h = 1e-6
+    for k in range(8):
+        dp = np.zeros(8)
+        dp[k] = h
+        rp = model.residual(R @ exp_so3(dp[:3]), t + dp[3:6], tilt + dp[6:])
+        rm = model.residual(R @ exp_so3(-dp[:3]), t - dp[3:6], tilt - dp[6:])
+        np.testing.assert_allclose(J[:, k], (rp - rm) / (2 * h), atol=1e-7)
+    # the inverse right Jacobian: log(exp(phi) exp(d)) ~ phi + Jr^-1 d, also near zero
+    for phi in (np.array([0.3, -1.2, 0.7]), np.array([1e-8, 0, 2e-8])):
+        d = np.array([1e-6, -2e-6, 1.5e-6])
+        np.testing.assert_allclose(log_so3(exp_so3(phi) @ exp_so3(d)) - phi, right_jacobian_inv(phi) @ d, atol=1e-11)
+
+
 def test_level_prior_separates_a_small_surge_from_a_pitch():
     """Analytic scene: points on the level ice plane, a pure 5 cm surge, tracks with 0.7 px noise.
     Between two frames a small pitch and a small surge move the image alike; with the roll/pitch-rate

@@ -18,7 +18,7 @@ from icenav.sim.sonar import SonarRenderer, SonarSpec
 from icenav.sim.world import IceWorld
 from icenav.sonar.geometry import SonarGeometry, flat_ice_points, polar_to_ground, project_to_polar
 from icenav.sonar.odometry import make_estimator
-from icenav.sonar.rigid import fit_rigid, ransac_rigid
+from icenav.sonar.rigid import fit_rigid, hypotheses_needed, ransac_rigid
 
 
 def test_weighted_svd_recovers_exact_rigid_transform():
@@ -47,6 +47,27 @@ def test_ransac_ignores_outliers():
     R2, t2, inl = ransac_rigid(p, q, 0.03, 300, rng)
     assert inl[60:].mean() > 0.95 and inl[:60].mean() < 0.1
     assert abs(np.arctan2(R2[1, 0], R2[0, 0]) - a) < 1e-3 and np.allclose(t2, [0.25, 0.03], atol=3e-3)
+
+
+def test_adaptive_ransac_stops_early_and_agrees_with_scoring_every_hypothesis():
+    """With 90 % inliers six hypotheses are enough (log(1 - 0.9999) / log(1 - 0.9^2) = 5.6): stopping
+    there gives the answer scoring all 300 gives."""
+    rng = np.random.default_rng(3)
+    p = rng.uniform(0, 10, (400, 2))
+    a = 0.015
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    q = p @ R.T + [0.1, -0.2] + rng.normal(0, 0.005, (400, 2))
+    q[:40] = rng.uniform(0, 10, (40, 2))
+    fast = ransac_rigid(p, q, 0.03, 300, np.random.default_rng(0))
+    full = ransac_rigid(p, q, 0.03, 300, np.random.default_rng(0), confidence=1.0)
+    np.testing.assert_allclose(fast[0], full[0], atol=1e-12)
+    np.testing.assert_allclose(fast[1], full[1], atol=1e-12)
+    assert np.array_equal(fast[2], full[2]) and fast[2][40:].mean() > 0.95
+    # 30 % inliers: ~98 hypotheses needed (of the 300 drawn), and it still finds them
+    q[:280] = rng.uniform(0, 10, (280, 2))
+    assert 97 < hypotheses_needed(0.3, 0.9999) < 98 and 5 < hypotheses_needed(0.9, 0.9999) < 6
+    R3, _, inl3 = ransac_rigid(p, q, 0.03, 300, np.random.default_rng(0))
+    assert inl3[280:].mean() > 0.9 and abs(np.arctan2(R3[1, 0], R3[0, 0]) - a) < 2e-3
 
 
 def test_polar_to_ground_inverts_the_projection():

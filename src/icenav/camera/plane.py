@@ -38,6 +38,15 @@ def log_so3(R: np.ndarray) -> np.ndarray:
     return 0.5 * v if th < 1e-6 else th / (2 * np.sin(th)) * v
 
 
+def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
+    """d log(exp(phi) exp(d)) / d d at d = 0 (the inverse right Jacobian of SO(3))."""
+    th = float(np.linalg.norm(phi))
+    K = _hat(phi)
+    if th < 1e-6:
+        return np.eye(3) + 0.5 * K + K @ K / 12.0
+    return np.eye(3) + 0.5 * K + (1.0 / th ** 2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * K @ K
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
@@ -76,6 +85,36 @@ class _Model:
         m = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
         return m / np.linalg.norm(m)
 
+    def jacobian(self, R, t, tilt):
+        """d residual / d (rotation vector right-multiplied on R, t, tilt), analytic."""
+        m = self.normal(tilt)
+        v = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
+        dm = (np.eye(3) - np.outer(m, m)) @ np.column_stack([self.e1, self.e2]) / np.linalg.norm(v)  # 3 x 2
+        X0, d = self.X0, self.d
+        p = X0 @ (R + np.outer(t, m) / d).T
+        iz = 1.0 / p[:, 2]
+        u = p[:, :2] * iz[:, None]
+        # du/dp = [I | -u] / z; rows of du/dp @ R
+        AR = (R[None, :2, :] - u[:, :, None] * R[None, 2:3, :]) * iz[:, None, None]  # N x 2 x 3
+        # dp/dtheta = -R [X0]x, so a row a of du/dp @ R gives -a [X0]x = X0 x a
+        X = X0[:, None, :]
+        Jth = np.stack([X[..., 1] * AR[..., 2] - X[..., 2] * AR[..., 1],
+                        X[..., 2] * AR[..., 0] - X[..., 0] * AR[..., 2],
+                        X[..., 0] * AR[..., 1] - X[..., 1] * AR[..., 0]], axis=-1)
+        s = X0 @ m / d
+        Jt = np.empty((len(X0), 2, 3))
+        Jt[:, :, :2] = 0.0
+        Jt[:, 0, 0] = Jt[:, 1, 1] = s * iz
+        Jt[:, :, 2] = -u * (s * iz)[:, None]
+        # dp/dtilt = t (X0 . dm) / d, and du/dp t = (t_xy - u t_z) / z
+        At = (t[None, :2] - u * t[2]) * iz[:, None]  # N x 2
+        Jtilt = At[:, :, None] * (X0 @ dm / d)[:, None, :]
+        J = np.concatenate([Jth, Jt, Jtilt], axis=2).reshape(-1, 8)
+        rows = [J, np.hstack([np.zeros((2, 6)), self.w * np.eye(2)])]
+        if self.level_axes is not None:
+            rows.append(np.hstack([self.wl * self.level_axes @ right_jacobian_inv(log_so3(R)), np.zeros((len(self.level_axes), 5))]))
+        return np.vstack(rows)
+
     def residual(self, R, t, tilt):
         H = R + np.outer(t, self.normal(tilt)) / self.d
         p = self.X0 @ H.T
@@ -86,7 +125,7 @@ class _Model:
         return np.concatenate(out)
 
 
-def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
+def _refine(R, t, model: _Model, iterations=20):
     tilt = np.zeros(2)
     r = model.residual(R, t, tilt)
     cost = r @ r
@@ -94,11 +133,7 @@ def _refine(R, t, model: _Model, iterations=20, eps=1e-7):
     it = 0
     J = None
     for it in range(1, iterations + 1):
-        J = np.empty((r.size, 8))
-        for k in range(8):
-            dp = np.zeros(8)
-            dp[k] = eps
-            J[:, k] = (model.residual(R @ exp_so3(dp[:3]), t + dp[3:6], tilt + dp[6:]) - r) / eps
+        J = model.jacobian(R, t, tilt)
         A = J.T @ J
         g = J.T @ r
         while True:

@@ -39,11 +39,25 @@ def _pair_models(p: np.ndarray, q: np.ndarray, i: np.ndarray, j: np.ndarray):
     return c, s, t
 
 
+def hypotheses_needed(share: float, confidence: float) -> float:
+    """RANSAC hypotheses (2-point samples) that contain an all-inlier pair with probability
+    ``confidence`` when ``share`` of the points are inliers."""
+    if share >= 1.0:
+        return 1.0
+    if share <= 0.0 or confidence >= 1.0:
+        return float("inf")
+    return float(np.log(1 - confidence) / np.log(1 - share * share))
+
+
 def ransac_rigid(p: np.ndarray, q: np.ndarray, threshold: float, iterations: int = 300,
-                 rng: np.random.Generator | None = None, w: np.ndarray | None = None):
+                 rng: np.random.Generator | None = None, w: np.ndarray | None = None,
+                 confidence: float = 0.9999, chunk: int = 50):
     """Best 2-D rigid model by RANSAC on pairs, refitted by weighted least squares on its inliers.
 
     Returns (R, t, inlier mask).  ``threshold`` is the inlier residual (same units as the points).
+    At most ``iterations`` hypotheses, scored ``chunk`` at a time; it stops once the best inlier share
+    so far says an all-inlier pair would have been drawn with probability ``confidence`` (the usual
+    adaptive count, ``hypotheses_needed``).
     """
     n = len(p)
     if n < 2:
@@ -59,11 +73,19 @@ def ransac_rigid(p: np.ndarray, q: np.ndarray, threshold: float, iterations: int
         keep[:] = True
     c, s, t = _pair_models(p, q, i[keep], j[keep])
     px, py = p[:, 0][None, :], p[:, 1][None, :]
-    rx = c[:, None] * px - s[:, None] * py + t[:, :1] - q[:, 0][None, :]
-    ry = s[:, None] * px + c[:, None] * py + t[:, 1:] - q[:, 1][None, :]
-    inl = rx * rx + ry * ry < threshold * threshold
-    best = int(np.argmax(inl.sum(1)))
-    mask = inl[best]
+    t2 = threshold * threshold
+    best_count, mask = -1, None
+    for a in range(0, len(c), chunk):
+        b = slice(a, a + chunk)
+        rx = c[b, None] * px - s[b, None] * py + t[b, :1] - q[:, 0][None, :]
+        ry = s[b, None] * px + c[b, None] * py + t[b, 1:] - q[:, 1][None, :]
+        inl = rx * rx + ry * ry < t2
+        counts = inl.sum(1)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best_count, mask = int(counts[k]), inl[k]
+        if a + chunk >= hypotheses_needed(best_count / n, confidence):
+            break
     for _ in range(3):  # refit on the inliers, re-collect
         if mask.sum() < 2:
             break

@@ -220,8 +220,9 @@ def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), itera
         A = np.zeros((len(q0), 2, 3))
         A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
         A[:, 0, 1] = A[:, 1, 2] = 1.0
-        H = np.einsum("nij,njk,nkl->il", A.transpose(0, 2, 1), L, A)
-        b = np.einsum("nij,njk,nk->i", A.transpose(0, 2, 1), L, r)
+        LA = L @ A  # n x 2 x 3
+        H = np.einsum("nji,njl->il", A, LA)
+        b = np.einsum("nji,nj->i", LA, r)
         try:
             d = -np.linalg.solve(H, b)
         except np.linalg.LinAlgError:
