@@ -21,6 +21,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..core.blur import wide_blur
+
 
 def dense_image(img: np.ndarray, scale: float, flatten_sigma: float, smooth: float = 0.4) -> np.ndarray:
     """float32 frame for ECC: grey, resized by ``scale``, divided by its blur of ``flatten_sigma``
@@ -30,7 +32,7 @@ def dense_image(img: np.ndarray, scale: float, flatten_sigma: float, smooth: flo
     if scale != 1.0:
         f = cv2.resize(f, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     if flatten_sigma > 0:
-        f = f / (cv2.GaussianBlur(f, (0, 0), flatten_sigma * scale) + 1.0)
+        f = f / (wide_blur(f, flatten_sigma * scale) + 1.0)
     if smooth > 0:
         f = cv2.GaussianBlur(f, (0, 0), smooth)
     return f

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ..core.blur import wide_blur
 from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
@@ -246,7 +247,7 @@ class CameraOdometry:
             g = cv2.resize(g, None, fx=sc, fy=sc, interpolation=cv2.INTER_AREA)
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
-            g = cv2.convertScaleAbs(f / (cv2.GaussianBlur(f, (0, 0), self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
+            g = cv2.convertScaleAbs(f / (wide_blur(f, self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
         g = self.clahe.apply(g)
         self.seconds["preprocess"] += time.perf_counter() - c
         return g
