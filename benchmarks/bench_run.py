@@ -44,12 +44,12 @@ def main():
     ap.add_argument("--dataset", help="use this dataset instead")
     ap.add_argument("--serial-too", action="store_true", help="also without the stream threads")
     ap.add_argument("--no-map-too", action="store_true", help="also without mapping")
-    ap.add_argument("--variants", action="store_true", help="also: mapping every 2nd frame, camera on half-size frames")
+    ap.add_argument("--variants", action="store_true", help="also: mapping every frame, camera on half-size frames")
     args = ap.parse_args()
     ds = dataset(args.distance, args.dataset)
     runs = [("defaults", {})]
     if args.variants:
-        runs += [("map_every 2", {"map_every": 2}), ("camera image_scale 0.5", {"camera": {"image_scale": 0.5}})]
+        runs += [("map_every 1 (every frame)", {"map_every": 1}), ("camera image_scale 0.5", {"camera": {"image_scale": 0.5}})]
     if args.serial_too:
         runs.append(("serial", {"parallel": False}))
     if args.no_map_too:

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from conftest import tiny_config
 from icenav.cli import app
-from icenav.config import RunConfig, parse_assignments
+from icenav.config import RunConfig, load_yaml_config, parse_assignments
 from icenav.core.errors import ConfigError
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry
 from icenav.io.tables import read_csv
@@ -77,7 +77,8 @@ def test_one_pass_equals_the_separate_commands(ran, dive, tmp_path):
     assert np.array_equal(a.stamps, b.stamps)
     assert np.abs(a.poses - b.poses).max() < 1e-9
     # the mapping of the same frames along the same fused trajectory
-    r = runner.invoke(app, ["map", str(sep), "--dataset", str(dive), "--trajectory", "fused"])
+    every = str(yaml.safe_load((ran / "run.yaml").read_text())["mapping"]["every"])
+    r = runner.invoke(app, ["map", str(sep), "--dataset", str(dive), "--trajectory", "fused", "--every", every])
     assert r.exit_code == 0, r.output
     ha, ra = read_csv(ran / "mapping" / "frames.csv")
     hb, rb = read_csv(sep / "mapping" / "frames.csv")
@@ -99,18 +100,27 @@ def test_camera_odometry_command_takes_the_run_configs_camera_options(dive, tmp_
 
 
 def test_map_every_changes_nothing_else(ran, dive, tmp_path):
-    """map_every 2 maps the even frames only; odometry and fusion are the run's own."""
+    """The default (auto: about 2.5 mapped frames a second) maps every 2nd frame of the 5 Hz camera;
+    map_every 1 maps them all; odometry and fusion are the same either way."""
+    assert yaml.safe_load((ran / "run.yaml").read_text())["mapping"]["every"] == 2
     cfgf = tmp_path / "run.yaml"
-    cfgf.write_text("checkpoint_every: 1.0\nmap_every: 2\n")
-    out = tmp_path / "every2"
+    cfgf.write_text("checkpoint_every: 1.0\nmap_every: 1\n")
+    out = tmp_path / "every1"
     r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
     assert r.exit_code == 0, r.output
     for name in ("odometry/fls.csv", "odometry/cam_up.csv", "trajectories/fused.tum"):
         assert (out / name).read_bytes() == (ran / name).read_bytes(), name
     h, rows = read_csv(out / "mapping" / "frames.csv")
-    _, all_rows = read_csv(ran / "mapping" / "frames.csv")
-    idx = [int(r[h.index("index")]) for r in rows]
-    assert idx == list(range(0, len(all_rows), 2))
+    _, auto_rows = read_csv(ran / "mapping" / "frames.csv")
+    n = len(read_camera_odometry(ran / "odometry" / "cam_up.csv")) + 1
+    assert [int(r[h.index("index")]) for r in rows] == list(range(n))
+    assert [int(r[h.index("index")]) for r in auto_rows] == list(range(0, n, 2))
+    assert RunConfig(map_every="auto").map_every_frames(10.0) == 4 and RunConfig(map_every=3).map_every_frames(10.0) == 3
+    assert RunConfig(map_rate=20.0).map_every_frames(10.0) == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("map_every: 0\n")
+    with pytest.raises(ConfigError, match="map_every"):
+        load_yaml_config(bad, RunConfig)
 
 
 def test_mapping_rows_carry_fused_positions(ran):
@@ -190,16 +200,16 @@ def _checkpoints_seen(out: Path) -> int:
 def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
     ds = tmp_path / "ds"
     shutil.copytree(dive, ds)
-    (ds / "cam_up" / "000007.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    (ds / "cam_up" / "000008.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
     out = tmp_path / "run"
     r = runner.invoke(app, ["run", str(ds), "--out", str(out)])
     assert r.exit_code == 0, r.output
     cam = read_camera_odometry(out / "odometry" / "cam_up.csv")
-    bad = [m for m in cam if not m.valid and m.reason.startswith("frame 7:")]
-    assert len(bad) == 2  # the pairs 6-7 and 7-8
+    bad = [m for m in cam if not m.valid and m.reason.startswith("frame 8:")]
+    assert len(bad) == 2  # the pairs 7-8 and 8-9
     header, rows = read_csv(out / "mapping" / "frames.csv")
-    row7 = [r for r in rows if r[0] == "7"][0]
-    assert row7[header.index("valid")] == "0" and row7[header.index("reason")]
+    row8 = [r for r in rows if r[0] == "8"][0]  # a mapped frame (every 2nd at 5 Hz)
+    assert row8[header.index("valid")] == "0" and row8[header.index("reason")]
     assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
 
 

@@ -7,7 +7,7 @@ say so in their field names: ``*_deg``).
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -379,9 +379,19 @@ class RunConfig(_Model):
                                              "give their poses at the end, so mapping georeferences then")
     mapping: MappingConfig = Field(default_factory=MappingConfig)
     map: bool = Field(True, description="texture and anomaly mapping on the odometry camera's frames")
-    map_every: int = Field(1, ge=1, description="map every n-th camera frame (odometry still uses them all); at 10 Hz "
-                                                "and 0.5 m/s consecutive frames overlap by 98 %")
+    map_every: Annotated[int, Field(ge=1)] | Literal["auto"] = Field("auto", description="map every n-th camera frame (odometry still uses "
+                                                                 "them all); auto: about map_rate frames per second")
+    map_rate: float = Field(2.5, gt=0, description="Hz of mapped frames when map_every is auto: at 0.5 m/s and 2.5 m "
+                                                   "under the ice 20 cm apart, so consecutive mapped frames still "
+                                                   "overlap by ~90 % (at 10 Hz every frame overlaps the last by 98 %)")
     altitude: float | None = Field(None, gt=0, description="m to the ice when the dataset has no nav/altitude.csv")
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
     parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "
                                              "main loop (same results as serial)")
+
+    def map_every_frames(self, camera_rate: float) -> int:
+        """``map_every`` in frames of a camera running at ``camera_rate`` Hz."""
+        if self.map_every != "auto":
+            return int(self.map_every)
+        ok = camera_rate > 0 and camera_rate < float("inf")
+        return max(1, int(round(camera_rate / self.map_rate))) if ok else 1

@@ -263,11 +263,12 @@ class DiveRun:
         self.reasons: dict[str, Counter] = {"sonar": Counter(), "camera": Counter()}
         self.mapping = self.recorder = None
         self.pending: deque = deque()
+        self.map_every = cfg.map_every_frames(cam.rate) if cam is not None else 1
         if cfg.map and cam is not None:
             from .mapping.frame import FrameMapper, MappingStream
 
             alt = _altitude_series(ds, cfg.altitude, required=False)
-            self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", cfg.map_every, alt, alt is not None)
+            self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", self.map_every, alt, alt is not None)
             mask = read_image(cam.static_mask, 0) if cam.static_mask is not None else None
             self.mapping = MappingStream(FrameMapper(cfg.mapping, (cam.calibration.height, cam.calibration.width), mask))
         t_first = self.events[0][0] if self.events else 0.0
@@ -276,7 +277,8 @@ class DiveRun:
         self.stage_s: Counter = Counter()  # s per stage (workers' stages overlap the main loop's)
         write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
         write_yaml(self.out / "run.yaml", {"dataset": str(ds.path), "sonar": self.sonar_id, "camera": self.camera_id,
-                                           "frames": len(self.events), "state": "running"})
+                                           "frames": len(self.events), "map_every": self.map_every,
+                                           "state": "running"})
         self._live(ds, self._precomputed)
 
     # --- live objects ---------------------------------------------------------------------------
@@ -384,7 +386,7 @@ class DiveRun:
         return f
 
     def _mapped(self, kind: int, i: int) -> bool:
-        return kind == 1 and self.mapping is not None and i % self.cfg.map_every == 0
+        return kind == 1 and self.mapping is not None and i % self.map_every == 0
 
     def step(self) -> tuple[float, int]:
         t, kind, i = self.events[self.k]
@@ -488,7 +490,7 @@ class DiveRun:
             self.pending.extend(self.mapping.finish())
             self._georeference(final=True)
             mp = self.recorder.close(self.poses.trajectory())
-            summary["mapping"] = {"camera": self.camera_id, "frames": mp["frames"], "valid": mp["valid"],
+            summary["mapping"] = {"camera": self.camera_id, "every": self.map_every, "frames": mp["frames"], "valid": mp["valid"],
                                   "mapped_anomalies": mp["mapped_anomalies"]}
         summary["wall_s"] = round(self.wall, 2)
         summary["stage_seconds"] = {k: round(v, 2) for k, v in sorted(self.stage_s.items(), key=lambda kv: -kv[1])}
