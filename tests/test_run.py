@@ -123,6 +123,19 @@ def test_map_every_changes_nothing_else(ran, dive, tmp_path):
         load_yaml_config(bad, RunConfig)
 
 
+def test_serial_run_equals_the_threaded_one(ran, dive, tmp_path):
+    """parallel (the default: stream threads, camera frames read and prepared ahead on their own
+    thread) and serial write the same odometry, fusion and mapping."""
+    cfgf = tmp_path / "run.yaml"
+    cfgf.write_text("checkpoint_every: 1.0\nparallel: false\n")
+    out = tmp_path / "serial"
+    r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
+    assert r.exit_code == 0, r.output
+    for name in ("odometry/fls.csv", "odometry/cam_up.csv", "trajectories/fused.tum", "fusion/nodes.csv",
+                 "mapping/frames.csv"):
+        assert (out / name).read_bytes() == (ran / name).read_bytes(), name
+
+
 def test_mapping_rows_carry_fused_positions(ran):
     header, rows = read_csv(ran / "mapping" / "frames.csv")
     xs = np.array([float(r[header.index("x")]) for r in rows])

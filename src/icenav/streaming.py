@@ -283,7 +283,8 @@ class DiveRun:
 
     # --- live objects ---------------------------------------------------------------------------
     _LIVE = ("ds", "son", "cam", "pairs", "fusion", "poses", "node_table", "fused_table", "cam_est",
-             "last_work", "share_clahe", "extractor", "map_clahe", "workers", "_precomputed", "feature_pool")
+             "last_work", "share_clahe", "extractor", "map_clahe", "workers", "_precomputed", "feature_pool",
+             "prefetch")
 
     def _live(self, ds: Dataset | None = None, precomputed: dict | None = None) -> None:
         from .fusion import FusionStream
@@ -322,9 +323,15 @@ class DiveRun:
         # path (read, odometry) and the features need only the frame (not when they share its CLAHE)
         self.feature_pool = (ThreadPoolExecutor(1, thread_name_prefix="icenav-features")
                              if cfg.parallel and self.extractor is not None and not self.share_clahe else None)
+        # the camera stream's frames are read and prepared for the tracker on a thread of their own,
+        # ahead of its odometry (the run's critical path)
+        self.prefetch: StreamWorker | None = None
         if cfg.parallel:
             for kind in self.tables:
                 todo = [i for _, k, i in self.events[self.k:] if k == kind]
+                if kind == 1 and todo:
+                    clahe = self.cam_est.new_clahe() if 1 not in self._precomputed else None
+                    self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read_camera(i, c))
                 self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
 
     def _on_node(self, node, sources) -> None:
@@ -345,18 +352,26 @@ class DiveRun:
         """Everything one frame needs that depends only on its own stream: read it, and for the camera
         the CLAHE image and the mapping features (computed once for both), and the motion since the
         stream's previous frame.  Runs on the stream's worker thread, frames in order."""
-        t0 = time.perf_counter()
         sensor = self.son if kind == 0 else self.cam
         t = float(sensor.stamps[i])
-        img, why = read_frame(sensor, i)
+        if kind == 1 and self.prefetch is not None:
+            j, img, why, gray, seconds = self.prefetch.get()
+            assert j == i, (j, i)
+        else:
+            t0 = time.perf_counter()
+            (img, why), gray = read_frame(sensor, i), None
+            seconds = {"read": time.perf_counter() - t0}
         w = FrameWork(i, t, img, why)
-        w.seconds["read"] = time.perf_counter() - t0
+        w.seconds.update(seconds)
+        if gray is not None:
+            self.cam_est.prime(img, t, gray)
         mapped = self._mapped(kind, i)
         if mapped and img is not None:
             if self.share_clahe:  # one CLAHE image for odometry and mapping
                 t1 = time.perf_counter()
-                gray = self.cam_est.prepare(img)
-                self.cam_est.prime(img, t, gray)
+                if gray is None:
+                    gray = self.cam_est.prepare(img)
+                    self.cam_est.prime(img, t, gray)
                 w.features = self.extractor.extract(gray, self.mapping.mapper.usable)
                 w.seconds["features"] = time.perf_counter() - t1
             elif self.feature_pool is not None:
@@ -375,6 +390,19 @@ class DiveRun:
         if not mapped:
             w.image = None  # the main loop needs no pixels of this frame
         return w
+
+    def _read_camera(self, i: int, clahe) -> tuple:
+        """(i, image, why, the tracker's prepared image or None, seconds) of camera frame ``i``, on the
+        prefetch thread (``clahe``: its own); not prepared when its pairs are not estimated here."""
+        t0 = time.perf_counter()
+        img, why = read_frame(self.cam, i)
+        seconds = {"read": time.perf_counter() - t0}
+        gray = None
+        if img is not None and clahe is not None:
+            t1 = time.perf_counter()
+            gray = self.cam_est.prepare(img, clahe)
+            seconds["camera prepare"] = time.perf_counter() - t1
+        return i, img, why, gray, seconds
 
     def _map_features(self, img: np.ndarray, seconds: dict):
         """The mapping's own CLAHE and features of a frame (the camera's preprocessing, its flattening,
@@ -468,7 +496,7 @@ class DiveRun:
     def finish(self) -> dict:
         from .io.odometry import read_camera_odometry, read_sonar_odometry
 
-        for w in self.workers.values():
+        for w in [*self.workers.values(), *([self.prefetch] if self.prefetch is not None else [])]:
             w.stop()
         if self.feature_pool is not None:
             self.feature_pool.shutdown()

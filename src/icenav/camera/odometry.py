@@ -224,7 +224,7 @@ class CameraOdometry:
             raise ConfigError(f"camera method {method!r}: expected one of {', '.join(self.methods)}")
         self.K, self.T_bc, self.method = intrinsics, np.asarray(T_body_camera, float), method
         self.p = CameraOdometryParams(**params)
-        self.clahe = cv2.createCLAHE(clipLimit=self.p.clahe_clip, tileGridSize=(self.p.clahe_tiles, self.p.clahe_tiles))
+        self.clahe = self.new_clahe()
         if static_mask is not None and self.p.image_scale != 1.0:
             static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
@@ -239,7 +239,9 @@ class CameraOdometry:
         self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
 
     # --- front end ------------------------------------------------------------------------------
-    def prepare(self, img: np.ndarray) -> np.ndarray:
+    def prepare(self, img: np.ndarray, clahe=None) -> np.ndarray:
+        """The frame as the tracker sees it: grey, resized, flattened, CLAHE.  ``clahe``: an OpenCV
+        CLAHE object of the same settings, for another thread (one object is not shared between threads)."""
         c = time.perf_counter()
         g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
         sc = self.p.image_scale
@@ -248,7 +250,7 @@ class CameraOdometry:
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
             g = cv2.convertScaleAbs(f / (wide_blur(f, self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
-        g = self.clahe.apply(g)
+        g = (clahe or self.clahe).apply(g)
         self.seconds["preprocess"] += time.perf_counter() - c
         return g
 
@@ -279,8 +281,13 @@ class CameraOdometry:
         sc = self.p.image_scale
         return px if sc == 1.0 else (px + 0.5) * sc - 0.5
 
+    def new_clahe(self):
+        """A CLAHE object of this estimator's settings (``prepare`` on another thread)."""
+        return cv2.createCLAHE(clipLimit=self.p.clahe_clip, tileGridSize=(self.p.clahe_tiles, self.p.clahe_tiles))
+
     def prime(self, img: np.ndarray, t: float, gray: np.ndarray) -> None:
-        """Hand over the frame's CLAHE grayscale, computed once for odometry and mapping together."""
+        """Hand over the frame's ``prepare`` image, computed ahead (another thread) or once for
+        odometry and mapping together."""
         self._prepared(img, t, gray)
 
     def _prepared(self, img, t, gray=None) -> list:
