@@ -76,7 +76,7 @@ class PrepParams:
 @dataclass
 class FitParams:
     ransac_threshold: float = 0.04  # m on the ice plane
-    ransac_iterations: int = 300
+    ransac_iterations: int = 300  # at most: it stops at the adaptive count (``rigid.hypotheses_needed``, 99.99 %)
     min_inliers: int = 20
     min_inlier_ratio: float = 0.25
     max_residual: float = 0.025  # m, weighted rms of the inliers
