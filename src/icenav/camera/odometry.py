@@ -293,12 +293,13 @@ class CameraOdometry:
     def _prepared(self, img, t, gray=None) -> list:
         """[CLAHE image, its spread, its features (found when first asked for: ``_features``), its ECC
         frame (made when first asked for: ``_dense``), its small grey frame for the faint-ice alignment
-        (``_small``), the key]."""
+        (``_small``), the key, the raw frame's mean level]."""
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
             g = self.prepare(img) if gray is None else gray
-            hit = self._cache[key] = [g, float(g.std()), None, None, None, key]
+            level = cv2.mean(img)[:img.shape[2] if img.ndim == 3 else 1]
+            hit = self._cache[key] = [g, float(cv2.meanStdDev(g)[1][0, 0]), None, None, None, key, float(np.mean(level))]
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))
         return hit
@@ -378,7 +379,7 @@ class CameraOdometry:
             self._kf = self._fkf = None
             return rejected(t0, t1, "frame missing or of the wrong size")
         h0, h1 = self._prepared(img0, t0), self._prepared(img1, t1)
-        if min(h0[1], h1[1]) < 2.0 or min(img0.mean(), img1.mean()) < 3 or max(img0.mean(), img1.mean()) > 250:
+        if min(h0[1], h1[1]) < 2.0 or min(h0[6], h1[6]) < 3 or max(h0[6], h1[6]) > 250:
             self._kf = self._fkf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
         faint = self._faint_on()
