@@ -331,7 +331,7 @@ class DiveRun:
                 todo = [i for _, k, i in self.events[self.k:] if k == kind]
                 if kind == 1 and todo:
                     clahe = self.cam_est.new_clahe() if 1 not in self._precomputed else None
-                    self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read_camera(i, c))
+                    self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read(1, i, c))
                 self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
 
     def _on_node(self, node, sources) -> None:
@@ -354,13 +354,8 @@ class DiveRun:
         stream's previous frame.  Runs on the stream's worker thread, frames in order."""
         sensor = self.son if kind == 0 else self.cam
         t = float(sensor.stamps[i])
-        if kind == 1 and self.prefetch is not None:
-            j, img, why, gray, seconds = self.prefetch.get()
-            assert j == i, (j, i)
-        else:
-            t0 = time.perf_counter()
-            (img, why), gray = read_frame(sensor, i), None
-            seconds = {"read": time.perf_counter() - t0}
+        j, img, why, gray, seconds = self.prefetch.get() if kind == 1 and self.prefetch is not None else self._read(kind, i)
+        assert j == i, (j, i)
         w = FrameWork(i, t, img, why)
         w.seconds.update(seconds)
         if gray is not None:
@@ -391,11 +386,11 @@ class DiveRun:
             w.image = None  # the main loop needs no pixels of this frame
         return w
 
-    def _read_camera(self, i: int, clahe) -> tuple:
-        """(i, image, why, the tracker's prepared image or None, seconds) of camera frame ``i``, on the
-        prefetch thread (``clahe``: its own); not prepared when its pairs are not estimated here."""
+    def _read(self, kind: int, i: int, clahe=None) -> tuple:
+        """(i, image, why, the camera tracker's prepared image or None, seconds) of frame ``i`` of a
+        stream; a camera frame is prepared when given ``clahe`` (the prefetch thread's own)."""
         t0 = time.perf_counter()
-        img, why = read_frame(self.cam, i)
+        img, why = read_frame(self.son if kind == 0 else self.cam, i)
         seconds = {"read": time.perf_counter() - t0}
         gray = None
         if img is not None and clahe is not None:
