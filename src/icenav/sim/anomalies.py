@@ -23,7 +23,14 @@ KINDS: dict[str, tuple] = {
     "shrimp": ((0.06, 0.05, 0.05), 0.01, "dome", 1.0, "dark, complex shape"),
 }
 KIND_NAMES = tuple(KINDS)
-SPONGE_PURPLE = (0.6, 0.1, 0.6)
+#: A purple sponge's pigment (RGB albedo, in air a crimson-magenta).  Water takes the red first
+#: (``Optics.attenuation``: 0.42 /m red against 0.055 /m blue), so a purple pigment such as
+#: (0.6, 0.1, 0.6) renders blue-violet at the missions' 2.5 m (OpenCV hue 111-121, deep inside the
+#: blue band [82, 151]), where no hue detector can see it.  The dissertation's simulated purple sponge
+#: showed "in close proximity to the blue hue band" and was found in fragments (section 6.3.3, Figure
+#: 77d); this pigment gives that at 2.5 m: rendered median hue ~143, about a third of its pixels
+#: outside the band (``tests/test_sim_anomalies.py``).  From 4 m on it is blue again.
+SPONGE_PURPLE = (0.9, 0.02, 0.12)
 
 
 @dataclass
