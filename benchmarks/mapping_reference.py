@@ -82,6 +82,34 @@ def calibrate(every: int) -> None:
         v = np.array(v, float)
         c, n = np.percentile(v[:, 0], [5, 50, 95]), np.percentile(v[:, 1], [1, 50, 99])
         print(f"| {k} | {len(v)} | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
+    smooth_threshold_sweep(ds, lab)
+
+
+def smooth_threshold_sweep(ds, lab: dict) -> None:
+    """Table 15 consistency on surge-all-up for several ``smooth_cover_max``, from the per-frame texture,
+    relief and feature count of its truth mapping run (every frame; ``--mission surge-all-up`` makes it)."""
+    import csv
+
+    from icenav.config import MappingConfig
+    from icenav.mapping.texture import ice_class
+
+    frames = OUT / "surge-all-up-truth" / "mapping" / "frames.csv"
+    if not frames.exists():
+        print(f"\n(no {frames}: run --mission surge-all-up first for the smooth threshold sweep)")
+        return
+    rows = [r for r in csv.DictReader(frames.open()) if r["valid"] == "1"]
+    print(f"\nTable 15 consistency on surge-all-up ({len(rows)} frames) by smooth_cover_max\n")
+    print("| smooth_cover_max | all % | first-year | multi-year | platelet | frazil |\n|---|---|---|---|---|---|")
+    for thr in (20, 25, 30, 35, 40, 45):
+        cfg = MappingConfig(smooth_cover_max=thr)
+        ok: dict[str, list] = {}
+        for r in rows:
+            rs = float(r["relief_sigma"]) if r["relief_sigma"] else float("nan")
+            c = ice_class(float(r["texture_pct"]), int(r["features"]), rs, cfg)
+            ok.setdefault(lab[int(r["index"])], []).append(c == lab[int(r["index"])])
+        every = [v for vs in ok.values() for v in vs]
+        per = " | ".join(f"{100 * np.mean(ok[k]):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))
+        print(f"| {thr} | {100 * np.mean(every):.2f} | {per} |")
 
 
 def fused_map_errors(mission: str, run: Path, gate_m: float = 5.0) -> dict:

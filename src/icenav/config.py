@@ -294,8 +294,12 @@ class MappingConfig(_Model):
     texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
                                                                  "feature clusters trusted")
     # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate) --
-    smooth_cover_max: float = Field(40.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
-                                                                     "first-year, or multi-year by its relief")
+    smooth_cover_max: float = Field(25.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
+                                                                     "first-year, or multi-year by its relief (the best "
+                                                                     "of 20-45 on surge-all-up, 95.71 % against 95.58 % "
+                                                                     "at 40: frames half over platelet ice show less "
+                                                                     "than half its cover, its texture fades across the "
+                                                                     "boundary)")
     multiyear_relief: float = Field(0.022, gt=0, description="robust spread of a smooth frame's brightness over the lamp "
                                                               "pattern above which it is multi-year (domes 0.45 m high)")
     frazil_features: int = Field(1800, ge=1, description="features per frame from which rough ice is frazil (point "
