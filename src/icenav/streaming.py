@@ -393,7 +393,7 @@ class DiveRun:
         img, why = read_frame(self.son if kind == 0 else self.cam, i)
         seconds = {"read": time.perf_counter() - t0}
         gray = None
-        if img is not None and clahe is not None:
+        if img is not None and clahe is not None and self.cam_est.fits(img):  # a wrong-size frame is rejected unprepared
             t1 = time.perf_counter()
             gray = self.cam_est.prepare(img, clahe)
             seconds["camera prepare"] = time.perf_counter() - t1

@@ -176,6 +176,20 @@ class CameraOdometryParams:
 
 
 @dataclass
+class _Frame:
+    """One frame as the estimator keeps it (``CameraOdometry._prepared``); what is not always needed
+    is made when first asked for."""
+
+    gray: np.ndarray  # grey, flattened, CLAHE (``prepare``)
+    spread: float  # standard deviation of ``gray``
+    level: float  # the raw frame's mean level
+    key: tuple  # stamp, shape and a pixel sample: the cache key, and the light pattern's
+    features: np.ndarray | None = None  # ``_features``
+    dense: np.ndarray | None = None  # the ECC frame (``_dense``)
+    small: np.ndarray | None = None  # small grey frame for the faint-ice alignment (``_small``)
+
+
+@dataclass
 class _Keyframe:
     """A keyframe and its features' tracks up to the newest frame (arrays over all its features; NaN
     once lost)."""
@@ -285,38 +299,40 @@ class CameraOdometry:
         """A CLAHE object of this estimator's settings (``prepare`` on another thread)."""
         return cv2.createCLAHE(clipLimit=self.p.clahe_clip, tileGridSize=(self.p.clahe_tiles, self.p.clahe_tiles))
 
+    def fits(self, img: np.ndarray) -> bool:
+        """Whether a frame has the calibration's size."""
+        return img.shape[:2] == (self.K.height, self.K.width)
+
     def prime(self, img: np.ndarray, t: float, gray: np.ndarray) -> None:
         """Hand over the frame's ``prepare`` image, computed ahead (another thread) or once for
         odometry and mapping together."""
         self._prepared(img, t, gray)
 
-    def _prepared(self, img, t, gray=None) -> list:
-        """[CLAHE image, its spread, its features (found when first asked for: ``_features``), its ECC
-        frame (made when first asked for: ``_dense``), its small grey frame for the faint-ice alignment
-        (``_small``), the key, the raw frame's mean level]."""
+    def _prepared(self, img, t, gray=None) -> _Frame:
+        """The frame's ``_Frame``, made once (``gray``: its prepared grey frame when already made)."""
         key = (t, img.shape, hash(img[::17, ::11].tobytes()))
         hit = self._cache.get(key)
         if hit is None:
             g = self.prepare(img) if gray is None else gray
             level = cv2.mean(img)[:img.shape[2] if img.ndim == 3 else 1]
-            hit = self._cache[key] = [g, float(cv2.meanStdDev(g)[1][0, 0]), None, None, None, key, float(np.mean(level))]
+            hit = self._cache[key] = _Frame(g, float(cv2.meanStdDev(g)[1][0, 0]), float(np.mean(level)), key)
             while len(self._cache) > 3:
                 self._cache.pop(next(iter(self._cache)))
         return hit
 
-    def _features(self, hit: list) -> np.ndarray:
-        if hit[2] is None:
-            hit[2] = self.features(hit[0])
-        return hit[2]
+    def _features(self, hit: _Frame) -> np.ndarray:
+        if hit.features is None:
+            hit.features = self.features(hit.gray)
+        return hit.features
 
-    def _dense(self, hit: list, img: np.ndarray) -> np.ndarray:
+    def _dense(self, hit: _Frame, img: np.ndarray) -> np.ndarray:
         """The frame's ECC image: ``dense_image``, undistorted to the pinhole of the same K."""
-        if hit[3] is None:
+        if hit.dense is None:
             c = time.perf_counter()
             mx, my, _ = self._ecc_maps()
-            hit[3] = cv2.remap(dense_image(img, self.p.ecc_scale, self.p.flatten_sigma), mx, my, cv2.INTER_LINEAR)
+            hit.dense = cv2.remap(dense_image(img, self.p.ecc_scale, self.p.flatten_sigma), mx, my, cv2.INTER_LINEAR)
             self.seconds["dense"] += time.perf_counter() - c
-        return hit[3]
+        return hit.dense
 
     def _ecc_maps(self, scale: float | None = None):
         """Maps from the undistorted ECC frame (resized by ``scale``, default ``ecc_scale``) to the
@@ -375,17 +391,17 @@ class CameraOdometry:
         """Motion between two frames.  ``index``: img0's frame number in its stream, when the frames
         come in stream order: a keyframe is then taken at every multiple of ``keyframe_max``."""
         p = self.p
-        if img0 is None or img1 is None or img0.shape != img1.shape or img0.shape[:2] != (self.K.height, self.K.width):
+        if img0 is None or img1 is None or img0.shape != img1.shape or not self.fits(img0):
             self._kf = self._fkf = None
             return rejected(t0, t1, "frame missing or of the wrong size")
         h0, h1 = self._prepared(img0, t0), self._prepared(img1, t1)
-        if min(h0[1], h1[1]) < 2.0 or min(h0[6], h1[6]) < 3 or max(h0[6], h1[6]) > 250:
+        if min(h0.spread, h1.spread) < 2.0 or min(h0.level, h1.level) < 3 or max(h0.level, h1.level) > 250:
             self._kf = self._fkf = None
             return rejected(t0, t1, "black, saturated or featureless frame")
         faint = self._faint_on()
         if faint:  # every frame of the stream goes into the light pattern's window, in order
-            self._flat.push(h0[5], self._small(h0, img0))
-            self._flat.push(h1[5], self._small(h1, img1))
+            self._flat.push(h0.key, self._small(h0, img0))
+            self._flat.push(h1.key, self._small(h1, img1))
         m = self._sparse(h0, h1, img0, img1, t0, t1, altitude, index)
         m.extra.pop("_tracks", None)
         # on faint ice the whole-frame alignment replaces a rejected sparse fit, and a weak one that ECC
@@ -412,13 +428,13 @@ class CameraOdometry:
         if p.keyframe_max > 0 and self.method != "essential":
             kf = self._kf
             if kf is not None and not kf.expired and self._continues(kf, t0, index):
-                m = self._from_keyframe(kf, h1[0], t0, t1, altitude, index, d1)
+                m = self._from_keyframe(kf, h1.gray, t0, t1, altitude, index, d1)
                 if m is not None:
                     return m
             m = self._pair(h0, h1, t0, t1, altitude, d0, d1)
             self._kf = None
             if m.valid and m.scale_known:
-                self._new_keyframe(h0[0], t0, m, t1, index, d0)
+                self._new_keyframe(h0.gray, t0, m, t1, index, d0)
             return m
         return self._pair(h0, h1, t0, t1, altitude, d0, d1)
 
@@ -444,7 +460,7 @@ class CameraOdometry:
         f0 = self._features(h0)
         if len(f0) < p.min_tracks:
             return rejected(t0, t1, f"too few features ({len(f0)})", len(f0))
-        a0, a1, which = self.track(h0[0], h1[0], f0)
+        a0, a1, which = self.track(h0.gray, h1.gray, f0)
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
         m = self._fit(a0, a1, t0, t1, altitude)
@@ -545,14 +561,14 @@ class CameraOdometry:
         n_c, _ = self._plane_in_camera(1.0)
         return bool(n_c[2] >= np.cos(np.radians(self.p.faint_max_tilt_deg)))
 
-    def _small(self, hit: list, img: np.ndarray) -> np.ndarray:
-        if hit[4] is None:
-            hit[4] = faint.small_frame(img, self.p.faint_scale)
-        return hit[4]
+    def _small(self, hit: _Frame, img: np.ndarray) -> np.ndarray:
+        if hit.small is None:
+            hit.small = faint.small_frame(img, self.p.faint_scale)
+        return hit.small
 
-    def _faint_image(self, hit: list, flat: np.ndarray) -> np.ndarray:
+    def _faint_image(self, hit: _Frame, flat: np.ndarray) -> np.ndarray:
         mx, my, _ = self._ecc_maps(self.p.faint_scale)
-        return cv2.remap(faint.flattened(hit[4], flat, self.p.faint_smooth), mx, my, cv2.INTER_LINEAR)
+        return cv2.remap(faint.flattened(hit.small, flat, self.p.faint_smooth), mx, my, cv2.INTER_LINEAR)
 
     def _faint_pair(self, h0, h1, t0, t1, altitude, index) -> Motion:
         """The pair from the whole frames: against the faint keyframe when it can serve, else a new
