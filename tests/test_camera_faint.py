@@ -199,3 +199,20 @@ def test_translation_only_alignment_measures_x_and_y(first_year_glide):
     assert abs(step.mean() - 0.05) < 0.012 and step.std() < 0.015, (step.mean(), step.std())
     back = as_written("camera", camera_row(dense[0]))
     assert back.axes.tolist() == [True, True, False, False, False, False]
+
+
+def test_scaled_homography_moves_a_shift_to_the_resized_frame_and_back():
+    from icenav.camera.dense import scaled_homography
+
+    H = np.array([[1.0, 0.0, 8.0], [0.0, 1.0, -4.0], [0.0, 0.0, 1.0]])  # 8 px right, 4 up at full size
+    h = scaled_homography(H, 0.25)
+    assert np.allclose(h, [[1, 0, 2.0], [0, 1, -1.0], [0, 0, 1]])
+    assert np.allclose(scaled_homography(np.eye(3), 0.5), np.eye(3))
+    R = np.array([[np.cos(0.1), -np.sin(0.1), 30.0], [np.sin(0.1), np.cos(0.1), 5.0], [1e-5, 0.0, 1.0]])
+    assert np.allclose(scaled_homography(scaled_homography(R, 0.5), 2.0), R)
+    # a pixel centre maps to the same place at either size: x_small = s (x + 0.5) - 0.5
+    x = np.array([100.0, 50.0, 1.0])
+    y = R @ x
+    xs = np.array([0.5 * (x[0] + 0.5) - 0.5, 0.5 * (x[1] + 0.5) - 0.5, 1.0])
+    ys = scaled_homography(R, 0.5) @ xs
+    assert np.allclose(ys[:2] / ys[2], 0.5 * (y[:2] / y[2] + 0.5) - 0.5)

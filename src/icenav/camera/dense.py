@@ -38,7 +38,7 @@ def dense_image(img: np.ndarray, scale: float, flatten_sigma: float, smooth: flo
     return f
 
 
-def _scaled(H: np.ndarray, s: float) -> np.ndarray:
+def scaled_homography(H: np.ndarray, s: float) -> np.ndarray:
     """A full-frame pixel homography expressed in a frame resized by ``s`` (pixel centres kept)."""
     S = np.array([[s, 0, 0.5 * s - 0.5], [0, s, 0.5 * s - 0.5], [0, 0, 1.0]])
     return S @ H @ np.linalg.inv(S)
@@ -50,7 +50,7 @@ def refine_homography(d0: np.ndarray, d1: np.ndarray, H0: np.ndarray, scale: flo
     (both from ``dense_image`` with ``scale``), started from ``H0``; ``mask``: uint8 of ``d0``'s size,
     non-zero where pixels count.  Returns (H or None when ECC fails, its correlation coefficient)."""
     # findTransformECC warps the input (d1) onto the template (d0): template(x) ~ input(W x)
-    W = _scaled(np.asarray(H0, float), scale).astype(np.float32)
+    W = scaled_homography(np.asarray(H0, float), scale).astype(np.float32)
     W /= W[2, 2]
     try:
         rho, W = cv2.findTransformECC(d0, d1, W, cv2.MOTION_HOMOGRAPHY,
@@ -59,7 +59,7 @@ def refine_homography(d0: np.ndarray, d1: np.ndarray, H0: np.ndarray, scale: flo
         return None, 0.0
     if not np.all(np.isfinite(W)):
         return None, 0.0
-    return _scaled(W.astype(float), 1.0 / scale), float(rho)
+    return scaled_homography(W.astype(float), 1.0 / scale), float(rho)
 
 
 def grid_tracks(H: np.ndarray, width: int, height: int, step: int, border: int) -> tuple[np.ndarray, np.ndarray]:

@@ -50,7 +50,7 @@ from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
 from ..core.types import ALL_AXES, Motion
 from . import faint
-from .dense import _scaled, dense_image, grid_tracks, refine_homography
+from .dense import dense_image, grid_tracks, refine_homography, scaled_homography
 from .faint import SequenceFlat
 from .plane import exp_so3, fit_plane_motion
 
@@ -642,7 +642,7 @@ class CameraOdometry:
         f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
 
         def fit(Wx, start):
-            H = _scaled(np.vstack([Wx, [0.0, 0.0, 1.0]]), 1.0 / p.faint_scale)
+            H = scaled_homography(np.vstack([Wx, [0.0, 0.0, 1.0]]), 1.0 / p.faint_scale)
             g0, g1 = grid_tracks(H, K.width, K.height, p.ecc_grid_px, p.ecc_grid_px)
             m = self._homography((g0 - cc) / f, (g1 - cc) / f, t0, t1, altitude, start)
             return m if m.valid else None
