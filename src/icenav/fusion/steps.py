@@ -116,6 +116,15 @@ class _Stream:
     head: int = 0
     seen: set = field(default_factory=set)
     until: float = -math.inf  # latest t1 seen
+    seen_kept: int = 0  # keys left by the last ``forget_before``
+
+    def forget_before(self, t: float) -> None:
+        """Forget the keys of motions ending by ``t`` (any such motion is late anyway), once the set has
+        doubled since the last time (a batch adds every motion first: pruning whenever it held more than
+        a few thousand keys made a long batch quadratic)."""
+        if len(self.seen) > max(4096, 2 * self.seen_kept):
+            self.seen = {k for k in self.seen if k[1] > t}
+            self.seen_kept = len(self.seen)
 
     def add(self, m: Motion) -> bool:
         key = (round(m.t0, 6), round(m.t1, 6))
@@ -236,9 +245,8 @@ class StepBuilder:
         ms = self.son
         while ms and ms.first().t1 <= self.t_last + EPS:
             ms.pop()
-        for st in (self.son, self.cam):  # a motion ending before the last node is late anyway: forget it
-            if len(st.seen) > 4096:
-                st.seen = {k for k in st.seen if k[1] > self.t_last}
+        for st in (self.son, self.cam):
+            st.forget_before(self.t_last)
 
     # -- one step ------------------------------------------------------------------------------------
     def _make_step(self, a: float, b: float) -> Step:
