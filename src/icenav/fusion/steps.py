@@ -158,6 +158,9 @@ class StepBuilder:
     """Streaming Figure 100.  ``add_sonar``/``add_camera`` in any order, then ``steps()`` for the steps
     that are ready; ``steps(final=True)`` at the end of the data."""
 
+    _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
+    _win_appends = 0
+
     def __init__(self, cfg: FusionConfig | None = None):
         self.cfg = cfg or FusionConfig()
         self.son = _Stream()
@@ -171,7 +174,9 @@ class StepBuilder:
         self._inflation = 1.0  # camera covariance scale learnt from its disagreement with the sonar
         self._nis_mean = 1.0
         self._win_mean = 1.0
-        self._window: deque = deque()  # (clock, innovation, camera variance, sonar variance) on x, y, yaw
+        self._window: deque = deque()  # (clock, innovation, camera variance, sonar variance, measured) on x, y, yaw
+        self._win_sums: list = []  # their sums over the window (innovation, camera, sonar, measured count)
+        self._win_appends = 0
         self._clock = 0.0  # s of camera steps compared with the sonar
 
     # -- input ---------------------------------------------------------------------------------------
@@ -391,6 +396,12 @@ class StepBuilder:
         return True
 
 
+    def _win_add(self, x: tuple, sign: int) -> None:
+        sums = self._win_sums
+        for k in range(3):
+            sums[k] += sign * x[k + 1]
+        sums[3] += sign * x[4].astype(int)
+
     def _windowed(self, e: np.ndarray, cam_kk: np.ndarray, son_kk: np.ndarray, dt: float, measured: np.ndarray) -> None:
         """Moment estimate of the camera's variance scale from the innovations summed over the last
         ``consistency_window`` seconds: independent errors add in variance, a bias that persists adds
@@ -399,15 +410,21 @@ class StepBuilder:
         ``measured``: which of x, y, yaw the camera measured (the others are zeros and not counted)."""
         w = self._window
         self._clock += dt
-        w.append((self._clock, e, cam_kk, son_kk, measured))
+        if not w or not self._win_sums or self._win_appends >= 1000:  # running sums, remade from the window now and then
+            self._win_sums = [np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, int)]
+            for x in w:
+                self._win_add(x, 1)
+            self._win_appends = 0
+        x = (self._clock, e, cam_kk, son_kk, measured)
+        w.append(x)
+        self._win_add(x, 1)
+        self._win_appends += 1
         while w and w[0][0] <= self._clock - self.cfg.consistency_window:
-            w.popleft()
+            self._win_add(w.popleft(), -1)
         if w[-1][0] - w[0][0] < 0.8 * self.cfg.consistency_window - dt:
             return  # the window is not yet full
-        E = sum(x[1] for x in w)
-        C = sum(x[2] for x in w)
-        S = sum(x[3] for x in w)
-        seen = sum(x[4].astype(int) for x in w) > 0
+        E, C, S, n = self._win_sums
+        seen = n > 0
         f = (np.maximum(0.0, E * E - S) / np.maximum(C, 1e-30))[seen]
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
