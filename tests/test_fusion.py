@@ -616,3 +616,39 @@ def test_a_camera_motion_of_x_and_y_only_leaves_yaw_to_the_sonar():
         assert all(s.camera.axes.tolist() == [True, True, False, False, False, False] for s in steps if s.camera)
         ends.append(fuse(son, xy, cfg).trajectory.poses[-1])
     assert np.allclose(ends[0], ends[1], atol=1e-9)
+
+
+def test_stream_forgets_old_keys_only_once_the_set_has_doubled():
+    from icenav.fusion.steps import _Stream
+
+    st = _Stream()
+    ms = [Motion(0.1 * k, 0.1 * (k + 1), np.eye(4), ALL_AXES.copy(), True, 100, None, True) for k in range(10_000)]
+    for m in ms:
+        assert st.add(m)
+    st.forget_before(500.0)  # 10 000 keys: pruned to those ending after 500 s
+    assert len(st.seen) == 5000 and st.seen_kept == 5000  # those ending at 500.1 s to 1000 s
+    st.forget_before(600.0)  # not doubled since: left as it is
+    assert len(st.seen) == 5000
+    assert not st.add(ms[-1])  # a pending motion's duplicate is still recognised
+    for k in range(10_000, 15_001):
+        st.add(Motion(0.1 * k, 0.1 * (k + 1), np.eye(4), ALL_AXES.copy(), True, 100, None, True))
+    st.forget_before(900.0)  # 10 001 > 2 x 5 000: pruned again
+    assert min(k[1] for k in st.seen) > 900.0 and st.seen_kept == len(st.seen)
+
+
+def test_consistency_window_running_sums_equal_the_window_sums():
+    from icenav.fusion.steps import StepBuilder
+
+    b = StepBuilder(FusionConfig(consistency_window=5.0))
+    rng = np.random.default_rng(4)
+    for k in range(2500):  # past two remakes of the sums (every 1000 steps)
+        measured = np.array([True, True, k % 7 != 0])
+        b._windowed(rng.normal(0, 1e-3, 3), rng.uniform(1e-7, 1e-6, 3), rng.uniform(1e-7, 1e-6, 3), 0.1, measured)
+        if k % 250 == 0 or k == 2499:
+            w = list(b._window)
+            E, C, S, n = b._win_sums
+            np.testing.assert_allclose(E, sum(x[1] for x in w), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(C, sum(x[2] for x in w), rtol=1e-12)
+            np.testing.assert_allclose(S, sum(x[3] for x in w), rtol=1e-12)
+            assert np.array_equal(n, sum(x[4].astype(int) for x in w))
+    assert len(b._window) in (50, 51) and b._win_mean > 0  # 5 s of 0.1 s steps (the clock is a float sum)
