@@ -82,10 +82,10 @@ def calibrate(every: int) -> None:
         v = np.array(v, float)
         c, n = np.percentile(v[:, 0], [5, 50, 95]), np.percentile(v[:, 1], [1, 50, 99])
         print(f"| {k} | {len(v)} | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
-    smooth_threshold_sweep(ds, lab)
+    smooth_threshold_sweep(lab)
 
 
-def smooth_threshold_sweep(ds, lab: dict) -> None:
+def smooth_threshold_sweep(lab: dict) -> None:
     """Table 15 consistency on surge-all-up for several ``smooth_cover_max``, from the per-frame texture,
     relief and feature count of its truth mapping run (every frame; ``--mission surge-all-up`` makes it)."""
     import csv

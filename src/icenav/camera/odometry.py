@@ -58,9 +58,9 @@ from .plane import exp_so3, fit_plane_motion
 @dataclass
 class CameraOdometryParams:
     """Defaults measured on the reference missions as they were on 2026-12-15 (12caaa8: older simulator
-    and fusion; the current figures are in the session notes and benchmarks/fusion_reference.py) (up
-    camera, 10 Hz; batch fusion with the sonar, max accumulated error x / y (/ yaw) %): keyframes of 10 at full size with LK 21 px x 3 levels x 10
-    iterations: rectangle 600 m camera alone 5.5 / 5.9, fused 0.13 / 0.12; frame to frame (the
+    and fusion; current figures: benchmarks/fusion_reference.py) (up camera, 10 Hz; batch fusion with
+    the sonar, max accumulated error x / y (/ yaw) %): keyframes of 10 at full size with LK 21 px x 3
+    levels x 10 iterations: rectangle 600 m camera alone 5.5 / 5.9, fused 0.13 / 0.12; frame to frame (the
     dissertation's) 9.6 / 9.3 and 0.66 / 0.49; half-size frames (``image_scale`` 0.5: LK 11 px,
     twice as fast) 42 / 45 and 0.36 / 0.32, because fewer multi-year and
     first-year pairs are valid (77 and 19 % against 99 and 48 %).  s-curve 377 m: full-size keyframes

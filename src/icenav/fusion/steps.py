@@ -395,7 +395,6 @@ class StepBuilder:
             return False
         return True
 
-
     def _win_add(self, x: tuple, sign: int) -> None:
         sums = self._win_sums
         for k in range(3):
