@@ -12,7 +12,7 @@ from icenav.config import FusionConfig
 from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se2_exp, se2_log, se3
 from icenav.core.types import ALL_AXES, SONAR_AXES, Motion
 from icenav.fusion import NavSeries, fuse, node_sigmas
-from icenav.fusion.factors import axis_prior, between6, gaussian, partial_between, world_z_between
+from icenav.fusion.factors import axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, world_z_between
 from icenav.fusion.graph import GraphEmitter
 from icenav.fusion.noise import camera_variance, fused_variance, multiplier, sonar_variance
 from icenav.fusion.smoothers import BatchSmoother, levenberg_marquardt
@@ -98,12 +98,11 @@ def _chain_variances(son_inliers, cam_inliers, use_sonar=True, use_camera=True):
         sv = sonar_variance(ns)
         cv = camera_variance(nc, sv.translation)
         if use_sonar:
-            g.add(partial_between(k - 1, k, ["x", "y", "yaw"], [0.25, 0, 0],
-                                  gaussian(np.diag([sv.translation] * 2 + [sv.rotation]))))
+            g.add(partial_between(k - 1, k, ["x", "y", "yaw"], [0.25, 0, 0], np.diag([sv.translation] * 2 + [sv.rotation])))
         if use_camera:
             g.add(between6(k - 1, k, step, np.diag([cv.translation] * 3 + [cv.rotation] * 3)))
         if not use_camera:  # keep z, roll, pitch posed: a weak random walk, as the graph emitter does
-            g.add(partial_between(k - 1, k, ["z", "roll", "pitch"], [0, 0, 0], gaussian(np.diag([0.01, 1e-3, 1e-3]))))
+            g.add(partial_between(k - 1, k, ["z", "roll", "pitch"], [0, 0, 0], np.diag([0.01, 1e-3, 1e-3])))
         if not use_sonar and not use_camera:
             raise ValueError
         v.insert(k, gtsam.Pose3(gtsam.Rot3(), np.array([0.25 * k, 0, 0])))
@@ -144,34 +143,62 @@ def _pose(yaw, pitch, roll, t):
     return gtsam.Pose3(se3(euler_zyx_to_matrix(yaw, pitch, roll), t))
 
 
-def test_partial_between_jacobians_match_numerical():
-    f = partial_between(0, 1, ["x", "y", "z", "roll", "pitch", "yaw"], [0.1, 0.2, 0.3, 0.01, 0.02, 0.03], gaussian(np.eye(6)))
-    a, b = _pose(0.3, 0.2, -0.1, [1, 2, 3]), _pose(0.5, 0.1, 0.05, [1.3, 2.2, 2.9])
-    vals = gtsam.Values()
-    vals.insert(0, a)
-    vals.insert(1, b)
-    A, _ = f.linearize(vals).jacobian()
-    e0 = f.unwhitenedError(vals)
-    num = np.zeros((6, 12))
-    for k in range(12):
-        d = np.zeros(6)
-        d[k % 6] = 1e-7
-        v2 = gtsam.Values()
-        v2.insert(0, a.retract(d) if k < 6 else a)
-        v2.insert(1, b.retract(d) if k >= 6 else b)
-        num[:, k] = (f.unwhitenedError(v2) - e0) / 1e-7
-    np.testing.assert_allclose(A, num, atol=1e-5)
+def _axes_of(Ti: gtsam.Pose3, Tj: gtsam.Pose3) -> np.ndarray:
+    """x, y, z of Ti^-1 Tj in the frame of i and its ZYX roll, pitch, yaw (our axes), by plain numpy."""
+    rel = np.linalg.inv(Ti.matrix()) @ Tj.matrix()
+    yaw, pitch, roll = matrix_to_euler_zyx(rel[:3, :3])
+    return np.array([*rel[:3, 3], roll, pitch, yaw])
+
+
+def test_partial_factor_whitens_the_deviation_of_the_measured_axes():
+    # all six axes, a correlated covariance and a measured roll and pitch: the whitened error is the
+    # Mahalanobis length of the axes' deviation (to first order in it)
+    rng = np.random.default_rng(3)
+    meas = np.array([0.1, 0.2, 0.3, 0.1, -0.2, 0.5])
+    A = rng.normal(size=(6, 6))
+    cov = A @ A.T * 1e-4 + np.eye(6) * 1e-5
+    f = partial_between(0, 1, ["x", "y", "z", "roll", "pitch", "yaw"], meas, cov)
+    a = _pose(0.3, 0.2, -0.1, [1, 2, 3])
+    b0 = a.compose(gtsam.Pose3(se3(euler_zyx_to_matrix(meas[5], meas[4], meas[3]), meas[:3])))
+    for _ in range(5):
+        b = b0.retract(rng.normal(scale=1e-4, size=6))
+        vals = gtsam.Values()
+        vals.insert(0, a)
+        vals.insert(1, b)
+        d = _axes_of(a, b) - meas
+        expected = d @ np.linalg.solve(cov, d)
+        assert 2 * f.error(vals) == pytest.approx(expected, rel=2e-3)
 
 
 def test_sonar_factor_sees_only_x_y_yaw():
-    f = partial_between(0, 1, ["x", "y", "yaw"], [0.2, 0.05, 0.01], gaussian(np.diag([1e-4, 1e-4, 1e-5])))
+    cov = np.diag([1e-4, 1e-4, 1e-5])
+    f = partial_between(0, 1, ["x", "y", "yaw"], [0.2, 0.05, 0.01], cov)
     vals = gtsam.Values()
-    vals.insert(0, gtsam.Pose3())
-    vals.insert(1, _pose(0.01, 0.0, 0.0, [0.2, 0.05, 0.0]))
-    assert np.allclose(f.unwhitenedError(vals), 0, atol=1e-12)
-    vals.update(1, _pose(0.01, 0.1, 0.2, [0.2, 0.05, 0.7]))  # heave, pitch and roll: not the sonar's business
-    assert np.allclose(f.unwhitenedError(vals), 0, atol=1e-12)
-    assert f.dim() == 3
+    vals.insert(0, _pose(0.7, 0.0, 0.0, [3.0, -1.0, 2.0]))
+    vals.insert(1, vals.atPose3(0).compose(_pose(0.01, 0.0, 0.0, [0.2, 0.05, 0.0])))
+    assert f.error(vals) == pytest.approx(0, abs=1e-20)
+    # a step's heave, pitch and roll (1 cm, 1-2 mrad) are not the sonar's business: what leaks through
+    # the parametrisation is second order, about a thousandth of a sigma
+    vals.update(1, vals.atPose3(0).compose(_pose(0.01, 1e-3, 2e-3, [0.2, 0.05, 0.01])))
+    assert np.sqrt(2 * f.error(vals)) < 2e-3
+    # and a sway of one sigma is seen as one
+    vals.update(1, vals.atPose3(0).compose(_pose(0.01, 0.0, 0.0, [0.2, 0.06, 0.0])))
+    assert 2 * f.error(vals) == pytest.approx(1.0, rel=1e-6)
+    # the information it adds has rank 3: nothing on z, roll and pitch
+    A, _ = f.linearize(vals).jacobian()
+    assert np.linalg.matrix_rank(A.T @ A, tol=1e-6) == 3
+
+
+def test_level_and_depth_priors():
+    lv = level_prior(0, math.radians(3.0))
+    dp = depth_prior(0, 5.0, 0.05)
+    vals = gtsam.Values()
+    vals.insert(0, _pose(1.0, 0.01, 0.02, [3.0, 4.0, 5.1]))
+    # the tilt, whatever the yaw: sqrt(roll^2 + pitch^2) to first order
+    assert np.linalg.norm(lv.unwhitenedError(vals)) == pytest.approx(math.hypot(0.01, 0.02), rel=1e-3)
+    assert 2 * dp.error(vals) == pytest.approx((0.1 / 0.05) ** 2, rel=1e-9)  # z only: x and y are free
+    vals.update(0, _pose(-2.0, 0.0, 0.0, [-30.0, 40.0, 5.0]))
+    assert lv.error(vals) == pytest.approx(0, abs=1e-20) and dp.error(vals) == pytest.approx(0, abs=1e-20)
 
 
 def test_axis_prior_and_world_dz():
@@ -588,10 +615,16 @@ def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():
     parts = [s.camera for s in steps if s.camera is not None]
     assert parts and all(np.array_equal(p.axes, SONAR_AXES) for p in parts)
     em = GraphEmitter(cfg)
-    em.start(steps[0].t0)
+    vals = em.start(steps[0].t0).values
     nf = em.add(next(s for s in steps if s.camera is not None))
-    dims = sorted(nf.graph.at(k).dim() for k in range(nf.graph.size()))
-    assert dims[:2] == [3, 3]  # sonar x, y, yaw and camera x, y, yaw, plus the z/roll/pitch walk
+    vals.insert(nf.values)
+    ranks = []
+    for k in range(nf.graph.size()):
+        f = nf.graph.at(k)
+        if isinstance(f, gtsam.BetweenFactorPose3):
+            A, _ = f.linearize(vals).jacobian()
+            ranks.append(np.linalg.matrix_rank(A.T @ A, tol=1e-6))
+    assert ranks == [3, 3, 3]  # sonar x, y, yaw; camera x, y, yaw; the z/roll/pitch walk
     r = fuse(son, planar, cfg)
     assert np.abs(r.trajectory.positions[:, 2]).max() < 0.05  # the camera's 0.5 m "z" steps are not used
 

@@ -15,6 +15,8 @@ All functions are pure numpy and accept single poses; ``*_batch`` variants take 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -59,8 +61,12 @@ def rot_z(a: float) -> np.ndarray:
 
 
 def euler_zyx_to_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (body to world for a vehicle attitude)."""
-    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (body to world for a vehicle attitude), multiplied out."""
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
 
 
 def matrix_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
@@ -69,11 +75,11 @@ def matrix_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
     ``roll = atan2(r32, r33)``, ``pitch = atan2(-r31, sqrt(r32^2 + r33^2))``,
     ``yaw = atan2(r21, r11)`` (1-based indices as in the text).
     """
-    R = np.asarray(R, dtype=float)
-    roll = np.arctan2(R[2, 1], R[2, 2])
-    pitch = np.arctan2(-R[2, 0], np.hypot(R[2, 1], R[2, 2]))
-    yaw = np.arctan2(R[1, 0], R[0, 0])
-    return float(yaw), float(pitch), float(roll)
+    r = np.asarray(R, dtype=float)[:3, :3].tolist()
+    roll = math.atan2(r[2][1], r[2][2])
+    pitch = math.atan2(-r[2][0], math.hypot(r[2][1], r[2][2]))
+    yaw = math.atan2(r[1][0], r[0][0])
+    return yaw, pitch, roll
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -161,26 +167,23 @@ def se2_params(T: np.ndarray) -> tuple[float, float, float]:
     return float(T[0, 2]), float(T[1, 2]), float(np.arctan2(T[1, 0], T[0, 0]))
 
 
-def _se2_V(yaw: float) -> np.ndarray:
-    """The SE(2) exponential's left Jacobian V(yaw): translation = V(yaw) @ (twist's v)."""
-    if abs(yaw) < 1e-9:
-        return np.array([[1.0, -0.5 * yaw], [0.5 * yaw, 1.0]])
-    s, c = np.sin(yaw), np.cos(yaw)
-    return np.array([[s, c - 1.0], [1.0 - c, s]]) / yaw
-
-
 def se2_log(x: float, y: float, yaw: float) -> np.ndarray:
     """The twist (vx, vy, omega) whose exponential is the motion (x, y, yaw): the constant body
-    velocity (times the duration) that moves a body by (x, y) while it turns by yaw."""
-    v = np.linalg.solve(_se2_V(yaw), [x, y])
-    return np.array([v[0], v[1], yaw])
+    velocity (times the duration) that moves a body by (x, y) while it turns by yaw.  The inverse of
+    the exponential's left Jacobian is (yaw/2) [[cot(yaw/2), 1], [-1, cot(yaw/2)]]."""
+    h = 0.5 * float(yaw)
+    a = h / math.tan(h) if abs(h) > 1e-9 else 1.0 - h * h / 3.0
+    return np.array([a * x + h * y, a * y - h * x, float(yaw)])
 
 
 def se2_exp(twist) -> np.ndarray:
-    """(x, y, yaw) reached from the identity at the constant body twist (vx, vy, omega)."""
+    """(x, y, yaw) reached from the identity at the constant body twist (vx, vy, omega): the
+    translation is V(omega) (vx, vy), V = [[s, c - 1], [1 - c, s]] / omega."""
     vx, vy, w = (float(a) for a in twist)
-    x, y = _se2_V(w) @ [vx, vy]
-    return np.array([x, y, w])
+    if abs(w) < 1e-9:
+        return np.array([vx - 0.5 * w * vy, vy + 0.5 * w * vx, w])
+    s, c = math.sin(w), math.cos(w)
+    return np.array([(s * vx + (c - 1.0) * vy) / w, ((1.0 - c) * vx + s * vy) / w, w])
 
 
 def se3_to_se2_params(T: np.ndarray) -> tuple[float, float, float]:

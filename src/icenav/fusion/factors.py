@@ -2,36 +2,34 @@
 
 Axis order everywhere in icenav: ``x, y, z, roll, pitch, yaw`` (body frame of the earlier pose for
 relative motion; ZYX Euler angles, dissertation eq. 18-21).  GTSAM's Pose3 tangent is rotation first,
-then translation; :func:`to_gtsam_order` is the one place that reorders a covariance.
+then translation; :func:`axes_noise` is the one place that carries a covariance from our axes to it.
 
-A sonar measures x, y and yaw only.  It is represented by :func:`partial_between`, whose error has just
-those three components (translation of the relative pose and its ZYX yaw), so the graph never holds a
-made-up z, roll or pitch for it.  Full 6-DOF camera motion uses GTSAM's own ``BetweenFactorPose3``.
+A sonar measures x, y and yaw only.  Its factor is GTSAM's ``BetweenFactorPose3`` with a noise model
+whose square-root information whitens exactly those three axes and has zero rows for z, roll and pitch
+(:func:`partial_between`), so the graph never holds a made-up z, roll or pitch for it; full 6-DOF
+camera motion uses the same construction on all six axes.  Odometry and the default aiding (depth,
+level) are GTSAM's own factors; heading and altitude-change aiding are Python ``CustomFactor``s.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import gtsam
 import numpy as np
 
+from ..core.geometry import euler_zyx_to_matrix
 from ..core.types import MOTION_AXES as AXES
-_GTSAM_ORDER = [3, 4, 5, 0, 1, 2]  # gtsam tangent (rx, ry, rz, tx, ty, tz) from ours (x, y, z, roll, pitch, yaw)
+
 _ANGLE = {3, 4, 5}
 
 
-def axis_indices(axes: Sequence[str] | np.ndarray) -> list[int]:
-    """Indices into ``AXES`` from names, or from a boolean mask of length 6."""
+def axis_indices(axes: Sequence[str | int] | np.ndarray) -> list[int]:
+    """Indices into ``AXES`` from names or indices, or from a boolean mask of length 6."""
     if isinstance(axes, np.ndarray) and axes.dtype == bool:
         return [int(i) for i in np.flatnonzero(axes)]
-    return [AXES.index(a) for a in axes]
-
-
-def to_gtsam_order(cov6: np.ndarray) -> np.ndarray:
-    """Covariance in our axis order -> GTSAM Pose3 tangent order (rotation, then translation)."""
-    p = _GTSAM_ORDER
-    return np.asarray(cov6, float)[np.ix_(p, p)]
+    return [AXES.index(a) if isinstance(a, str) else int(a) for a in axes]
 
 
 def pose3(T: np.ndarray) -> gtsam.Pose3:
@@ -115,24 +113,76 @@ def _residual(pred: np.ndarray, meas: np.ndarray, idx: list[int]) -> np.ndarray:
     return e
 
 
-def partial_between(key_i: int, key_j: int, axes, measured: Sequence[float], model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
-    """A relative-motion factor on only ``axes`` of Ti^-1 Tj (translation components in the frame of i,
-    ZYX angles of the relative rotation).  ``measured`` and the noise model follow ``axes``."""
+def _body_to_euler_rates(roll: float, pitch: float) -> list[list[float]]:
+    """E^-1: ZYX Euler angle rates (roll, pitch, yaw) from the body angular velocity."""
+    sr, cr, cp = math.sin(roll), math.cos(roll), math.cos(pitch)
+    tp = math.tan(pitch)
+    return [[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]]
+
+
+def axes_noise(Tm: np.ndarray, axes, cov: np.ndarray) -> gtsam.noiseModel.Base:
+    """The noise model of a ``BetweenFactorPose3`` measuring ``Tm`` on only ``axes`` with covariance ``cov``
+    (on those axes, our order and conventions: translation in the frame of the earlier pose, ZYX angles).
+
+    The factor's error is ``e = Log(Tm^-1 Ti^-1 Tj)`` (rotation, then translation).  To first order, the
+    deviation ``a`` of the axes from their measured values is ``a = M e`` with ``M`` = (translation:
+    ``Rm u``; angles: ``E^-1 omega``, E the ZYX Euler-rate matrix at the measured roll and pitch).  With
+    ``L^T L = cov^-1`` the square-root information is ``L M[axes]``: it whitens exactly the measured
+    axes and has zero rows for the others, so the factor carries no information on what was not
+    measured (GTSAM's own factor, evaluated in C++: a Python factor costs ~26 us a call)."""
+    r = np.asarray(Tm, float)[:3, :3].tolist()
+    return _noise(r, math.atan2(r[2][1], r[2][2]), math.atan2(-r[2][0], math.hypot(r[2][1], r[2][2])),
+                  axis_indices(axes), cov)
+
+
+def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noiseModel.Base:
+    """:func:`axes_noise` from the measured rotation as nested lists and its roll and pitch (a few dozen
+    numbers: numpy's per-call overhead would dominate, and this runs for every odometry factor)."""
+    n = len(idx)
+    c = np.asarray(cov, float).tolist()
+    if len(c) != n or any(len(row) != n for row in c) or not all(
+            math.isfinite(v) for row in c for v in row) or not all(c[i][i] > 0 for i in range(n)):
+        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {c}")
+    e_inv = _body_to_euler_rates(roll, pitch)
+    zero = [0.0, 0.0, 0.0]
+    # row k of M: our axis k from the factor's tangent (omega, u): translation Rm u, angles E^-1 omega
+    M = [zero + r[k] if k < 3 else e_inv[k - 3] + zero for k in idx]
+    if all(c[i][j] == 0.0 for i in range(n) for j in range(n) if i != j):
+        rows = [[v / math.sqrt(c[i][i]) for v in M[i]] for i in range(n)]
+    else:
+        rows = (np.linalg.cholesky(np.linalg.inv(np.array(c))).T @ np.array(M)).tolist()
+    return gtsam.noiseModel.Gaussian.SqrtInformation(np.array(rows + [[0.0] * 6] * (6 - n)), False)
+
+
+def partial_between(key_i: int, key_j: int, axes, measured: Sequence[float], cov: np.ndarray,
+                    kernel: str | None = None, k: float = 1.345) -> gtsam.BetweenFactorPose3:
+    """A relative-motion factor with information on only ``axes`` of Ti^-1 Tj (translation components
+    in the frame of i, ZYX angles of the relative rotation); ``measured`` and ``cov`` follow ``axes``,
+    the axes not measured are taken as zero in the measured pose and carry no information
+    (:func:`axes_noise`)."""
     idx = axis_indices(axes)
-    meas = np.asarray(measured, float).copy()
-    if meas.shape != (len(idx),) or model.dim() != len(idx):
-        raise ValueError(f"partial_between: {len(idx)} axes, {meas.shape} values, noise of dim {model.dim()}")
+    meas = [float(v) for v in np.ravel(measured)]
+    if len(meas) != len(idx):
+        raise ValueError(f"partial_between: {len(idx)} axes, {len(meas)} values")
+    full = [0.0] * 6
+    for a, v in zip(idx, meas):
+        full[a] = v
+    R = euler_zyx_to_matrix(full[5], full[4], full[3])
+    pose = gtsam.Pose3(gtsam.Rot3(R), np.array(full[:3]))
+    return gtsam.BetweenFactorPose3(key_i, key_j, pose, robust(_noise(R.tolist(), full[3], full[4], idx, cov), kernel, k))
 
-    def error(this, values, H):
-        ki, kj = this.keys()
-        Ti, Tj = values.atPose3(ki), values.atPose3(kj)
-        pred, J1, J2 = _relative_axes(Ti, Tj, idx, H is not None)
-        if H is not None:
-            H[0] = J1
-            H[1] = J2
-        return _residual(pred, meas, idx)
 
-    return gtsam.CustomFactor(model, [key_i, key_j], error)
+def level_prior(key: int, sigma: float) -> gtsam.AttitudeFactorPose3:
+    """Roll and pitch near zero: the body's z axis along the world's (both down), an error of two
+    components (the tilt on the unit sphere, radians: roll and pitch to first order) with ``sigma``."""
+    down = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+    return gtsam.AttitudeFactorPose3(key, down, gtsam.noiseModel.Isotropic.Sigma(2, sigma), down)
+
+
+def depth_prior(key: int, z: float, sigma: float) -> gtsam.PoseTranslationPrior3D:
+    """World z of the pose (down, m) with ``sigma``; no information on x and y."""
+    return gtsam.PoseTranslationPrior3D(key, np.array([0.0, 0.0, z]),
+                                        gtsam.noiseModel.Diagonal.Precisions(np.array([0.0, 0.0, sigma ** -2])))
 
 
 def axis_prior(key: int, axes, measured: Sequence[float], model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
@@ -155,7 +205,7 @@ def axis_prior(key: int, axes, measured: Sequence[float], model: gtsam.noiseMode
 
 def between6(key_i: int, key_j: int, T: np.ndarray, cov6: np.ndarray, kernel: str | None = None, k: float = 1.345):
     """Full relative pose factor; ``cov6`` in our axis order."""
-    return gtsam.BetweenFactorPose3(key_i, key_j, pose3(T), robust(gaussian(to_gtsam_order(cov6)), kernel, k))
+    return gtsam.BetweenFactorPose3(key_i, key_j, pose3(T), robust(axes_noise(T, range(6), cov6), kernel, k))
 
 
 def world_z_between(key_i: int, key_j: int, dz: float, model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:

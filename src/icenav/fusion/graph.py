@@ -7,7 +7,7 @@ Per step ``k-1 -> k``:
 - where no camera constrains z, roll and pitch, a weak random walk on z, roll and pitch only, so the graph
   stays well-posed without pretending any sensor measured them;
 - optional absolute aiding from ``nav/``: depth (z), heading (yaw), and altitude change (dz);
-- a weak "level" prior on roll and pitch (15 deg by default): vehicles are passively stable in both,
+- a weak "level" prior on roll and pitch (3 deg by default): vehicles are passively stable in both,
   and without it the odometry-only roll and pitch random-walk until ZYX angles degenerate (iSAM2 then
   reports an indeterminate system after ~2500 nodes with the dissertation's camera variances).
 
@@ -26,8 +26,11 @@ import numpy as np
 
 from ..config import FusionConfig
 from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
-from .factors import axis_prior, between6, gaussian, partial_between, pose3, robust, world_z_between
+from .factors import axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3, world_z_between
 from .steps import Step
+
+SONAR_AXES = [0, 1, 5]  # x, y, yaw
+WALK_AXES = [2, 3, 4]  # z, roll, pitch
 
 #: prior of the first node: the origin, known to 1 mm and 0.01 deg (never a zero sigma)
 PRIOR_SIGMAS = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])  # gtsam order: rotation, translation
@@ -70,17 +73,12 @@ class GraphEmitter:
         ``level_interval``."""
         a = self.cfg.aiding
         due = lambda name, every: t - self._aid_last.get(name, -math.inf) >= every - 1e-9  # noqa: E731
-        axes, values, variances = [], [], []
         if a.depth and self.nav.depth is not None and due("depth", a.interval):
-            axes, values, variances = ["z"], [self.nav.depth(t)], [a.depth_sigma ** 2]
+            g.add(depth_prior(key, self.nav.depth(t), a.depth_sigma))
             self._aid_last["depth"] = t
         if a.level and due("level", a.level_interval):
-            axes += ["roll", "pitch"]
-            values += [0.0, 0.0]
-            variances += [math.radians(a.level_sigma_deg) ** 2] * 2
+            g.add(level_prior(key, math.radians(a.level_sigma_deg)))
             self._aid_last["level"] = t
-        if axes:  # one factor for all absolute z / attitude information of the node
-            g.add(axis_prior(key, axes, values, gaussian(np.diag(variances))))
         if a.heading and self.nav.heading is not None and due("heading", a.interval):
             g.add(axis_prior(key, ["yaw"], [self.nav.heading(t)], gaussian(np.diag([math.radians(a.heading_sigma_deg) ** 2]))))
             self._aid_last["heading"] = t
@@ -138,7 +136,7 @@ class GraphEmitter:
         i = j - 1
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         s = step.sonar
-        g.add(partial_between(i, j, ["x", "y", "yaw"], s.d, robust(gaussian(s.cov), cfg.robust, cfg.robust_k)))
+        g.add(partial_between(i, j, SONAR_AXES, s.d, s.cov, cfg.robust, cfg.robust_k))
         cam = step.camera
         if cam is not None and cam.axes.all():
             g.add(between6(i, j, cam.T, cam.cov, cfg.robust, cfg.robust_k))
@@ -147,12 +145,10 @@ class GraphEmitter:
                 k = np.flatnonzero(cam.axes)
                 yaw = matrix_to_euler_zyx(cam.T[:3, :3])[0]
                 meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], 0.0, 0.0, yaw])[k]
-                g.add(partial_between(i, j, cam.axes, meas,
-                                      robust(gaussian(cam.cov[np.ix_(k, k)]), cfg.robust, cfg.robust_k)))
+                g.add(partial_between(i, j, k, meas, cam.cov[np.ix_(k, k)], cfg.robust, cfg.robust_k))
             dt = max(step.t1 - step.t0, 1e-3)
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
-            g.add(partial_between(i, j, ["z", "roll", "pitch"], [0.0, 0.0, 0.0],
-                                  gaussian(np.diag([cfg.heave_walk ** 2 * dt, att, att]))))
+            g.add(partial_between(i, j, WALK_AXES, [0.0, 0.0, 0.0], np.diag([cfg.heave_walk ** 2 * dt, att, att])))
         base = previous_estimate if previous_estimate is not None else self._init_last
         init = self._anchored(base.compose(pose3(step.initial())), step.t1)
         v.insert(j, init)

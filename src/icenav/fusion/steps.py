@@ -76,15 +76,20 @@ class Step:
         return se3(euler_zyx_to_matrix(v[5], v[4], v[3]), v[:3])
 
 
-def _sonar_vec(m: Motion) -> np.ndarray:
-    return np.array([m.T[0, 3], m.T[1, 3], matrix_to_euler_zyx(m.T[:3, :3])[0]])
+_XY_YAW = np.ix_([0, 1, 5], [0, 1, 5])  # x, y, yaw rows and columns of a 6x6 covariance
+_WALK_DIAG = ([2, 3, 4], [2, 3, 4])  # z, roll, pitch variances of a 6x6 covariance
+
+
+def _sonar_vec(m: Motion) -> tuple[float, float, float]:
+    T = m.T
+    return float(T[0, 3]), float(T[1, 3]), math.atan2(T[1, 0], T[0, 0])
 
 
 def _sonar_cov(m: Motion) -> np.ndarray | None:
     if m.covariance is None:
         return None
-    c = np.asarray(m.covariance, float)[np.ix_([0, 1, 5], [0, 1, 5])]
-    return c if np.all(np.isfinite(c)) and np.all(np.diag(c) > 0) else None
+    c = np.asarray(m.covariance, float)[_XY_YAW]
+    return c if np.isfinite(c).all() and (c.diagonal() > 0).all() else None
 
 
 def camera_speed(unit: np.ndarray, v_son: np.ndarray, rule: str = "eq45") -> float:
@@ -268,7 +273,6 @@ class StepBuilder:
         cov = np.zeros((3, 3))
         covered = 0.0
         n_min = None
-        held_var = np.array([cfg.hold_velocity_sigma ** 2] * 2 + [math.radians(cfg.hold_yaw_rate_sigma_deg) ** 2])
         for m in self.son.pending():  # sorted by t0 and pruned behind the last node: a few are looked at
             if m.t0 >= b - EPS:
                 break
@@ -287,8 +291,8 @@ class StepBuilder:
             d += v * ov
             c = _sonar_cov(m)
             if c is not None and cfg.sonar_correlation < 1:
-                var = np.diag(np.diag(c))
-                c = var + cfg.sonar_correlation * (c - var)
+                var = np.diag(c.diagonal())
+                c = var + cfg.sonar_correlation * (c - var) if cfg.sonar_correlation > 0 else var
             if cfg.noise == "covariance" and c is not None:
                 cov += c * (ov / dur)
             else:
@@ -300,7 +304,8 @@ class StepBuilder:
         if gap > EPS:
             d += self._robust_v * gap
             if cfg.noise == "covariance":
-                cov += np.diag(held_var) * gap * gap
+                held = [cfg.hold_velocity_sigma ** 2] * 2 + [math.radians(cfg.hold_yaw_rate_sigma_deg) ** 2]
+                cov += np.diag(held) * gap * gap
             else:
                 sv = sonar_variance(0, cfg.t_inliers)
                 cov = np.diag([sv.translation, sv.translation, sv.rotation])
@@ -340,57 +345,61 @@ class StepBuilder:
             T[:3, 3] = dt * speed * unit  # eq. 46-47
             var = camera_variance(inliers, sonar_t, cfg.t_inliers)
         axes = np.asarray(m.axes, bool)
-        k = np.ix_(axes, axes)
-        if cfg.noise == "covariance" and m.covariance is not None and np.all(np.isfinite(np.asarray(m.covariance)[k])):
-            cov = np.where(np.outer(axes, axes), np.asarray(m.covariance, float), 0.0) * self._inflation
+        every = bool(axes.all())
+        mc = None if m.covariance is None else np.asarray(m.covariance, float)
+        if cfg.noise == "covariance" and mc is not None and np.isfinite(mc if every else mc[np.ix_(axes, axes)]).all():
+            cov = (mc if every else np.where(np.outer(axes, axes), mc, 0.0)) * self._inflation
         else:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
-        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes):
+        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every):
             return None
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
-    def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray) -> bool:
+    def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
+                    every: bool) -> bool:
         """Gate the camera's motion against what else is known of the step: its x, y, yaw against the
         sonar's, its z, roll and pitch against the vehicle's motion model (``heave_walk``,
         ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof (with
         as many as the camera measured axes, ``camera_gate`` taken at the same tail probability).
         In covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation)
-        inflates the camera covariances that follow when the camera proves over-confident."""
+        inflates the camera covariances that follow when the camera proves over-confident.
+        ``every``: the camera measured all six axes."""
         cfg = self.cfg
         if sonar.source != "measured":
             return True
-        yaw, pitch, roll = matrix_to_euler_zyx(T[:3, :3])
-        e = np.array([T[0, 3] - sonar.d[0], T[1, 3] - sonar.d[1], T[2, 3], roll, pitch,
-                      (yaw - sonar.d[2] + np.pi) % (2 * np.pi) - np.pi])
+        yaw, pitch, roll = matrix_to_euler_zyx(T)
+        sd = sonar.d.tolist()
+        e = np.array([T[0, 3] - sd[0], T[1, 3] - sd[1], T[2, 3], roll, pitch, (yaw - sd[2] + math.pi) % (2 * math.pi) - math.pi])
         # the gate uses the camera's own covariance: inflation re-weights what passes, it must not
         # let through what the camera itself would call inconsistent
-        S = np.array(cov, float) / self._inflation
-        S[np.ix_([0, 1, 5], [0, 1, 5])] += sonar.cov
+        S = cov / self._inflation
+        S[_XY_YAW] += sonar.cov
         att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
-        S[2, 2] += cfg.heave_walk ** 2 * dt
-        S[3, 3] += att
-        S[4, 4] += att
-        k = np.flatnonzero(axes)
+        S[_WALK_DIAG] += (cfg.heave_walk ** 2 * dt, att, att)
+        k = None if every else np.flatnonzero(axes)
         try:
-            nis = float(e[k] @ np.linalg.solve(S[np.ix_(k, k)], e[k]))
+            nis = float(e @ np.linalg.solve(S, e)) if every else float(e[k] @ np.linalg.solve(S[np.ix_(k, k)], e[k]))
         except np.linalg.LinAlgError:
             return True
         if cfg.noise == "covariance" and cfg.adaptive:
             # moment estimate of the camera's variance scale on the axes the sonar shares:
-            # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance
-            k3 = [0, 1, 5]
-            cam_kk = np.diag(cov)[k3] / self._inflation
-            son_kk = np.diag(sonar.cov).copy()
-            m3 = axes[k3]  # an axis the camera did not measure tells nothing of its variance
-            e3, cam_kk, son_kk = np.where(m3, e[k3], 0.0), np.where(m3, cam_kk, 0.0), np.where(m3, son_kk, 0.0)
-            f = (np.maximum(0.0, e3 ** 2 - son_kk) / np.maximum(cam_kk, 1e-30))[m3]
-            self._nis_mean += 0.02 * (min(float(f.mean()), 1e4) - self._nis_mean)
+            # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
+            # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
+            m3 = axes[[0, 1, 5]]
+            e3 = e[[0, 1, 5]]
+            cam_kk = cov.diagonal()[[0, 1, 5]] / self._inflation
+            son_kk = sonar.cov.diagonal().copy()
+            if not every:
+                e3, cam_kk, son_kk = e3 * m3, cam_kk * m3, son_kk * m3
+            f = np.maximum(0.0, e3 * e3 - son_kk) / np.maximum(cam_kk, 1e-30)
+            f_mean = float(f.mean()) if every else float(f[m3].mean())
+            self._nis_mean += 0.02 * (min(f_mean, 1e4) - self._nis_mean)
             if cfg.consistency_window > 0:
                 self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
-        if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(k)):
+        if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, 6 if every else len(k)):
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
             return False
         return True
