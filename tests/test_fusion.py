@@ -680,8 +680,8 @@ def test_consistency_window_running_sums_equal_the_window_sums():
         if k % 250 == 0 or k == 2499:
             w = list(b._window)
             E, C, S, n = b._win_sums
-            np.testing.assert_allclose(E, sum(x[1] for x in w), rtol=0, atol=1e-15)
-            np.testing.assert_allclose(C, sum(x[2] for x in w), rtol=1e-12)
-            np.testing.assert_allclose(S, sum(x[3] for x in w), rtol=1e-12)
-            assert np.array_equal(n, sum(x[4].astype(int) for x in w))
+            np.testing.assert_allclose(E, np.sum([x[1] for x in w], axis=0), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(C, np.sum([x[2] for x in w], axis=0), rtol=1e-12)
+            np.testing.assert_allclose(S, np.sum([x[3] for x in w], axis=0), rtol=1e-12)
+            assert np.array_equal(n, np.sum([np.array(x[4], int) for x in w], axis=0))
     assert len(b._window) in (50, 51) and b._win_mean > 0  # 5 s of 0.1 s steps (the clock is a float sum)

@@ -113,6 +113,9 @@ def _residual(pred: np.ndarray, meas: np.ndarray, idx: list[int]) -> np.ndarray:
     return e
 
 
+_IDENTITY3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+
 def _body_to_euler_rates(roll: float, pitch: float) -> list[list[float]]:
     """E^-1: ZYX Euler angle rates (roll, pitch, yaw) from the body angular velocity."""
     sr, cr, cp = math.sin(roll), math.cos(roll), math.cos(pitch)
@@ -139,18 +142,19 @@ def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noi
     """:func:`axes_noise` from the measured rotation as nested lists and its roll and pitch (a few dozen
     numbers: numpy's per-call overhead would dominate, and this runs for every odometry factor)."""
     n = len(idx)
-    c = np.asarray(cov, float).tolist()
-    if len(c) != n or any(len(row) != n for row in c) or not all(
-            math.isfinite(v) for row in c for v in row) or not all(c[i][i] > 0 for i in range(n)):
-        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {c}")
-    e_inv = _body_to_euler_rates(roll, pitch)
+    c = np.asarray(cov, float)
+    d = c.diagonal()
+    if c.shape != (n, n) or not np.isfinite(c).all() or not (d > 0).all():
+        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {c.tolist()}")
+    e_inv = _body_to_euler_rates(roll, pitch) if roll or pitch else _IDENTITY3
     zero = [0.0, 0.0, 0.0]
     # row k of M: our axis k from the factor's tangent (omega, u): translation Rm u, angles E^-1 omega
     M = [zero + r[k] if k < 3 else e_inv[k - 3] + zero for k in idx]
-    if all(c[i][j] == 0.0 for i in range(n) for j in range(n) if i != j):
-        rows = [[v / math.sqrt(c[i][i]) for v in M[i]] for i in range(n)]
+    if np.count_nonzero(c) == n:  # diagonal
+        sd = [math.sqrt(v) for v in d.tolist()]
+        rows = [[v / sd[i] for v in M[i]] for i in range(n)]
     else:
-        rows = (np.linalg.cholesky(np.linalg.inv(np.array(c))).T @ np.array(M)).tolist()
+        rows = (np.linalg.cholesky(np.linalg.inv(c)).T @ np.array(M)).tolist()
     return gtsam.noiseModel.Gaussian.SqrtInformation(np.array(rows + [[0.0] * 6] * (6 - n)), False)
 
 

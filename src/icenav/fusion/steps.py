@@ -66,13 +66,15 @@ class Step:
 
     def initial(self) -> np.ndarray:
         """Initial relative pose: the average of both sensors where both measured (section 8.3)."""
-        v = np.array([*self.sonar.d[:2], 0.0, 0.0, 0.0, self.sonar.d[2]])  # x y z roll pitch yaw
+        x, y, yaw = self.sonar.d.tolist()
+        v = [x, y, 0.0, 0.0, 0.0, yaw]  # x y z roll pitch yaw
         if self.camera is not None:
-            cy, cp, cr = matrix_to_euler_zyx(self.camera.T[:3, :3])
-            c = np.array([*self.camera.T[:3, 3], cr, cp, cy])
-            a = self.camera.axes  # only what the camera measured
-            both = a & np.array([True, True, False, False, False, True])
-            v = np.where(both, 0.5 * (v + c), np.where(a, c, v))
+            T = self.camera.T
+            cy, cp, cr = matrix_to_euler_zyx(T)
+            c = [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), cr, cp, cy]
+            for k, measured in enumerate(self.camera.axes.tolist()):  # only what the camera measured
+                if measured:
+                    v[k] = 0.5 * (v[k] + c[k]) if k in (0, 1, 5) else c[k]
         return se3(euler_zyx_to_matrix(v[5], v[4], v[3]), v[:3])
 
 
@@ -387,15 +389,15 @@ class StepBuilder:
             # moment estimate of the camera's variance scale on the axes the sonar shares:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
             # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
-            m3 = axes[[0, 1, 5]]
-            e3 = e[[0, 1, 5]]
-            cam_kk = cov.diagonal()[[0, 1, 5]] / self._inflation
-            son_kk = sonar.cov.diagonal().copy()
-            if not every:
-                e3, cam_kk, son_kk = e3 * m3, cam_kk * m3, son_kk * m3
-            f = np.maximum(0.0, e3 * e3 - son_kk) / np.maximum(cam_kk, 1e-30)
-            f_mean = float(f.mean()) if every else float(f[m3].mean())
-            self._nis_mean += 0.02 * (min(f_mean, 1e4) - self._nis_mean)
+            m3 = [bool(axes[0]), bool(axes[1]), bool(axes[5])]
+            ev, cd, infl = e.tolist(), cov.diagonal().tolist(), self._inflation
+            sd = sonar.cov.diagonal().tolist()
+            e3 = [ev[i] if m else 0.0 for i, m in zip((0, 1, 5), m3)]
+            cam_kk = [cd[i] / infl if m else 0.0 for i, m in zip((0, 1, 5), m3)]
+            son_kk = [sd[i] if m else 0.0 for i, m in enumerate(m3)]
+            f = [max(0.0, e3[i] ** 2 - son_kk[i]) / max(cam_kk[i], 1e-30) for i in range(3) if m3[i]]
+            if f:
+                self._nis_mean += 0.02 * (min(sum(f) / len(f), 1e4) - self._nis_mean)
             if cfg.consistency_window > 0:
                 self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
@@ -407,23 +409,28 @@ class StepBuilder:
     def _win_add(self, x: tuple, sign: int) -> None:
         sums = self._win_sums
         for k in range(3):
-            sums[k] += sign * x[k + 1]
-        sums[3] += sign * x[4].astype(int)
+            total, v = sums[k], x[k + 1]
+            for i in range(3):
+                total[i] += sign * v[i]
+        n, m = sums[3], x[4]
+        for i in range(3):
+            n[i] += sign * int(m[i])
 
-    def _windowed(self, e: np.ndarray, cam_kk: np.ndarray, son_kk: np.ndarray, dt: float, measured: np.ndarray) -> None:
+    def _windowed(self, e, cam_kk, son_kk, dt: float, measured) -> None:
         """Moment estimate of the camera's variance scale from the innovations summed over the last
         ``consistency_window`` seconds: independent errors add in variance, a bias that persists adds
         in amplitude, so a sum far above its predicted variance shows a correlated camera error that
         the per-step estimate averages away (the sonar's own variance is taken as right, as per step).
-        ``measured``: which of x, y, yaw the camera measured (the others are zeros and not counted)."""
+        ``e``, ``cam_kk``, ``son_kk``: three numbers each (x, y, yaw); ``measured``: which of them the
+        camera measured (the others are zeros and not counted)."""
         w = self._window
         self._clock += dt
         if not w or not self._win_sums or self._win_appends >= 1000:  # running sums, remade from the window now and then
-            self._win_sums = [np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3, int)]
+            self._win_sums = [[0.0] * 3, [0.0] * 3, [0.0] * 3, [0] * 3]
             for x in w:
                 self._win_add(x, 1)
             self._win_appends = 0
-        x = (self._clock, e, cam_kk, son_kk, measured)
+        x = (self._clock, list(e), list(cam_kk), list(son_kk), [bool(m) for m in measured])
         w.append(x)
         self._win_add(x, 1)
         self._win_appends += 1
@@ -432,11 +439,12 @@ class StepBuilder:
         if w[-1][0] - w[0][0] < 0.8 * self.cfg.consistency_window - dt:
             return  # the window is not yet full
         E, C, S, n = self._win_sums
-        seen = n > 0
-        f = (np.maximum(0.0, E * E - S) / np.maximum(C, 1e-30))[seen]
+        f = [max(0.0, E[i] * E[i] - S[i]) / max(C[i], 1e-30) for i in range(3) if n[i] > 0]
+        if not f:
+            return
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
-        self._win_mean += rate * (min(float(f.mean()), 1e4) - self._win_mean)
+        self._win_mean += rate * (min(sum(f) / len(f), 1e4) - self._win_mean)
 
 
 def _gate(gate6: float, dof: int) -> float:
