@@ -41,12 +41,19 @@ class FusionResult:
         return len(self.trajectory)
 
 
+def sigmas(T: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Standard deviations (x, y, z in the world frame; roll, pitch, yaw about the body axes) of poses
+    ``T`` (N, 4, 4) from their GTSAM marginals ``cov`` (N, 6, 6; tangent order rotation, translation,
+    both in the body frame): (N, 6)."""
+    R = T[:, :3, :3]
+    var_t = np.einsum("nij,njk,nik->ni", R, cov[:, 3:, 3:], R)  # diagonal of R C R^T
+    var_r = np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)
+    return np.sqrt(np.clip(np.concatenate([var_t, var_r], axis=1), 0, None))
+
+
 def node_sigmas(node: NodeEstimate) -> np.ndarray:
-    """Standard deviations (x, y, z in the world frame; roll, pitch, yaw about the body axes) of a node
-    from its GTSAM marginal (tangent order rotation, translation; both in the body frame)."""
-    R = node.T[:3, :3]
-    ct = R @ node.cov[3:, 3:] @ R.T
-    return np.sqrt(np.clip(np.concatenate([np.diag(ct), np.diag(node.cov[:3, :3])]), 0, None))
+    """:func:`sigmas` of one node."""
+    return sigmas(node.T[None], node.cov[None])[0]
 
 
 def _merged(sonar: list[Motion], camera: list[Motion]) -> Iterator[tuple[str, Motion]]:
@@ -114,7 +121,7 @@ class FusionStream:
                 self._final(node)
         stamps = [nd.t for nd in nodes]
         poses = [nd.T for nd in nodes]
-        sig = np.array([node_sigmas(nd) for nd in nodes]).reshape(-1, 6)
+        sig = sigmas(np.array(poses).reshape(-1, 4, 4), np.array([nd.cov for nd in nodes]).reshape(-1, 6, 6))
         return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
                             self.builder.dropped, time.perf_counter() - self.t_start, cfg.smoother,
                             getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0))

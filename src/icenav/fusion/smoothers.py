@@ -38,8 +38,10 @@ class NodeEstimate:
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 50,
-                        relative_tol: float = 1e-10, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
-    """Minimise ``graph`` from ``values`` (identity damping, lambda x10 on a failed step, /10 on success)."""
+                        relative_tol: float = 1e-8, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
+    """Minimise ``graph`` from ``values`` (identity damping, lambda x10 on a failed step, /10 on success),
+    until an iteration lowers the error by less than ``relative_tol`` of it (on a 10k-node mission the
+    step after 1e-8 moves the poses by 0.2 um)."""
     keys = list(values.keys())
     err = graph.error(values)
     it = 0

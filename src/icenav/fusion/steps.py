@@ -167,6 +167,7 @@ class StepBuilder:
 
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
+    _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
 
     def __init__(self, cfg: FusionConfig | None = None):
         self.cfg = cfg or FusionConfig()
@@ -256,7 +257,9 @@ class StepBuilder:
     def _prune(self) -> None:
         ms = self.son
         while ms and ms.first().t1 <= self.t_last + EPS:
-            ms.pop()
+            m = ms.pop()
+            if self._rates:
+                self._rates.pop((m.t0, m.t1), None)
         for st in (self.son, self.cam):
             st.forget_before(self.t_last)
 
@@ -268,6 +271,23 @@ class StepBuilder:
         if cams and abs(cams.first().t0 - a) <= EPS and abs(cams.first().t1 - b) <= EPS:
             cam = self._camera_part(cams.pop(), sonar)
         return Step(a, b, sonar, cam)
+
+    def _sonar_rate(self, m: Motion) -> tuple[np.ndarray, np.ndarray | None]:
+        """A sonar pair's constant body twist per second (its parts compose back to its motion) and its
+        x, y, yaw covariance (None: the inlier model stands in), worked out once per pair (a pair
+        overlaps several steps)."""
+        if self._rates is None:
+            self._rates = {}
+        key = (m.t0, m.t1)
+        r = self._rates.get(key)
+        if r is None:
+            c = _sonar_cov(m)
+            share = self.cfg.sonar_correlation
+            if c is not None and share < 1:
+                var = np.diag(c.diagonal())
+                c = var + share * (c - var) if share > 0 else var
+            r = self._rates[key] = (se2_log(*_sonar_vec(m)) / (m.t1 - m.t0), c)
+        return r
 
     def _sonar_part(self, a: float, b: float) -> SonarPart:
         cfg = self.cfg
@@ -286,15 +306,11 @@ class StepBuilder:
             if not m.valid:
                 continue
             dur = m.t1 - m.t0
-            v = se2_log(*_sonar_vec(m)) / dur  # the pair's constant body twist: its parts compose back to it
+            v, c = self._sonar_rate(m)
             if m.inliers >= cfg.t_inliers or not self._sonar_seen_valid:
                 self._robust_v = v
                 self._sonar_seen_valid = True
             d += v * ov
-            c = _sonar_cov(m)
-            if c is not None and cfg.sonar_correlation < 1:
-                var = np.diag(c.diagonal())
-                c = var + cfg.sonar_correlation * (c - var) if cfg.sonar_correlation > 0 else var
             if cfg.noise == "covariance" and c is not None:
                 cov += c * (ov / dur)
             else:
