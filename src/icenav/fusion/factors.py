@@ -23,6 +23,7 @@ from ..core.geometry import euler_zyx_to_matrix
 from ..core.types import MOTION_AXES as AXES
 
 _ANGLE = {3, 4, 5}
+_SIX = [0, 1, 2, 3, 4, 5]
 
 
 def axis_indices(axes: Sequence[str | int] | np.ndarray) -> list[int]:
@@ -179,8 +180,14 @@ def partial_between(key_i: int, key_j: int, axes, measured: Sequence[float], cov
 def level_prior(key: int, sigma: float) -> gtsam.AttitudeFactorPose3:
     """Roll and pitch near zero: the body's z axis along the world's (both down), an error of two
     components (the tilt on the unit sphere, radians: roll and pitch to first order) with ``sigma``."""
-    down = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
-    return gtsam.AttitudeFactorPose3(key, down, gtsam.noiseModel.Isotropic.Sigma(2, sigma), down)
+    model = _LEVEL_NOISE.get(sigma)
+    if model is None:
+        model = _LEVEL_NOISE[sigma] = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    return gtsam.AttitudeFactorPose3(key, _DOWN, model, _DOWN)
+
+
+_DOWN = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+_LEVEL_NOISE: dict[float, gtsam.noiseModel.Base] = {}  # per sigma: one (immutable) model serves every node
 
 
 def depth_prior(key: int, z: float, sigma: float) -> gtsam.PoseTranslationPrior3D:
@@ -209,7 +216,7 @@ def axis_prior(key: int, axes, measured: Sequence[float], model: gtsam.noiseMode
 
 def between6(key_i: int, key_j: int, T: np.ndarray, cov6: np.ndarray, kernel: str | None = None, k: float = 1.345):
     """Full relative pose factor; ``cov6`` in our axis order."""
-    return gtsam.BetweenFactorPose3(key_i, key_j, pose3(T), robust(axes_noise(T, range(6), cov6), kernel, k))
+    return gtsam.BetweenFactorPose3(key_i, key_j, pose3(T), robust(axes_noise(T, _SIX, cov6), kernel, k))
 
 
 def world_z_between(key_i: int, key_j: int, dz: float, model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:

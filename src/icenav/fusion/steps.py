@@ -350,7 +350,7 @@ class StepBuilder:
             source = "robust"
         inliers = m.inliers if source == "measured" else 0
         T = np.array(m.T, float)
-        sonar_t = float(np.mean(np.diag(sonar.cov)[:2]))
+        sonar_t = 0.5 * float(sonar.cov[0, 0] + sonar.cov[1, 1])
         if m.scale_known:
             scale = "own"
             var = camera_variance(inliers, None, cfg.t_inliers)
