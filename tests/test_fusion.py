@@ -685,3 +685,21 @@ def test_consistency_window_running_sums_equal_the_window_sums():
             np.testing.assert_allclose(S, np.sum([x[3] for x in w], axis=0), rtol=1e-12)
             assert np.array_equal(n, np.sum([np.array(x[4], int) for x in w], axis=0))
     assert len(b._window) in (50, 51) and b._win_mean > 0  # 5 s of 0.1 s steps (the clock is a float sum)
+
+
+def test_a_sonar_pair_is_worked_out_once_and_forgotten_once_behind(monkeypatch):
+    from icenav.fusion import steps as steps_mod
+
+    calls = []
+    real = steps_mod.se2_log
+    monkeypatch.setattr(steps_mod, "se2_log", lambda *a: calls.append(a) or real(*a))
+    son, cam = _streams(duration=20.0)  # 2 Hz sonar: each pair spans five camera steps
+    b = steps_mod.StepBuilder(FusionConfig())
+    for m in son:
+        b.add_sonar(m)
+    for m in cam:
+        b.add_camera(m)
+    steps = b.steps(final=True)
+    assert len(steps) > 150
+    assert len(calls) == len(son)  # once per pair, not once per step it overlaps
+    assert len(b._rates) <= 1  # pairs behind the last node are forgotten

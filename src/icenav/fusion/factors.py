@@ -19,7 +19,7 @@ from typing import Sequence
 import gtsam
 import numpy as np
 
-from ..core.geometry import euler_zyx_to_matrix
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
 from ..core.types import MOTION_AXES as AXES
 
 _ANGLE = {3, 4, 5}
@@ -118,9 +118,11 @@ _IDENTITY3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
 
 def _body_to_euler_rates(roll: float, pitch: float) -> list[list[float]]:
-    """E^-1: ZYX Euler angle rates (roll, pitch, yaw) from the body angular velocity."""
+    """E^-1: ZYX Euler angle rates (roll, pitch, yaw) from the body angular velocity (singular at a pitch
+    of +-90 deg, never a step's: there the rates are those of a pitch 1e-6 rad short of it)."""
     sr, cr, cp = math.sin(roll), math.cos(roll), math.cos(pitch)
-    tp = math.tan(pitch)
+    cp = math.copysign(max(abs(cp), 1e-6), cp)
+    tp = math.sin(pitch) / cp
     return [[1.0, sr * tp, cr * tp], [0.0, cr, -sr], [0.0, sr / cp, cr / cp]]
 
 
@@ -134,9 +136,9 @@ def axes_noise(Tm: np.ndarray, axes, cov: np.ndarray) -> gtsam.noiseModel.Base:
     ``L^T L = cov^-1`` the square-root information is ``L M[axes]``: it whitens exactly the measured
     axes and has zero rows for the others, so the factor carries no information on what was not
     measured (GTSAM's own factor, evaluated in C++: a Python factor costs ~26 us a call)."""
-    r = np.asarray(Tm, float)[:3, :3].tolist()
-    return _noise(r, math.atan2(r[2][1], r[2][2]), math.atan2(-r[2][0], math.hypot(r[2][1], r[2][2])),
-                  axis_indices(axes), cov)
+    R = np.asarray(Tm, float)[:3, :3]
+    _, pitch, roll = matrix_to_euler_zyx(R)
+    return _noise(R.tolist(), roll, pitch, axis_indices(axes), cov)
 
 
 def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noiseModel.Base:
