@@ -26,11 +26,11 @@ import numpy as np
 
 from ..config import FusionConfig
 from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
+from ..core.types import SONAR_AXES
 from .factors import axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3, world_z_between
 from .steps import Step
 
-SONAR_AXES = [0, 1, 5]  # x, y, yaw
-WALK_AXES = [2, 3, 4]  # z, roll, pitch
+WALK_AXES = ["z", "roll", "pitch"]  # the weak random walk where no camera measured them
 
 #: prior of the first node: the origin, known to 1 mm and 0.01 deg (never a zero sigma)
 PRIOR_SIGMAS = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])  # gtsam order: rotation, translation
