@@ -38,10 +38,11 @@ class NodeEstimate:
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 50,
-                        relative_tol: float = 1e-8, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
+                        relative_tol: float = 1e-10, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
     """Minimise ``graph`` from ``values`` (identity damping, lambda x10 on a failed step, /10 on success),
-    until an iteration lowers the error by less than ``relative_tol`` of it (on a 10k-node mission the
-    step after 1e-8 moves the poses by 0.2 um)."""
+    until an iteration lowers the error by less than ``relative_tol`` of it.  1e-8 is not enough: the
+    600 m rectangle in ``inliers`` mode then stops after 13 iterations 31 mm short of the optimum
+    (1e-10: 16 iterations, 0.8 mm; 1e-13: 20, 0.06 mm)."""
     keys = list(values.keys())
     err = graph.error(values)
     it = 0
