@@ -201,6 +201,33 @@ def test_level_and_depth_priors():
     assert lv.error(vals) == pytest.approx(0, abs=1e-20) and dp.error(vals) == pytest.approx(0, abs=1e-20)
 
 
+def _numerical_jacobian(f, poses):
+    vals = gtsam.Values()
+    for k, p in enumerate(poses):
+        vals.insert(k, p)
+    e0 = f.unwhitenedError(vals)
+    num = np.zeros((len(e0), 6 * len(poses)))
+    for c in range(6 * len(poses)):
+        d = np.zeros(6)
+        d[c % 6] = 1e-7
+        v2 = gtsam.Values()
+        for k, p in enumerate(poses):
+            v2.insert(k, p.retract(d) if k == c // 6 else p)
+        num[:, c] = (f.unwhitenedError(v2) - e0) / 1e-7
+    A, _ = f.linearize(vals).jacobian()
+    return A, num
+
+
+def test_python_aiding_factor_jacobians_match_numerical():
+    # heading and altitude-change aiding stay Python factors: their analytic Jacobians, all six axes
+    a, b = _pose(0.3, 0.2, -0.1, [1, 2, 3]), _pose(0.5, 0.1, 0.05, [1.3, 2.2, 2.9])
+    A, num = _numerical_jacobian(axis_prior(0, ["x", "y", "z", "roll", "pitch", "yaw"], [0.1, 0.2, 0.3, 0.01, 0.02, 0.03],
+                                            gaussian(np.eye(6))), [a])
+    np.testing.assert_allclose(A, num, atol=1e-5)
+    A, num = _numerical_jacobian(world_z_between(0, 1, 0.5, gaussian(np.eye(1))), [a, b])
+    np.testing.assert_allclose(A, num, atol=1e-5)
+
+
 def test_axis_prior_and_world_dz():
     p = axis_prior(0, ["z", "yaw"], [5.0, 0.2], gaussian(np.diag([0.01, 0.01])))
     vals = gtsam.Values()
