@@ -4,7 +4,7 @@ Prints nodes/s end to end (Python included: step building, factor creation, solv
 iSAM2 update times per node (median, p99) around 10k and 100k nodes, and peak memory per mode; the
 fixed-lag run streams a 10-hour mission and samples its resident memory as it goes.
 
-    .venv/bin/python benchmarks/bench_fusion.py [--modes batch isam2 fixed-lag] [--hours 10]
+    .venv/bin/python benchmarks/bench_fusion.py [--modes batch isam2 fixed-lag] [--hours 10] [--isam2-max 100000]
 """
 
 import argparse
@@ -126,12 +126,18 @@ def main():
     ap.add_argument("--modes", nargs="*", default=["batch", "isam2", "fixed-lag"])
     ap.add_argument("--nodes", nargs="*", type=int, default=[10_000, 100_000])
     ap.add_argument("--hours", type=float, default=10.0, help="fixed-lag streaming run (0: skip)")
+    ap.add_argument("--isam2-max", type=int, default=20_000,
+                    help="largest whole-mission iSAM2 run: its update time grows with the mission (1.3 ms at 10k "
+                         "nodes, 35 ms at 90k), so 100k nodes take about 40 minutes")
     args = ap.parse_args()
     rows = []
     for mode in args.modes:
         for n in args.nodes:
             if mode == "batch" and n > 20_000:
                 continue  # batch is for missions, not for 100k-node stress
+            if mode == "isam2" and n > args.isam2_max:
+                print(f"isam2 at {n} nodes skipped (--isam2-max {args.isam2_max})", flush=True)
+                continue
             r = run_mode(mode, n)
             rows.append(r)
             print(r, flush=True)

@@ -200,7 +200,8 @@ class FusionConfig(_Model):
     smoother: Literal["batch", "isam2", "fixed-lag"] = Field("batch", description="batch (Levenberg-Marquardt) | isam2 | fixed-lag")
     lag: float = Field(10.0, gt=0, description="s, fixed-lag window")
     sigmas_every: int = Field(1, ge=1, description="fixed-lag: marginal sigmas of every n-th node (each costs "
-                                                   "~0.8 ms; the others are written as nan)")
+                                                   "~2.5 ms, three quarters of the fixed-lag time: 0.6-0.8 ms a node without; "
+                                                   "the others are written as nan)")
     noise: Literal["inliers", "covariance"] = Field("covariance", description="covariance (each estimator's own, "
                                                 "inlier model where it gives none; measured better on every "
                                                 "translating mission) | inliers (eq. 48, Tables 24-25: the "

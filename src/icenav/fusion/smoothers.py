@@ -137,8 +137,9 @@ def _isam_params(relinearize_threshold: float = 0.1, skip: int = 10, qr: bool = 
     p.relinearizeSkip = skip
     # QR: sonar yaw steps known to 1e-5 rad chained over thousands of nodes make the root's Schur
     # complement cancel in Cholesky ("indeterminate system" on the full s-curve and surge, and after
-    # ~1300 s even in a 10 s fixed-lag window, through the marginal it carries).  QR costs 3-14 ms
-    # per update of a whole-mission iSAM2.
+    # ~1300 s even in a 10 s fixed-lag window, through the marginal it carries).  A whole-mission
+    # iSAM2 update then costs 1.3 ms at 10k nodes and grows with the mission (35 ms at 90k); the
+    # fixed-lag window's stay at 0.2-0.4 ms (benchmarks/bench_fusion.py).
     if qr:
         p.setFactorization("QR")
     return p
@@ -192,7 +193,7 @@ class FixedLagSmoother:
     def __init__(self, lag: float = 10.0, on_final: Callable[[NodeEstimate], None] | None = None,
                  sigmas_every: int = 1, **_):
         self.lag = float(lag)
-        self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~0.8 ms at 100 nodes in the window
+        self.sigmas_every = max(1, int(sigmas_every))  # a marginal costs ~2.5 ms at 100 nodes in the window
         params = _isam_params(0.05, 10)
         params.findUnusedFactorSlots = True  # marginalised factors leave slots: reuse them (bounded memory)
         self.smoother = gtsam.IncrementalFixedLagSmoother(self.lag, params)
