@@ -142,8 +142,9 @@ def axes_noise(Tm: np.ndarray, axes, cov: np.ndarray) -> gtsam.noiseModel.Base:
 
 
 def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noiseModel.Base:
-    """:func:`axes_noise` from the measured rotation as nested lists and its roll and pitch (a few dozen
-    numbers: numpy's per-call overhead would dominate, and this runs for every odometry factor)."""
+    """:func:`axes_noise` from the measured rotation as nested lists and its roll and pitch.  It runs for
+    every odometry factor: the covariance is checked by numpy in one pass, the few dozen numbers of the
+    square-root information are worked out as Python floats (numpy's per-call overhead would dominate)."""
     n = len(idx)
     c = np.asarray(cov, float)
     d = c.diagonal()

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..config import FusionConfig
 from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se2_exp, se2_log, se3
-from ..core.types import Motion
+from ..core.types import SONAR_AXES, Motion
 from .noise import camera_variance, sonar_variance
 
 EPS = 1e-6  # s: stamps closer than this are the same instant
@@ -74,11 +74,12 @@ class Step:
             c = [float(T[0, 3]), float(T[1, 3]), float(T[2, 3]), cr, cp, cy]
             for k, measured in enumerate(self.camera.axes.tolist()):  # only what the camera measured
                 if measured:
-                    v[k] = 0.5 * (v[k] + c[k]) if k in (0, 1, 5) else c[k]
+                    v[k] = 0.5 * (v[k] + c[k]) if k in _XY_YAW_IDX else c[k]
         return se3(euler_zyx_to_matrix(v[5], v[4], v[3]), v[:3])
 
 
-_XY_YAW = np.ix_([0, 1, 5], [0, 1, 5])  # x, y, yaw rows and columns of a 6x6 covariance
+_XY_YAW_IDX = tuple(int(i) for i in np.flatnonzero(SONAR_AXES))  # x, y, yaw: what the sonar measures
+_XY_YAW = np.ix_(_XY_YAW_IDX, _XY_YAW_IDX)  # their rows and columns of a 6x6 covariance
 _WALK_DIAG = ([2, 3, 4], [2, 3, 4])  # z, roll, pitch variances of a 6x6 covariance
 
 
@@ -405,11 +406,11 @@ class StepBuilder:
             # moment estimate of the camera's variance scale on the axes the sonar shares:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
             # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
-            m3 = [bool(axes[0]), bool(axes[1]), bool(axes[5])]
+            m3 = [bool(axes[i]) for i in _XY_YAW_IDX]
             ev, cd, infl = e.tolist(), cov.diagonal().tolist(), self._inflation
             sd = sonar.cov.diagonal().tolist()
-            e3 = [ev[i] if m else 0.0 for i, m in zip((0, 1, 5), m3)]
-            cam_kk = [cd[i] / infl if m else 0.0 for i, m in zip((0, 1, 5), m3)]
+            e3 = [ev[i] if m else 0.0 for i, m in zip(_XY_YAW_IDX, m3)]
+            cam_kk = [cd[i] / infl if m else 0.0 for i, m in zip(_XY_YAW_IDX, m3)]
             son_kk = [sd[i] if m else 0.0 for i, m in enumerate(m3)]
             f = [max(0.0, e3[i] ** 2 - son_kk[i]) / max(cam_kk[i], 1e-30) for i in range(3) if m3[i]]
             if f:
