@@ -12,7 +12,8 @@ from icenav.config import FusionConfig
 from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se2_exp, se2_log, se3
 from icenav.core.types import ALL_AXES, SONAR_AXES, Motion
 from icenav.fusion import NavSeries, fuse, node_sigmas
-from icenav.fusion.factors import axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, world_z_between
+from icenav.fusion.factors import (axis_prior, between6, depth_prior, gaussian, level_prior, partial_between,
+                                  twist_continuity, world_z_between)
 from icenav.fusion.graph import GraphEmitter
 from icenav.fusion.noise import camera_variance, fused_variance, multiplier, sonar_variance
 from icenav.fusion.smoothers import BatchSmoother, levenberg_marquardt
@@ -228,6 +229,28 @@ def test_python_aiding_factor_jacobians_match_numerical():
     np.testing.assert_allclose(A, num, atol=1e-5)
 
 
+def test_twist_continuity_jacobians_and_zero_along_an_arc():
+    a, b, c = _pose(0.3, 0.2, -0.1, [1, 2, 3]), _pose(0.5, 0.1, 0.05, [1.3, 2.2, 2.9]), _pose(0.9, -0.1, 0.1, [1.9, 2.1, 3.2])
+    f = twist_continuity(0, 1, 2, 0.1, 0.13, gaussian(np.eye(3)))
+    A, num = _numerical_jacobian(f, [a, b, c])
+    np.testing.assert_allclose(A, num, atol=1e-5)
+    # a circular arc at constant speed (steps of different length): no error, whatever the heave, roll, pitch
+    start = gtsam.Pose3(gtsam.Rot3.Ypr(0.4, 0.0, 0.0), np.array([3.0, -1.0, 5.0]))
+    twist = np.array([0.0, 0.0, 0.3, 0.5, 0.05, 0.0])  # rad/s about z, m/s forward and sideways
+    b2 = start.compose(gtsam.Pose3.Expmap(twist * 0.1))
+    c2 = b2.compose(gtsam.Pose3.Expmap(twist * 0.13))
+    vals = gtsam.Values()
+    for k, p in enumerate((start, b2, c2)):
+        vals.insert(k, p)
+    np.testing.assert_allclose(f.unwhitenedError(vals), 0.0, atol=1e-12)
+    # the same path, the second step turning 0.01 rad/s faster: the yaw-rate error is 0.01
+    c3 = b2.compose(gtsam.Pose3.Expmap((twist + [0, 0, 0.01, 0, 0, 0]) * 0.13))
+    vals.update(2, c3)
+    assert f.unwhitenedError(vals)[2] == pytest.approx(0.01, rel=1e-9)
+    with pytest.raises(ValueError, match="durations"):
+        twist_continuity(0, 1, 2, 0.0, 0.1, gaussian(np.eye(3)))
+
+
 def test_axis_prior_and_world_dz():
     p = axis_prior(0, ["z", "yaw"], [5.0, 0.2], gaussian(np.diag([0.01, 0.01])))
     vals = gtsam.Values()
@@ -383,6 +406,60 @@ def test_sonar_without_returns_is_held_at_the_robust_velocity():
             assert s.sonar.cov[0, 0] == pytest.approx(want)
 
 
+def _accelerating_turn(duration=30.0, son_rate=2.0, cam_rate=10.0, blind=(10.0, 18.0)):
+    """Sonar and camera of a vehicle at 0.5 m/s whose yaw rate grows steadily (0 -> 6 deg/s over the
+    mission), both blind in ``blind`` (sonar without returns, camera frames rejected); truth poses
+    by fine integration."""
+    acc = math.radians(0.2)  # rad/s^2
+    ts = np.linspace(0.0, duration, 30001)
+    yaw = 0.5 * acc * ts ** 2
+    x = np.concatenate([[0.0], np.cumsum(0.5 * np.cos(0.5 * (yaw[1:] + yaw[:-1])) * np.diff(ts))])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * np.sin(0.5 * (yaw[1:] + yaw[:-1])) * np.diff(ts))])
+
+    def pose(t):
+        return se3(rot_z(np.interp(t, ts, yaw)), [np.interp(t, ts, x), np.interp(t, ts, y), 0.0])
+
+    def rel(a, b):
+        return np.linalg.inv(pose(a)) @ pose(b)
+
+    def out(t):
+        return blind[0] < t < blind[1]
+
+    ss, cs = np.arange(0.041, duration, 1 / son_rate), np.arange(0.013, duration, 1 / cam_rate)
+    c_son = np.diag([0.005 ** 2, 0.005 ** 2, 1.0, 1.0, 1.0, math.radians(0.005) ** 2])  # the estimators' own scale
+    c_cam = np.diag([0.002 ** 2] * 3 + [math.radians(0.05) ** 2] * 3)
+    son = [Motion.rejected(a, b, "no returns", axes=SONAR_AXES.copy()) if out(b)
+           else Motion(a, b, rel(a, b), SONAR_AXES.copy(), True, 400, c_son, True) for a, b in zip(ss[:-1], ss[1:])]
+    cam = [Motion.rejected(a, b, "featureless", axes=ALL_AXES.copy(), scale_known=True) if out(b)
+           else Motion(a, b, rel(a, b), ALL_AXES.copy(), True, 300, c_cam, True, extra={"model": "x"})
+           for a, b in zip(cs[:-1], cs[1:])]
+    return son, cam, pose
+
+
+def test_a_gap_in_both_sensors_is_bridged_from_both_its_ends():
+    """Sonar and camera blind for 8 s of a turn that tightens: holding the velocity from before the gap
+    misses the turn's growth (0.5 a T^2 = 6.4 deg of yaw over the gap); twist continuity interpolates the
+    rate across the gap from the rates measured at both ends, which for a steadily growing rate is the truth."""
+    son, cam, pose = _accelerating_turn()
+    err = {}
+    for model in ("hold", "smooth"):
+        for sm in ("batch", "isam2"):
+            r = fuse(son, cam, FusionConfig(gap_model=model, smoother=sm, aiding={"depth": False}))
+            held = [k for k, s in enumerate(r.sources) if s[0] == "held"]
+            assert len(held) > 60
+            T0 = pose(r.trajectory.stamps[0])
+            e_yaw, e_pos = [], []
+            for t, T in zip(r.trajectory.stamps, r.trajectory.poses):
+                truth = np.linalg.inv(T0) @ pose(t)
+                e_yaw.append(abs(matrix_to_euler_zyx(T[:3, :3])[0] - matrix_to_euler_zyx(truth[:3, :3])[0]))
+                e_pos.append(np.linalg.norm(T[:2, 3] - truth[:2, 3]))
+            err[model, sm] = (math.degrees(max(e_yaw)), max(e_pos))
+    assert err["hold", "batch"][0] > 5.0 and err["hold", "batch"][1] > 0.5  # measured 6.7 deg, 0.83 m
+    assert err["smooth", "batch"][0] < 0.1 and err["smooth", "batch"][1] < 0.01  # 0.06 deg, 4.5 mm
+    # the same graph in iSAM2: the gap is bridged once the sensors are back
+    assert abs(err["smooth", "isam2"][0] - err["smooth", "batch"][0]) < 0.01
+
+
 def test_camera_gap_puts_nodes_on_sonar_stamps():
     son, cam = _streams(cam_missing=lambda t: 6.0 < t < 11.0)
     steps, _ = build_steps(son, cam)
@@ -533,12 +610,16 @@ def test_over_confident_camera_is_inflated_and_cannot_pull_the_fusion_off():
         b.add_camera(m)
     b.steps(final=True)
     assert b._inflation > 8  # NIS / 6 with one axis 100x over-confident: ~17, less what the gate clips
-    off = fuse(son, bad, FusionConfig(noise="covariance", adaptive=False, aiding={"depth": False}))
-    on = fuse(son, bad, FusionConfig(noise="covariance", aiding={"depth": False}))
-    t = on.trajectory.stamps
-    true_yaw = V[2] * (t - t[0])
     yaw = lambda r: np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
-    assert np.abs(yaw(on) - true_yaw).max() < 0.5 * np.abs(yaw(off) - true_yaw).max()
+    for gap_model, nodes, ratio in (("smooth", "measured", 0.7), ("hold", "all", 0.5)):
+        off = fuse(son, bad, FusionConfig(noise="covariance", adaptive=False, gap_model=gap_model, aiding={"depth": False}))
+        on = fuse(son, bad, FusionConfig(noise="covariance", gap_model=gap_model, aiding={"depth": False}))
+        t = on.trajectory.stamps
+        keep = np.array([nodes == "all" or s[0] == "measured" for s in on.sources])
+        true_yaw = V[2] * (t - t[0])
+        # where the sonar measured (0.0016 against 0.0026 rad); and with the velocity held after the sonar's
+        # last pair, where the camera alone carries the nodes (0.0029 against 0.0119)
+        assert np.abs(yaw(on) - true_yaw)[keep].max() < ratio * np.abs(yaw(off) - true_yaw)[keep].max()
 
 
 def test_initial_guess_does_not_tumble_with_a_pitch_drifting_camera():

@@ -231,6 +231,14 @@ class FusionConfig(_Model):
     hold_velocity_sigma: float = Field(0.1, gt=0, description="m/s: a rejected sonar pair is bridged by the "
                                                               "last robust velocity with this uncertainty")
     hold_yaw_rate_sigma_deg: float = Field(1.0, gt=0, description="deg/s, same for yaw")
+    gap_model: Literal["smooth", "hold"] = Field("smooth", description="covariance mode, a step no valid sonar pair "
+                                                 "covers: smooth (its body twist continues the step before's as a "
+                                                 "random walk, so a gap is bridged from both its ends) | hold (the "
+                                                 "last robust sonar velocity, as the inliers mode always does)")
+    gap_velocity_walk: float = Field(0.02, gt=0, description="m/s per sqrt(s): smooth gaps, how fast the "
+                                                              "velocity may wander (the rectangle's corners: 0.025)")
+    gap_yaw_rate_walk_deg: float = Field(0.1, gt=0, description="deg/s per sqrt(s), same for the yaw rate "
+                                                                "(the s-curve: 0.12)")
     attitude_walk_deg: float = Field(2.0, gt=0, description="deg/sqrt(s): keeps roll and pitch posed where no "
                                                             "camera measured them")
     heave_walk: float = Field(0.1, gt=0, description="m/sqrt(s), same for z")

@@ -19,7 +19,7 @@ from typing import Sequence
 import gtsam
 import numpy as np
 
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se2_log
 from ..core.types import MOTION_AXES as AXES
 
 _ANGLE = {3, 4, 5}
@@ -236,3 +236,70 @@ def world_z_between(key_i: int, key_j: int, dz: float, model: gtsam.noiseModel.B
         return np.array([zj[0] - zi[0] - dz])
 
     return gtsam.CustomFactor(model, [key_i, key_j], error)
+
+
+def _se2_log_jacobian(x: float, y: float, yaw: float) -> np.ndarray:
+    """d se2_log(x, y, yaw) / d(x, y, yaw) (3 x 3): se2_log = (a x + h y, a y - h x, yaw), h = yaw / 2,
+    a = h cot h."""
+    h = 0.5 * yaw
+    if abs(h) > 1e-4:
+        a = h / math.tan(h)
+        da = 1.0 / math.tan(h) - h / math.sin(h) ** 2  # d a / d h
+    else:
+        a, da = 1.0 - h * h / 3.0, -2.0 * h / 3.0
+    return np.array([[a, h, 0.5 * (da * x + y)], [-h, a, 0.5 * (da * y - x)], [0.0, 0.0, 1.0]])
+
+
+_XY_YAW = [0, 1, 5]
+
+
+def _step_twist(A: gtsam.Pose3, B: gtsam.Pose3, dt: float, want_jac: bool):
+    """The body twist (vx, vy, yaw rate) of the step A -> B over ``dt``: the SE(2) logarithm of its x, y,
+    yaw (translation in A's frame, ZYX yaw) over its duration, and its Jacobians w.r.t. A and B (3 x 6)."""
+    p, Ja, Jb = _relative_axes(A, B, _XY_YAW, want_jac)
+    w = se2_log(*p.tolist()) / dt
+    if not want_jac:
+        return w, None, None
+    G = _se2_log_jacobian(*p.tolist()) / dt
+    return w, G @ Ja, G @ Jb
+
+
+def _check_durations(*dts: float) -> None:
+    if not all(dt > 0 for dt in dts):
+        raise ValueError(f"step durations must be > 0, got {', '.join(map(str, dts))}")
+
+
+def twist_continuity(key_a: int, key_b: int, key_c: int, dt_ab: float, dt_bc: float,
+                     model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """The body twist of step b -> c equals that of step a -> b, up to a random walk (``model``: its
+    sigma over the two steps).  A constant twist is a circular arc at constant speed, so the factor is
+    zero along an arc.  Where no sensor measured the horizontal motion, a chain of them carries the
+    velocity across the gap from both of its ends (:func:`twist_prior`)."""
+    _check_durations(dt_ab, dt_bc)
+
+    def error(this, values, H):
+        ka, kb, kc = this.keys()
+        A, B, C = values.atPose3(ka), values.atPose3(kb), values.atPose3(kc)
+        w1, Ja, Jb1 = _step_twist(A, B, dt_ab, H is not None)
+        w2, Jb2, Jc = _step_twist(B, C, dt_bc, H is not None)
+        if H is not None:
+            H[0], H[1], H[2] = -Ja, Jb2 - Jb1, Jc
+        return w2 - w1
+
+    return gtsam.CustomFactor(model, [key_a, key_b, key_c], error)
+
+
+def twist_prior(key_a: int, key_b: int, dt: float, twist: Sequence[float], model: gtsam.noiseModel.Base) -> gtsam.CustomFactor:
+    """The body twist of step a -> b is ``twist`` (vx, vy, yaw rate), with ``model``: an edge of a gap,
+    where the velocity measured just before (or after) it meets the chain of :func:`twist_continuity`."""
+    _check_durations(dt)
+    w0 = np.asarray(twist, float).copy()
+
+    def error(this, values, H):
+        ka, kb = this.keys()
+        w, Ja, Jb = _step_twist(values.atPose3(ka), values.atPose3(kb), dt, H is not None)
+        if H is not None:
+            H[0], H[1] = Ja, Jb
+        return w - w0
+
+    return gtsam.CustomFactor(model, [key_a, key_b], error)

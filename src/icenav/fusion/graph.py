@@ -2,6 +2,11 @@
 
 Per step ``k-1 -> k``:
 - the sonar's x, y, yaw as a 3-component factor (:func:`~icenav.fusion.factors.partial_between`);
+- in a gap of the sonar (steps no valid pair covers, ``gap_model: smooth``), instead of the held
+  velocity: the step's body twist continues the step before's as a random walk, tied at the gap's two
+  edges to the rates of the sonar pairs just before and just after it, so the smoother bridges the gap
+  from both ends (a 20 s sonar silence in a turn over first-year ice, where the camera is blind too:
+  s-curve fused 0.226 / 0.336 / 0.164 % held, 0.131 / 0.250 / 0.112 % bridged);
 - the camera's 6-DOF ``BetweenFactorPose3`` when the step has one (x, y, yaw like the sonar's when
   that is all the camera measured: its whole-frame alignment on faint ice);
 - where no camera constrains z, roll and pitch, a weak random walk on z, roll and pitch only, so the graph
@@ -27,7 +32,8 @@ import numpy as np
 from ..config import FusionConfig
 from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
 from ..core.types import SONAR_AXES
-from .factors import axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3, world_z_between
+from .factors import (axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3,
+                      twist_continuity, twist_prior, world_z_between)
 from .steps import Step
 
 WALK_AXES = ["z", "roll", "pitch"]  # the weak random walk where no camera measured them
@@ -66,6 +72,8 @@ class GraphEmitter:
         self._init_last: gtsam.Pose3 | None = None
         self._alt_last: tuple[int, float] | None = None
         self._aid_last: dict[str, float] = {}
+        self._prev_step: Step | None = None  # the last step (a gap's edges: ``gap_model: smooth``)
+        self._bridging = False  # inside a sonar gap that began after a measured step
 
     def _aiding(self, key: int, t: float, g: gtsam.NonlinearFactorGraph) -> None:
         """Absolute factors on this node, each at most every ``interval`` (nav sensors are slower than
@@ -107,6 +115,37 @@ class GraphEmitter:
             T[2, 3] = self.nav.depth(t)
         return pose3(T)
 
+    def _gap_factors(self, step: Step, dt: float, i: int, j: int, g: gtsam.NonlinearFactorGraph) -> bool:
+        """``gap_model: smooth`` (covariance mode): a step no valid sonar pair covers ("held") gets no
+        sonar factor; its body twist continues the step before's as a random walk
+        (:func:`~icenav.fusion.factors.twist_continuity`), and the twists at the gap's two edges are
+        tied to the latest valid sonar pair before it and the first after it
+        (:func:`~icenav.fusion.factors.twist_prior`, the pair's rate with its own variance plus the
+        walk's), so the gap is bridged from both ends instead of by the velocity before it.  Returns
+        whether the step's sonar factor is replaced.  Before the sonar's first valid pair (a camera alone,
+        or a sonar that starts late) steps keep the held velocity: there is no rate to start from, and a
+        camera alone has no sonar to have learnt its over-confidence from (camera-only s-curve: 4.2 % held,
+        33 % chained)."""
+        cfg = self.cfg
+        prev, self._prev_step = self._prev_step, step
+        if cfg.gap_model != "smooth" or cfg.noise != "covariance" or prev is None:
+            return False
+        held = step.sonar.source == "held"
+        walk = np.array([cfg.gap_velocity_walk, cfg.gap_velocity_walk, math.radians(cfg.gap_yaw_rate_walk_deg)]) ** 2
+        prev_dt = max(prev.t1 - prev.t0, 1e-3)
+        if held and self._bridging:
+            g.add(twist_continuity(i - 1, i, j, prev_dt, dt, gtsam.noiseModel.Diagonal.Variances(walk * 0.5 * (prev_dt + dt))))
+        elif held and prev.sonar.source != "held" and prev.sonar.rate is not None:  # the gap's first step
+            r = prev.sonar
+            g.add(twist_prior(i, j, dt, r.rate, gaussian(r.rate_cov + np.diag(walk * 0.5 * (r.rate_dur + dt)))))
+            self._bridging = True
+        elif not held and self._bridging:  # the first step after the gap: the rate measured after it
+            r = step.sonar
+            if r.rate is not None:
+                g.add(twist_prior(i - 1, i, prev_dt, r.rate, gaussian(r.rate_cov + np.diag(walk * 0.5 * (r.rate_dur + prev_dt)))))
+            self._bridging = False
+        return held and self._bridging
+
     def start(self, t0: float) -> NewFactors:
         """The first node and its prior."""
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -122,6 +161,7 @@ class GraphEmitter:
         v.insert(0, p0)
         self._init_last = p0
         self.count, self.last_stamp = 1, t0
+        self._prev_step, self._bridging = None, False
         self.sources = {0: ("", "", "")}
         self._aiding(0, t0, g)
         return NewFactors(g, v, {0: t0})
@@ -136,7 +176,10 @@ class GraphEmitter:
         i = j - 1
         g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
         s = step.sonar
-        g.add(partial_between(i, j, SONAR_AXES, s.d, s.cov, cfg.robust, cfg.robust_k))
+        dt = max(step.t1 - step.t0, 1e-3)
+        bridged = self._gap_factors(step, dt, i, j, g)
+        if not bridged:
+            g.add(partial_between(i, j, SONAR_AXES, s.d, s.cov, cfg.robust, cfg.robust_k))
         cam = step.camera
         if cam is not None and cam.axes.all():
             g.add(between6(i, j, cam.T, cam.cov, cfg.robust, cfg.robust_k))
@@ -146,7 +189,6 @@ class GraphEmitter:
                 yaw = matrix_to_euler_zyx(cam.T[:3, :3])[0]
                 meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], 0.0, 0.0, yaw])[k]
                 g.add(partial_between(i, j, k, meas, cam.cov[np.ix_(k, k)], cfg.robust, cfg.robust_k))
-            dt = max(step.t1 - step.t0, 1e-3)
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
             g.add(partial_between(i, j, WALK_AXES, [0.0, 0.0, 0.0], np.diag([cfg.heave_walk ** 2 * dt, att, att])))
         base = previous_estimate if previous_estimate is not None else self._init_last

@@ -6,7 +6,8 @@ blind camera never leaves the graph without nodes.  Each step ``[t0, t1]`` gets
 
 - the sonar's x, y, yaw over exactly that interval: the velocity of every sonar pair that overlaps it
   (eq. 43) times the overlap (eq. 44); parts no valid sonar pair covers are bridged by the last robust
-  sonar velocity with a large variance ("held").  The velocity is the pair's constant body twist (the
+  sonar velocity with a large variance ("held"; in covariance mode the graph bridges such a gap from both
+  its ends instead, ``graph.GraphEmitter``).  The velocity is the pair's constant body twist (the
   SE(2) logarithm of its motion), so the parts of a pair compose back to exactly its motion; splitting
   x, y and yaw linearly instead turns each part's translation by the yaw of the parts before it (2 Hz
   sonar, 10 Hz camera, 0.5 m/s in a 2 deg/s turn: 0.099 m sideways over 15 m, 0.66 %);
@@ -43,6 +44,11 @@ class SonarPart:
     cov: np.ndarray  # 3x3
     source: str  # measured | held | mixed
     inliers: int
+    #: the body twist (per second) of the latest valid sonar pair over the step, its covariance and the
+    #: pair's duration (None where no valid pair covers the step): a gap's edges (``gap_model: smooth``)
+    rate: np.ndarray | None = None
+    rate_cov: np.ndarray | None = None
+    rate_dur: float = 0.0
 
 
 @dataclass
@@ -296,6 +302,7 @@ class StepBuilder:
         cov = np.zeros((3, 3))
         covered = 0.0
         n_min = None
+        rate = None
         for m in self.son.pending():  # sorted by t0 and pruned behind the last node: a few are looked at
             if m.t0 >= b - EPS:
                 break
@@ -316,7 +323,9 @@ class StepBuilder:
                 cov += c * (ov / dur)
             else:
                 sv = sonar_variance(m.inliers, cfg.t_inliers)
-                cov += np.diag([sv.translation, sv.translation, sv.rotation]) * (ov / dur if cfg.noise == "covariance" else 1.0)
+                c = np.diag([sv.translation, sv.translation, sv.rotation])
+                cov += c * (ov / dur if cfg.noise == "covariance" else 1.0)
+            rate = (v, c / (dur * dur), dur)
             covered += ov
             n_min = m.inliers if n_min is None else min(n_min, m.inliers)
         gap = (b - a) - covered
@@ -333,7 +342,7 @@ class StepBuilder:
             sv = sonar_variance(n_min, cfg.t_inliers)  # one variance per step, as the dissertation
             cov = np.diag([sv.translation, sv.translation, sv.rotation])
         source = "measured" if gap <= EPS else ("held" if covered <= EPS else "mixed")
-        return SonarPart(se2_exp(d), cov, source, int(n_min or 0))
+        return SonarPart(se2_exp(d), cov, source, int(n_min or 0), *(rate or (None, None, 0.0)))
 
     def _camera_part(self, m: Motion, sonar: SonarPart) -> CameraPart | None:
         cfg = self.cfg
