@@ -38,38 +38,48 @@ class NodeEstimate:
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, max_iterations: int = 50,
-                        relative_tol: float = 1e-10, lam: float = 1e-5) -> tuple[gtsam.Values, int]:
+                        relative_tol: float = 1e-10, lam: float = 0.0, lam_first: float = 1e-5) -> tuple[gtsam.Values, int]:
     """Minimise ``graph`` from ``values`` (identity damping, lambda x10 on a failed step, /10 on success),
     until an iteration lowers the error by less than ``relative_tol`` of it.  1e-8 is not enough: the
     600 m rectangle in ``inliers`` mode then stops after 13 iterations 31 mm short of the optimum
-    (1e-10: 16 iterations, 0.8 mm; 1e-13: 20, 0.06 mm)."""
+    (1e-10: 16 iterations, 0.8 mm; 1e-13: 20, 0.06 mm).
+
+    Each iteration first tries the undamped (Gauss-Newton) step while ``lam`` is 0, its start: odometry
+    starts the graph close to its optimum, where damping of 1e-5 against variances of millimetres
+    changes nothing but costs a factor per node (a third of the batch solve's time at 10k nodes); a
+    step that fails or raises the error is retried with ``lam_first`` and LM's usual schedule."""
     keys = list(values.keys())
     err = graph.error(values)
     it = 0
     for it in range(1, max_iterations + 1):
         lin = graph.linearize(values)
         while True:
-            damped = gtsam.GaussianFactorGraph()
-            damped.push_back(lin)
             if lam > 0:
+                damped = gtsam.GaussianFactorGraph()
+                damped.push_back(lin)
                 A = math.sqrt(lam) * np.eye(6)
                 unit = gtsam.noiseModel.Unit.Create(6)
                 for k in keys:
                     damped.add(gtsam.JacobianFactor(k, A, np.zeros(6), unit))
+            else:
+                damped = lin
             try:
                 delta = _solve(damped)
             except RuntimeError as e:
+                if lam == 0:
+                    lam = lam_first
+                    continue
                 raise FusionError(f"fusion graph is indeterminate: {str(e).strip().splitlines()[0]}") from None
             new = values.retract(delta)
             new_err = graph.error(new)
             if new_err <= err:
                 break
-            lam *= 10.0
+            lam = lam * 10.0 if lam > 0 else lam_first
             if lam > 1e10:
                 return values, it
         improvement = err - new_err
         values, err = new, new_err
-        lam = max(lam / 10.0, 1e-12)
+        lam = lam / 10.0 if lam >= 1e-11 else 0.0
         if improvement <= relative_tol * max(err, 1e-300) or err < 1e-14:
             break
     return values, it
