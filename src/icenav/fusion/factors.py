@@ -29,7 +29,7 @@ _SIX = [0, 1, 2, 3, 4, 5]
 def axis_indices(axes: Sequence[str | int] | np.ndarray) -> list[int]:
     """Indices into ``AXES`` from names or indices, or from a boolean mask of length 6."""
     if isinstance(axes, np.ndarray) and axes.dtype == bool:
-        return [int(i) for i in np.flatnonzero(axes)]
+        return [i for i, m in enumerate(axes.tolist()) if m]
     return [AXES.index(a) if isinstance(a, str) else int(a) for a in axes]
 
 
@@ -147,15 +147,16 @@ def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noi
     square-root information are worked out as Python floats (numpy's per-call overhead would dominate)."""
     n = len(idx)
     c = np.asarray(cov, float)
-    d = c.diagonal()
-    if c.shape != (n, n) or not np.isfinite(c).all() or not (d > 0).all():
-        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {c.tolist()}")
+    cl = c.tolist()
+    d = [cl[i][i] for i in range(n)] if c.shape == (n, n) else []
+    if len(d) != n or not all(0 < v < math.inf for v in d) or not all(math.isfinite(v) for row in cl for v in row):
+        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {cl}")
     e_inv = _body_to_euler_rates(roll, pitch) if roll or pitch else _IDENTITY3
     zero = [0.0, 0.0, 0.0]
     # row k of M: our axis k from the factor's tangent (omega, u): translation Rm u, angles E^-1 omega
     M = [zero + r[k] if k < 3 else e_inv[k - 3] + zero for k in idx]
-    if np.count_nonzero(c) == n:  # diagonal
-        sd = [math.sqrt(v) for v in d.tolist()]
+    if all(v == 0.0 for i, row in enumerate(cl) for j, v in enumerate(row) if i != j):  # diagonal
+        sd = [math.sqrt(v) for v in d]
         rows = [[v / sd[i] for v in M[i]] for i in range(n)]
     else:
         rows = (np.linalg.cholesky(np.linalg.inv(c)).T @ np.array(M)).tolist()

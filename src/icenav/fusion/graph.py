@@ -30,7 +30,7 @@ import gtsam
 import numpy as np
 
 from ..config import FusionConfig
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx
+from ..core.geometry import matrix_to_euler_zyx
 from ..core.types import SONAR_AXES
 from .factors import (axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3,
                       twist_continuity, twist_prior, world_z_between)
@@ -107,13 +107,14 @@ class GraphEmitter:
         some (depth; level roll and pitch), so an odometry that drifts in pitch cannot start the
         optimiser from a tumbling vehicle."""
         a = self.cfg.aiding
-        T = pose.matrix()
-        if a.level:
-            yaw = matrix_to_euler_zyx(T[:3, :3])[0]
-            T[:3, :3] = euler_zyx_to_matrix(yaw, 0.0, 0.0)
-        if a.depth and self.nav.depth is not None:
-            T[2, 3] = self.nav.depth(t)
-        return pose3(T)
+        depth = a.depth and self.nav.depth is not None
+        if not a.level and not depth:
+            return pose
+        p = pose.translation()
+        if depth:
+            p = np.array([p[0], p[1], self.nav.depth(t)])
+        R = gtsam.Rot3.Yaw(matrix_to_euler_zyx(pose.rotation().matrix())[0]) if a.level else pose.rotation()
+        return gtsam.Pose3(R, p)
 
     def _gap_factors(self, step: Step, dt: float, i: int, j: int, g: gtsam.NonlinearFactorGraph) -> bool:
         """``gap_model: smooth`` (covariance mode): a step no valid sonar pair covers ("held") gets no
@@ -192,7 +193,8 @@ class GraphEmitter:
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
             g.add(partial_between(i, j, WALK_AXES, [0.0, 0.0, 0.0], np.diag([cfg.heave_walk ** 2 * dt, att, att])))
         base = previous_estimate if previous_estimate is not None else self._init_last
-        init = self._anchored(base.compose(pose3(step.initial())), step.t1)
+        x, y, z, roll, pitch, yaw = step.initial_params()
+        init = self._anchored(base.compose(gtsam.Pose3(gtsam.Rot3.Ypr(yaw, pitch, roll), np.array([x, y, z]))), step.t1)
         v.insert(j, init)
         self._init_last = init
         self.count += 1

@@ -70,10 +70,11 @@ class Step:
     sonar: SonarPart
     camera: CameraPart | None
 
-    def initial(self) -> np.ndarray:
-        """Initial relative pose: the average of both sensors where both measured (section 8.3)."""
+    def initial_params(self) -> list[float]:
+        """Initial relative pose as x, y, z, roll, pitch, yaw: the average of both sensors where both
+        measured (section 8.3)."""
         x, y, yaw = self.sonar.d.tolist()
-        v = [x, y, 0.0, 0.0, 0.0, yaw]  # x y z roll pitch yaw
+        v = [x, y, 0.0, 0.0, 0.0, yaw]
         if self.camera is not None:
             T = self.camera.T
             cy, cp, cr = matrix_to_euler_zyx(T)
@@ -81,12 +82,16 @@ class Step:
             for k, measured in enumerate(self.camera.axes.tolist()):  # only what the camera measured
                 if measured:
                     v[k] = 0.5 * (v[k] + c[k]) if k in _XY_YAW_IDX else c[k]
+        return v
+
+    def initial(self) -> np.ndarray:
+        """:meth:`initial_params` as a 4x4 transform."""
+        v = self.initial_params()
         return se3(euler_zyx_to_matrix(v[5], v[4], v[3]), v[:3])
 
 
 _XY_YAW_IDX = tuple(int(i) for i in np.flatnonzero(SONAR_AXES))  # x, y, yaw: what the sonar measures
 _XY_YAW = np.ix_(_XY_YAW_IDX, _XY_YAW_IDX)  # their rows and columns of a 6x6 covariance
-_WALK_DIAG = ([2, 3, 4], [2, 3, 4])  # z, roll, pitch variances of a 6x6 covariance
 
 
 def _sonar_vec(m: Motion) -> tuple[float, float, float]:
@@ -399,48 +404,54 @@ class StepBuilder:
             return True
         yaw, pitch, roll = matrix_to_euler_zyx(T)
         sd = sonar.d.tolist()
-        e = np.array([T[0, 3] - sd[0], T[1, 3] - sd[1], T[2, 3], roll, pitch, (yaw - sd[2] + math.pi) % (2 * math.pi) - math.pi])
+        e = [float(T[0, 3]) - sd[0], float(T[1, 3]) - sd[1], float(T[2, 3]), roll, pitch,
+             (yaw - sd[2] + math.pi) % (2 * math.pi) - math.pi]
         # the gate uses the camera's own covariance: inflation re-weights what passes, it must not
-        # let through what the camera itself would call inconsistent
-        S = cov / self._inflation
-        S[_XY_YAW] += sonar.cov
+        # let through what the camera itself would call inconsistent.  Python floats: a 6x6 numpy
+        # solve and its fancy indexing were a third of the step builder's time
+        infl = self._inflation
+        S = (cov / infl).tolist()
+        cam_d = [S[i][i] for i in _XY_YAW_IDX]
+        sc = sonar.cov.tolist()
+        for a, i in enumerate(_XY_YAW_IDX):
+            row, add = S[i], sc[a]
+            for b, j in enumerate(_XY_YAW_IDX):
+                row[j] += add[b]
         att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
-        S[_WALK_DIAG] += (cfg.heave_walk ** 2 * dt, att, att)
-        k = None if every else np.flatnonzero(axes)
-        try:
-            nis = float(e @ np.linalg.solve(S, e)) if every else float(e[k] @ np.linalg.solve(S[np.ix_(k, k)], e[k]))
-        except np.linalg.LinAlgError:
+        S[2][2] += cfg.heave_walk ** 2 * dt
+        S[3][3] += att
+        S[4][4] += att
+        ax = axes.tolist()
+        idx = _SIX if every else [i for i in range(6) if ax[i]]
+        nis = _nis(S, e, idx)
+        if nis is None:
             return True
         if cfg.noise == "covariance" and cfg.adaptive:
             # moment estimate of the camera's variance scale on the axes the sonar shares:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
             # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
-            m3 = [bool(axes[i]) for i in _XY_YAW_IDX]
-            ev, cd, infl = e.tolist(), cov.diagonal().tolist(), self._inflation
-            sd = sonar.cov.diagonal().tolist()
-            e3 = [ev[i] if m else 0.0 for i, m in zip(_XY_YAW_IDX, m3)]
-            cam_kk = [cd[i] / infl if m else 0.0 for i, m in zip(_XY_YAW_IDX, m3)]
-            son_kk = [sd[i] if m else 0.0 for i, m in enumerate(m3)]
+            m3 = [ax[i] for i in _XY_YAW_IDX]
+            e3 = [e[i] if m else 0.0 for i, m in zip(_XY_YAW_IDX, m3)]
+            cam_kk = [c if m else 0.0 for c, m in zip(cam_d, m3)]
+            son_kk = [sc[i][i] if m else 0.0 for i, m in enumerate(m3)]
             f = [max(0.0, e3[i] ** 2 - son_kk[i]) / max(cam_kk[i], 1e-30) for i in range(3) if m3[i]]
             if f:
                 self._nis_mean += 0.02 * (min(sum(f) / len(f), 1e4) - self._nis_mean)
             if cfg.consistency_window > 0:
                 self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
-        if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, 6 if every else len(k)):
+        if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(idx)):
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
             return False
         return True
 
     def _win_add(self, x: tuple, sign: int) -> None:
-        sums = self._win_sums
-        for k in range(3):
-            total, v = sums[k], x[k + 1]
-            for i in range(3):
-                total[i] += sign * v[i]
-        n, m = sums[3], x[4]
-        for i in range(3):
-            n[i] += sign * int(m[i])
+        (E, C, S, n), e, c, v, m = self._win_sums, x[1], x[2], x[3], x[4]
+        for i in (0, 1, 2):
+            E[i] += sign * e[i]
+            C[i] += sign * c[i]
+            S[i] += sign * v[i]
+            n[i] += sign * (1 if m[i] else 0)
 
     def _windowed(self, e, cam_kk, son_kk, dt: float, measured) -> None:
         """Moment estimate of the camera's variance scale from the innovations summed over the last
@@ -471,6 +482,34 @@ class StepBuilder:
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
         self._win_mean += rate * (min(sum(f) / len(f), 1e4) - self._win_mean)
+
+
+_SIX = [0, 1, 2, 3, 4, 5]
+
+
+def _nis(S: list, e: list, idx: list) -> float | None:
+    """``e[idx]^T S[idx, idx]^-1 e[idx]`` by Cholesky on Python floats (lists: a 6x6 numpy solve costs
+    more in call overhead than in arithmetic); None when ``S[idx, idx]`` is not positive definite."""
+    n = len(idx)
+    L = [[0.0] * n for _ in range(n)]
+    y = [0.0] * n
+    for a in range(n):
+        Sa, La = S[idx[a]], L[a]
+        for b in range(a + 1):
+            v, Lb = Sa[idx[b]], L[b]
+            for k in range(b):
+                v -= La[k] * Lb[k]
+            if a == b:
+                if not v > 0:
+                    return None
+                La[a] = math.sqrt(v)
+            else:
+                La[b] = v / Lb[b]
+        v = e[idx[a]]
+        for k in range(a):
+            v -= La[k] * y[k]
+        y[a] = v / La[a]
+    return sum(v * v for v in y)
 
 
 def _gate(gate6: float, dof: int) -> float:
