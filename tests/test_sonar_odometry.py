@@ -260,6 +260,41 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
         assert np.abs(R - R_true).max() < 1e-9 and np.abs(t - t_true).max() < 1e-9
 
 
+def test_the_relief_term_removes_the_error_of_ice_off_the_plane():
+    """Exact tracks of ice with 0.2 m of relief seen before and after a surge with a slight turn: the
+    flat-plane fit is off by millidegrees (the tilted fan projects raised ice to the wrong range and
+    bearing), the fit whose error ellipses carry the relief (``relief_sigma``) recovers the motion;
+    on flat ice both are exact."""
+    from icenav.sonar.odometry.tracks import FitParams, motion_from_tracks
+
+    g = SonarGeometry.blueview_p900_45()
+    alt = 2.35
+    motion = se3(euler_zyx_to_matrix(np.radians(0.4), 0, 0), [0.1, 0.01, 0.0])
+    Ts0, Ts1 = g.T_body_sensor, motion @ g.T_body_sensor
+
+    def errors(amp, relief_sigma):
+        P = flat_ice_points(g, Ts0, Ts0[2, 3] - alt)[::7, ::5].reshape(-1, 3)
+        P = P[np.isfinite(P[:, 0])].copy()
+        P[:, 2] += amp * (np.sin(1.3 * P[:, 0] + 0.4) * np.cos(1.7 * P[:, 1]) + 0.5 * np.sin(0.9 * P[:, 1] + 1.0))
+        r0, c0 = project_to_polar(g, Ts0, P)
+        r1, c1 = project_to_polar(g, Ts1, P)
+        ok = (r0 >= 0) & (c0 >= 0) & (r1 >= 0) & (c1 >= 0)
+        a0, a1 = np.column_stack([c0, r0])[ok], np.column_stack([c1, r1])[ok]
+        fit = FitParams(relief_sigma=relief_sigma, ransac_threshold=0.2, max_residual=1.0)
+        m = motion_from_tracks(g, a0, a1, np.ones(len(a0)), alt, fit, np.random.default_rng(0), 0.0, 0.5)
+        assert m.valid, m.reason
+        dyaw = matrix_to_euler_zyx(m.T[:3, :3])[0] - np.radians(0.4)
+        return np.abs(m.T[:2, 3] - motion[:2, 3]).max(), abs(np.degrees(dyaw))
+
+    for sigma in (0.0, 1.0):
+        t_err, yaw_err = errors(0.0, sigma)
+        assert t_err < 1e-6 and yaw_err < 1e-6, (sigma, t_err, yaw_err)
+    t_flat, yaw_flat = errors(0.2, 0.0)
+    t_relief, yaw_relief = errors(0.2, 1.0)
+    assert yaw_flat > 3e-3 and t_flat > 3e-4, (t_flat, yaw_flat)  # 7 mdeg, 0.8 mm
+    assert yaw_relief < 0.05 * yaw_flat and t_relief < 0.1 * t_flat, (t_relief, yaw_relief)
+
+
 def test_unknown_sonar_noise_model_is_a_clear_error():
     with pytest.raises(ConfigError, match="noise_model"):
         make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")
@@ -326,6 +361,13 @@ def test_run_config_and_estimator_agree_on_the_range_blur():
     for method, on in (("lk-rigid", True), ("farneback", True), ("phase-correlation", True), ("ecc", False)):
         est = make_estimator(method, SonarGeometry.blueview_p900_45(), **RunConfig().sonar.params())
         assert (est.p.prep if hasattr(est, "p") else est.prep).range_profile is on
+    from icenav.config import SonarOdometryConfig
+    from icenav.sonar.odometry.tracks import FitParams
+
+    assert RunConfig().sonar.relief_sigma is None and FitParams().relief_sigma == 0.15
+    for method in ("lk-rigid", "farneback", "ecc"):
+        est = make_estimator(method, SonarGeometry.blueview_p900_45(), **SonarOdometryConfig(method=method, relief_sigma=0.05).params())
+        assert (est.p.fit if hasattr(est, "p") else est.fit).relief_sigma == 0.05
 
 
 def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny_dataset):
@@ -343,6 +385,12 @@ def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny
     assert yaml.safe_load((tmp_path / "c" / "odometry" / "fls.config.yaml").read_text())["range_profile"] is False
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "b"), "--range-blur", "-1"])
     assert r.exit_code != 0 and "range_blur_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "d"), "--relief-sigma", "0"])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((tmp_path / "d" / "odometry" / "fls.config.yaml").read_text())["relief_sigma"] == 0
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "e"), "--relief-sigma", "0.1",
+                            "--method", "phase-correlation"])
+    assert r.exit_code != 0 and "relief_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
 
 
 @pytest.mark.parametrize("sx, sy", [(0.0, 1.3), (0.5, 0.0), (0.0, 0.0)])

@@ -402,6 +402,9 @@ def odometry_sonar(
                                                           "beams; default: the run config's, `icenav config dump`)"),
     range_profile: Optional[bool] = typer.Option(None, "--range-profile/--no-range-profile",
                                                  help="divide each range row by its mean over the beams (default: on)"),
+    relief_sigma: Optional[float] = typer.Option(None, help="m, spread of the ice's relief about the plane at the "
+                                                            "altitude, in each track's error ellipse (0: flat ice; "
+                                                            "default 0.15; not for phase-correlation)"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
@@ -410,6 +413,8 @@ def odometry_sonar(
     given = {"range_blur_sigma": range_blur} if range_blur is not None else {}
     if range_profile is not None:
         given["range_profile"] = range_profile
+    if relief_sigma is not None:
+        given["relief_sigma"] = relief_sigma
     cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,

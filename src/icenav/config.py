@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .core.errors import ConfigError
 
@@ -343,9 +343,23 @@ class SonarOdometryConfig(_Model):
                                                          "yaw-only platelet 0.204 -> 0.071 % of rotation); default: "
                                                          "the method's (on, off for ecc)")
 
+    relief_sigma: float | None = Field(None, ge=0, description="m, spread of the ice's relief about the plane at the "
+                                                               "altitude, carried into each track's error ellipse by "
+                                                               "the tracking methods' fit (0: flat ice; default: the "
+                                                               "method's, 0.15: s-curve x / y / yaw 0.169 / 0.259 / "
+                                                               "0.133 -> 0.092 / 0.114 / 0.100 % of distance)")
+
+    @model_validator(mode="after")
+    def _relief_needs_tracks(self):
+        if self.relief_sigma is not None and self.method == "phase-correlation":
+            raise ValueError("relief_sigma: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
+        return self
+
     def params(self) -> dict:
         """The estimator parameters this config sets."""
         given = {} if self.range_profile is None else {"range_profile": self.range_profile}
+        if self.relief_sigma is not None:
+            given["relief_sigma"] = self.relief_sigma
         return {"range_blur_sigma": self.range_blur_sigma, **given}
 
 

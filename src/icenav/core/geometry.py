@@ -60,13 +60,19 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def euler_zyx_to_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (body to world for a vehicle attitude), multiplied out."""
+def euler_zyx_rows(yaw: float, pitch: float, roll: float) -> list[list[float]]:
+    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (body to world for a vehicle attitude), multiplied
+    out, as nested lists of floats (for code that works on Python floats)."""
     cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
     cr, sr = math.cos(roll), math.sin(roll)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    return [[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr]]
+
+
+def euler_zyx_to_matrix(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """Rotation ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (body to world for a vehicle attitude)."""
+    return np.array(euler_zyx_rows(yaw, pitch, roll))
 
 
 def matrix_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:

@@ -19,7 +19,7 @@ from typing import Sequence
 import gtsam
 import numpy as np
 
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se2_log
+from ..core.geometry import euler_zyx_rows, matrix_to_euler_zyx, se2_log
 from ..core.types import MOTION_AXES as AXES
 
 _ANGLE = {3, 4, 5}
@@ -176,9 +176,9 @@ def partial_between(key_i: int, key_j: int, axes, measured: Sequence[float], cov
     full = [0.0] * 6
     for a, v in zip(idx, meas):
         full[a] = v
-    R = euler_zyx_to_matrix(full[5], full[4], full[3])
-    pose = gtsam.Pose3(gtsam.Rot3(R), np.array(full[:3]))
-    return gtsam.BetweenFactorPose3(key_i, key_j, pose, robust(_noise(R.tolist(), full[3], full[4], idx, cov), kernel, k))
+    r = euler_zyx_rows(full[5], full[4], full[3])
+    pose = gtsam.Pose3(gtsam.Rot3(np.array(r)), np.array(full[:3]))
+    return gtsam.BetweenFactorPose3(key_i, key_j, pose, robust(_noise(r, full[3], full[4], idx, cov), kernel, k))
 
 
 def level_prior(key: int, sigma: float) -> gtsam.AttitudeFactorPose3:

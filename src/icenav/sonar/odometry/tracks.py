@@ -94,6 +94,24 @@ class FitParams:
     #: relative track error in (row, col) for "pixel"; (1, 2) gave surge 0.04/0.28 % but s-curve
     #: 0.42/0.68/0.43 % and first-year yaw 0.84 %
     pixel_sigma: tuple[float, float] = (1.0, 1.0)
+    #: m, spread of the ice's relief about the plane at the altitude ("pixel" only; 0: flat ice).  A
+    #: track on ice higher or lower than the plane is projected to the wrong place in both frames (the
+    #: fan is tilted, so range and bearing both); its residual error is ``(R g0 - g1) dh`` (g: how its
+    #: projection moves with the altitude), so each track's error ellipse gets
+    #: ``relief_sigma^2 (R g0 - g1)(R g0 - g1)^T`` beside its pixel noise, whose scale is then taken
+    #: from the SVD fit's residuals.  0.15 m is the spread of multi-year ice's 0.45 m domes; max
+    #: accumulated error (benchmarks/sonar_reference.py), 0 -> 0.15:
+    #:
+    #:   s-curve x / y / yaw                    0.169 / 0.259 / 0.133 -> 0.092 / 0.114 / 0.100
+    #:   surge x / y                            0.068 / 0.377 -> 0.094 / 0.299
+    #:   rectangle x / y                        0.413 / 0.126 -> 0.380 / 0.236
+    #:   yaw-only FY / MY / platelet / frazil   0.105 / 0.286 / 0.071 / 0.019 -> 0.062 / 0.272 / 0.036 / 0.073
+    #:
+    #: The pairs' yaw errors spread less on every mission (sd, mdeg: s-curve 10.3 -> 8.7, surge 8.6 ->
+    #: 7.4, rectangle 12.9 -> 12.3, yaw-only multi-year 20.6 -> 16.4, first-year 4.5 -> 4.4); 0.1 and
+    #: 0.3 gave s-curve 0.096 / 0.174 / 0.101 and 0.092 / 0.088 / 0.122, multi-year yaw 0.267 and 0.539.
+    #: A larger range error instead (``pixel_sigma`` (2, 1)) made multi-year yaw 0.414, first-year 0.120.
+    relief_sigma: float = 0.15
 
     def __post_init__(self):
         if self.noise_model not in ("pixel", "plane"):
@@ -180,7 +198,8 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
         return reject(t0, t1, f"inconsistent tracks: {n_in} of {len(q0)} agree", n_in)
     wi = w[inl]
     if p.noise_model == "pixel":
-        R, t = _refit_pixel_noise(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma)
+        R, t = _refit_pixel_noise(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma,
+                                  a0=a0[good][inl], relief_sigma=p.relief_sigma)
     res = q0[inl] @ R.T + t - q1[inl]
     sigma2 = float((wi * (res * res).sum(1)).sum() / wi.sum() / 2)
     rms = np.sqrt(sigma2)
@@ -206,12 +225,28 @@ def _plane_jacobians(g: SonarGeometry, a: np.ndarray, altitude: float, h: float 
     return J
 
 
-def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5):
+def _altitude_gradient(g: SonarGeometry, a: np.ndarray, altitude: float, h: float = 0.05) -> np.ndarray:
+    """(n, 2) d(x, y) / d(altitude) of the ice-plane projection at polar (col, row) points."""
+    qp, _ = polar_to_ground(g, a[:, 1], a[:, 0], altitude + h)
+    qm, _ = polar_to_ground(g, a[:, 1], a[:, 0], altitude - h)
+    return (qp - qm) / (2 * h)
+
+
+def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
+                       a0: np.ndarray | None = None, relief_sigma: float = 0.0):
     """Gauss-Newton on (theta, tx, ty) of ``q1 ~ R q0 + t`` weighting each residual by the inverse of
     its error ellipse ``J J^T`` (J: the projection's Jacobian at the track's end, one pixel of error in
-    row and column), started from the SVD fit."""
+    row and column), started from the SVD fit.  With ``relief_sigma`` (m) and the tracks' starts ``a0``,
+    the ellipse is ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1`` the residual one metre of
+    relief makes (:func:`_altitude_gradient` at both ends) and ``s^2`` the pixel noise's scale from the
+    SVD fit's residuals (at least 0.01 px: exact tracks leave none)."""
     J = _plane_jacobians(g, a1, altitude) * np.asarray(sigma, float)[None, None, :]
     C = J @ J.transpose(0, 2, 1) + 1e-8 * np.eye(2)
+    if relief_sigma > 0 and a0 is not None:
+        r0 = q0 @ R.T + t - q1
+        s2 = float((w * np.einsum("ni,nij,nj->n", r0, np.linalg.inv(C), r0)).sum() / (2 * w.sum()))
+        d = _altitude_gradient(g, a0, altitude) @ R.T - _altitude_gradient(g, a1, altitude)
+        C = max(s2, 1e-4) * C + relief_sigma ** 2 * d[:, :, None] * d[:, None, :]
     L = np.linalg.inv(C) * w[:, None, None]
     th, tt = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy()
     for _ in range(iterations):
