@@ -811,3 +811,34 @@ def test_a_sonar_pair_is_worked_out_once_and_forgotten_once_behind(monkeypatch):
     assert len(steps) > 150
     assert len(calls) == len(son)  # once per pair, not once per step it overlaps
     assert len(b._rates) <= 1  # pairs behind the last node are forgotten
+
+
+def test_the_gates_float_cholesky_equals_numpy_and_refuses_what_is_not_positive_definite():
+    from icenav.fusion.steps import _nis
+
+    rng = np.random.default_rng(3)
+    for n_axes in (6, 3):
+        A = rng.normal(size=(6, 6))
+        S = A @ A.T + 0.1 * np.eye(6)
+        e = rng.normal(size=6)
+        idx = list(range(6)) if n_axes == 6 else [0, 1, 5]
+        want = e[idx] @ np.linalg.solve(S[np.ix_(idx, idx)], e[idx])
+        assert _nis(S.tolist(), e.tolist(), idx) == pytest.approx(want, rel=1e-12)
+    S = np.diag([1.0, 1.0, -1e-9, 1.0, 1.0, 1.0])
+    assert _nis(S.tolist(), [0.1] * 6, list(range(6))) is None
+
+
+def test_levenberg_marquardt_falls_back_to_damping_when_the_undamped_system_is_singular():
+    """A node whose rotation nothing constrains: the Gauss-Newton system is indeterminate, the damped
+    one is not, and both nodes' constrained axes still reach their optimum."""
+    g = gtsam.NonlinearFactorGraph()
+    g.add(gtsam.PriorFactorPose3(0, gtsam.Pose3(gtsam.Rot3(), np.array([1.0, 2.0, 3.0])), gtsam.noiseModel.Isotropic.Sigma(6, 0.1)))
+    g.add(gtsam.PoseTranslationPrior3D(1, np.array([4.0, 5.0, 6.0]), gtsam.noiseModel.Isotropic.Sigma(3, 0.1)))
+    v = gtsam.Values()
+    v.insert(0, gtsam.Pose3())
+    v.insert(1, gtsam.Pose3())
+    with pytest.raises(RuntimeError):
+        g.linearize(v).optimize()
+    res, _ = levenberg_marquardt(g, v)
+    assert np.allclose(res.atPose3(0).translation(), [1.0, 2.0, 3.0], atol=1e-6)
+    assert np.allclose(res.atPose3(1).translation(), [4.0, 5.0, 6.0], atol=1e-6)
