@@ -260,6 +260,17 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
         assert np.abs(R - R_true).max() < 1e-9 and np.abs(t - t_true).max() < 1e-9
 
 
+def test_the_altitude_gradient_of_the_ground_projection_is_its_derivative():
+    g = SonarGeometry.blueview_p900_45()
+    rows, cols = np.linspace(50, 700, 40), np.linspace(5, 250, 40)
+    for alt in (1.5, 2.35, 4.0):
+        q, ok, grad = polar_to_ground(g, rows, cols, alt, altitude_gradient=True)
+        qp, _ = polar_to_ground(g, rows, cols, alt + 1e-5)
+        qm, _ = polar_to_ground(g, rows, cols, alt - 1e-5)
+        assert ok.sum() > 10
+        assert np.abs(grad - (qp - qm) / 2e-5)[ok].max() < 1e-7
+
+
 def test_the_relief_term_removes_the_error_of_ice_off_the_plane():
     """Exact tracks of ice with 0.2 m of relief seen before and after a surge with a slight turn: the
     flat-plane fit is off by millidegrees (the tilted fan projects raised ice to the wrong range and

@@ -199,11 +199,14 @@ def project_to_polar(g: SonarGeometry, T_world_sonar: np.ndarray, P: np.ndarray)
     return g.bin_of_range(r), g.beam_of_bearing(b)
 
 
-def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float = 0.0, pitch: float = 0.0):
+def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float = 0.0, pitch: float = 0.0,
+                    altitude_gradient: bool = False):
     """Ground-plane points (n, 2) seen at fractional polar coordinates, in the sonar's *level* frame
     (x forward horizontally, y starboard, origin below the sonar), for flat ice ``altitude`` metres
     above the sonar: this is where foreshortening is removed.  Also returns a validity mask (the
-    range reaches the ice inside the elevation aperture)."""
+    range reaches the ice inside the elevation aperture), and with ``altitude_gradient`` the (n, 2)
+    derivative of the points with respect to the altitude (how far ice off the plane is misplaced:
+    from ``r d_z(e) = -altitude``, ``de/d altitude = -1 / (r d_z'(e))``)."""
     from ..core.geometry import euler_zyx_to_matrix
 
     r = np.interp(rows, np.arange(g.n_bins), g.ranges)
@@ -216,7 +219,13 @@ def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float =
     ce, se = np.cos(e), np.sin(e)
     x = r * (ce * a[0] + se * up[0])
     y = r * (ce * a[1] + se * up[1])
-    return np.column_stack([x, y]), ok
+    if not altitude_gradient:
+        return np.column_stack([x, y]), ok
+    dz_de = r * (up[2] * ce - a[2] * se)
+    de = -1.0 / np.where(np.abs(dz_de) > 1e-9, dz_de, 1e-9)
+    gx = r * (up[0] * ce - a[0] * se) * de
+    gy = r * (up[1] * ce - a[1] * se) * de
+    return np.column_stack([x, y]), ok, np.column_stack([gx, gy])
 
 
 def horizontal_range(slant_range, altitude: float):

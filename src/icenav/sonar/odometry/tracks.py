@@ -225,11 +225,9 @@ def _plane_jacobians(g: SonarGeometry, a: np.ndarray, altitude: float, h: float 
     return J
 
 
-def _altitude_gradient(g: SonarGeometry, a: np.ndarray, altitude: float, h: float = 0.05) -> np.ndarray:
+def _altitude_gradient(g: SonarGeometry, a: np.ndarray, altitude: float) -> np.ndarray:
     """(n, 2) d(x, y) / d(altitude) of the ice-plane projection at polar (col, row) points."""
-    qp, _ = polar_to_ground(g, a[:, 1], a[:, 0], altitude + h)
-    qm, _ = polar_to_ground(g, a[:, 1], a[:, 0], altitude - h)
-    return (qp - qm) / (2 * h)
+    return polar_to_ground(g, a[:, 1], a[:, 0], altitude, altitude_gradient=True)[2]
 
 
 def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
