@@ -5,9 +5,9 @@ odometry (``fusion_data.py`` makes them).
 
     .venv/bin/python benchmarks/mapping_reference.py [--mission rectangle-all-up] [--every N] [--calibrate]
 
-``--calibrate`` prints the texture statistics of the surge-all-up mission that the ice-class
-thresholds (``smooth_cover_max``, ``frazil_features``) were chosen on, so they are not fitted to the
-mission they are scored on.
+``--calibrate [DATASET]`` prints the texture statistics of the surge-all-up mission (or of the dataset
+given) that the ice-class thresholds (``smooth_cover_max``, ``rough_cover_min``, ``frazil_features``)
+were chosen on, so they are not fitted to the mission they are scored on.
 """
 
 import argparse
@@ -57,59 +57,56 @@ def fused_run(name: str) -> Path:
     return dst
 
 
-def calibrate(every: int) -> None:
-    import cv2
-
-    from icenav.config import MappingConfig
+def calibrate(every: int, ds_path: Path | None = None) -> None:
+    """Texture statistics per ice type and the Table 15 threshold sweep on the calibration mission
+    (surge-all-up, or the dataset given), from its truth mapping run (made here when missing)."""
     from icenav.io.dataset import Dataset
-    from icenav.mapping.frame import FrameMapper
-    from icenav.mapping.texture import point_cover
 
-    ds_path, _ = prepare("surge-all-up")
+    if ds_path is None:
+        ds_path, _ = prepare("surge-all-up")
     ds = Dataset(ds_path, check_images=False)
-    s = ds.sensors["cam_up"]
-    lab = {int(r[1]): r[3] for r in ds.truth_labels()[1]}
-    fm = FrameMapper(MappingConfig(), (s.height, s.width))
-    vals: dict[str, list] = {}
-    for i in range(0, len(s), every):
-        g = fm.clahe.apply(cv2.cvtColor(s.read(i), cv2.COLOR_BGR2GRAY))
-        F = fm.extractor.extract(g)
-        vals.setdefault(lab[i], []).append((point_cover(F.points, g.shape, 20), len(F)))
-    print(f"\ntexture on surge-all-up, every {every}th frame\n")
-    print("| ice | frames | point cover % p5 / p50 / p95 | features p1 / p50 / p99 |")
-    print("|---|---|---|---|")
-    for k, v in vals.items():
-        v = np.array(v, float)
-        c, n = np.percentile(v[:, 0], [5, 50, 95]), np.percentile(v[:, 1], [1, 50, 99])
-        print(f"| {k} | {len(v)} | {c[0]:.2f} / {c[1]:.2f} / {c[2]:.2f} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
-    smooth_threshold_sweep(lab)
+    run = OUT / f"{Path(ds_path).name}-truth-calibration"
+    frames = run / "mapping" / "frames.csv"
+    if not frames.exists():
+        _, _, dt, n = map_one((ds_path, run, "truth", every))
+        print(f"mapped {n} frames of {ds_path} in {dt:.0f} s")
+    cam = next(s.id for s in ds.sensors.values() if s.type == "camera")
+    lab = {int(r[1]): r[3] for r in ds.truth_labels()[1] if r[0] == cam}
+    threshold_sweep(lab, frames)
 
 
-def smooth_threshold_sweep(lab: dict) -> None:
-    """Table 15 consistency on surge-all-up for several ``smooth_cover_max``, from the per-frame texture,
-    relief and feature count of its truth mapping run (every frame; ``--mission surge-all-up`` makes it)."""
+def threshold_sweep(lab: dict, frames: Path) -> None:
+    """Texture per ice type, and Table 15 consistency for a grid of ``smooth_cover_max`` x
+    ``rough_cover_min``, from the per-frame texture, relief and feature count of a truth mapping run."""
     import csv
 
     from icenav.config import MappingConfig
     from icenav.mapping.texture import ice_class
 
-    frames = OUT / "surge-all-up-truth" / "mapping" / "frames.csv"
-    if not frames.exists():
-        print(f"\n(no {frames}: run --mission surge-all-up first for the smooth threshold sweep)")
-        return
     rows = [r for r in csv.DictReader(frames.open()) if r["valid"] == "1"]
-    print(f"\nTable 15 consistency on surge-all-up ({len(rows)} frames) by smooth_cover_max\n")
-    print("| smooth_cover_max | all % | first-year | multi-year | platelet | frazil |\n|---|---|---|---|---|---|")
-    for thr in (20, 25, 30, 35, 40, 45):
-        cfg = MappingConfig(smooth_cover_max=thr)
-        ok: dict[str, list] = {}
-        for r in rows:
-            rs = float(r["relief_sigma"]) if r["relief_sigma"] else float("nan")
-            c = ice_class(float(r["texture_pct"]), int(r["features"]), rs, cfg)
-            ok.setdefault(lab[int(r["index"])], []).append(c == lab[int(r["index"])])
-        every = [v for vs in ok.values() for v in vs]
-        per = " | ".join(f"{100 * np.mean(ok[k]):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))
-        print(f"| {thr} | {100 * np.mean(every):.2f} | {per} |")
+    vals: dict[str, list] = {}
+    for r in rows:
+        vals.setdefault(lab[int(r["index"])], []).append((float(r["texture_pct"]), int(r["features"])))
+    print(f"\ntexture on {frames} ({len(rows)} frames)\n")
+    print("| ice | frames | point cover % p1 / p5 / p50 / p95 / p99 | features p1 / p50 / p99 |")
+    print("|---|---|---|---|")
+    for k, v in sorted(vals.items()):
+        v = np.array(v, float)
+        c, n = np.percentile(v[:, 0], [1, 5, 50, 95, 99]), np.percentile(v[:, 1], [1, 50, 99])
+        print(f"| {k} | {len(v)} | {' / '.join(f'{x:.2f}' for x in c)} | {n[0]:.0f} / {n[1]:.0f} / {n[2]:.0f} |")
+    print("\nTable 15 consistency by smooth_cover_max x rough_cover_min\n")
+    print("| smooth_cover_max | rough_cover_min | all % | first-year | multi-year | platelet | frazil |\n|---|---|---|---|---|---|---|")
+    for thr in (10, 15, 20, 25):
+        for rough in (50, 55, 60, 65):
+            cfg = MappingConfig(smooth_cover_max=thr, rough_cover_min=rough)
+            ok: dict[str, list] = {}
+            for r in rows:
+                rs = float(r["relief_sigma"]) if r["relief_sigma"] else float("nan")
+                c = ice_class(float(r["texture_pct"]), int(r["features"]), rs, cfg)
+                ok.setdefault(lab[int(r["index"])], []).append(c == lab[int(r["index"])])
+            every = [v for vs in ok.values() for v in vs]
+            per = " | ".join(f"{100 * np.mean(ok[k]):.1f}" for k in ("first-year", "multi-year", "platelet", "frazil"))
+            print(f"| {thr} | {rough} | {100 * np.mean(every):.2f} | {per} |")
 
 
 def fused_map_errors(mission: str, run: Path, gate_m: float = 5.0) -> dict:
@@ -193,11 +190,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--mission", nargs="+", default=["rectangle-all-up", "surge-all-up"])
     ap.add_argument("--every", type=int, default=1)
-    ap.add_argument("--calibrate", action="store_true")
+    ap.add_argument("--calibrate", nargs="?", const="surge-all-up", default=None, metavar="DATASET",
+                    help="threshold sweep on the calibration mission (surge-all-up) or on the dataset folder given")
     ap.add_argument("--fused", nargs="*", default=["rectangle-all-up"], help="missions also mapped on the fused trajectory")
     a = ap.parse_args()
     if a.calibrate:
-        calibrate(10)
+        calibrate(a.every, None if a.calibrate == "surge-all-up" else Path(a.calibrate))
         return
     OUT.mkdir(parents=True, exist_ok=True)
     jobs = []

@@ -81,8 +81,11 @@ def test_ice_class_from_cover_count_and_relief():
     assert ice_class(0.4, 2, 0.008, CFG) == "first-year"
     assert ice_class(0.4, 2, float("nan"), CFG) == "first-year"
     assert ice_class(3.0, 10, 0.05, CFG) == "multi-year"
+    assert ice_class(40.0, 300, 0.03, CFG) == "multi-year"  # its cells
     assert ice_class(75.0, 800, 0.045, CFG) == "platelet"
     assert ice_class(75.0, 2000, 0.03, CFG) == "frazil"
+    with pytest.raises(ValueError, match="smooth_cover_max"):
+        MappingConfig(smooth_cover_max=50, rough_cover_min=40)
 
 
 # --- point-feature anomalies (section 6.2.2) --------------------------------------------------------

@@ -4,6 +4,7 @@ import numpy as np
 
 from icenav.sim.anomalies import KIND_NAMES, place_along
 from icenav.sim.ice import ICE_TYPES
+from icenav.sim.noise import voronoi_cells_grid
 from icenav.sim.world import LEVELS, TILE_CELLS, IceWorld
 
 
@@ -55,9 +56,49 @@ def test_ice_types_differ_as_table_7():
     assert stats["first-year"][0] < 0.02 and stats["first-year"][2] < 0.03
     big = IceWorld("multi-year", 5).patch(1, 0, 12, 0, 12).geom[..., 0]
     assert big.max() - big.min() > 0.2  # strongly undulating at metre scales
-    tex = [stats[t][2] for t in ("first-year", "multi-year", "platelet", "frazil")]
-    assert tex == sorted(tex)
+    tex = [stats[t][2] for t in ("first-year", "platelet", "frazil")]
+    assert tex == sorted(tex) and stats["multi-year"][2] > stats["first-year"][2]
+    # multi-year's cells are albedo only: its relief is no rougher at the camera's scale than platelet's
+    assert stats["multi-year"][1] < stats["platelet"][1]
     assert stats["frazil"][1] > stats["platelet"][1] > stats["first-year"][1]
+
+
+def test_voronoi_cells_are_cells():
+    """F2 - F1 is zero on the walls and positive inside; one value per cell; about one cell per cell area."""
+    xs = ys = (np.arange(400) + 0.5) * 0.005  # 2 m x 2 m at 5 mm
+    edge, val = voronoi_cells_grid(xs, ys, 0.2, 7)
+    assert edge.min() >= 0 and edge.min() < 0.005 and edge.max() > 0.05
+    assert np.abs(val).max() <= 1
+    cells = np.unique(val)
+    assert 60 < len(cells) < 160  # 100 cells of 0.2 m in 4 m2, give or take the border
+    # values change only across walls: neighbours with different values sit close to a wall
+    change = val[1:, :] != val[:-1, :]
+    assert np.all(np.minimum(edge[1:, :], edge[:-1, :])[change] < 0.011)
+
+
+def test_rendered_texture_ranks_as_table_14():
+    """Point cover of one up-looking frame per ice type, 2.5 m below: first-year < multi-year < platelet < frazil
+    (Table 14: 0.18, 48.0, 48.6, 94.6 %)."""
+    import cv2
+
+    from icenav.config import CameraConfig, MappingConfig
+    from icenav.core.geometry import se3
+    from icenav.mapping.frame import FrameMapper
+    from icenav.mapping.texture import point_cover
+    from icenav.sim.camera import CameraRenderer
+    from icenav.sim.mission import camera_spec
+
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    fm = FrameMapper(MappingConfig(), (spec.intrinsics.height, spec.intrinsics.width))
+    cover = {}
+    for t in ("first-year", "multi-year", "platelet", "frazil"):
+        w = IceWorld(t, 5, [])
+        img, _ = CameraRenderer(w, spec, seed=1).render(se3(np.eye(3), [20.0, 7.0, w.ice_draft + 2.5]), 0)
+        g = fm.clahe.apply(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+        cover[t] = point_cover(fm.extractor.extract(g).points, g.shape, 20)
+    c = list(cover.values())
+    assert c == sorted(c), cover
+    assert cover["first-year"] < 5 and 25 < cover["multi-year"] < 60 and cover["frazil"] > 75, cover
 
 
 def test_all_ice_layout_cycles_types_along_surge_path():

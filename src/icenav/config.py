@@ -303,14 +303,15 @@ class MappingConfig(_Model):
     texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
                                                                  "feature clusters trusted")
     # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate) --
-    smooth_cover_max: float = Field(25.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
-                                                                     "first-year, or multi-year by its relief (the best "
-                                                                     "of 20-45 on surge-all-up, 95.71 % against 95.58 % "
-                                                                     "at 40: frames half over platelet ice show less "
-                                                                     "than half its cover, its texture fades across the "
-                                                                     "boundary)")
-    multiyear_relief: float = Field(0.022, gt=0, description="robust spread of a smooth frame's brightness over the lamp "
-                                                              "pattern above which it is multi-year (domes 0.45 m high)")
+    smooth_cover_max: float = Field(15.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
+                                                                     "first-year, or multi-year by its relief")
+    rough_cover_min: float = Field(55.0, gt=0, le=100, description="% point cover from which the ice is rough: "
+                                                                     "platelet or frazil; between smooth_cover_max and "
+                                                                     "this, multi-year ice's cells")
+    smooth_multiyear_relief: float = Field(0.04, gt=0, description="robust spread of a smooth frame's brightness over "
+                                                                   "the lamp pattern above which it is multi-year")
+    multiyear_relief: float = Field(0.022, gt=0, description="median of that spread around a frame above which its "
+                                                              "relief edges are the ice's (domes 0.45 m high)")
     frazil_features: int = Field(1800, ge=1, description="features per frame from which rough ice is frazil (point "
                                                          "cover saturates on platelet and frazil alike; the count does not)")
     # --- georeferencing and merging ----------------------------------------------------------------
@@ -328,6 +329,14 @@ class MappingConfig(_Model):
         lo = info.data.get("blue_low", 0)
         if v <= lo:
             raise ValueError(f"must be above blue_low ({lo})")
+        return v
+
+    @field_validator("rough_cover_min")
+    @classmethod
+    def _cover_bands(cls, v, info):
+        lo = info.data.get("smooth_cover_max", 0)
+        if v < lo:
+            raise ValueError(f"must not be below smooth_cover_max ({lo})")
         return v
 
 

@@ -44,7 +44,9 @@ class FrameMap:
 
     @property
     def has_relief(self) -> bool:
-        return any(is_relief(d) for d in self.candidates)
+        """The ice shows its own topography: relief-shaped edges among the fused detector's candidates,
+        or the texture of multi-year ice (its cells raise the local noise above most wall edges)."""
+        return self.ice_class == "multi-year" or any(is_relief(d) for d in self.candidates)
 
 
 def is_grayscale(image: np.ndarray) -> bool:

@@ -40,11 +40,13 @@ def point_cover(points: np.ndarray, shape: tuple[int, int], radius: int, usable:
 
 
 def ice_class(cover_pct: float, n_features: int, relief_sigma: float, cfg) -> str:
-    """The ice type a frame's texture points to (Table 15): smooth ice (point cover below
-    ``smooth_cover_max``) is first-year, or multi-year when its large-scale relief varies the
-    brightness by more than ``multiyear_relief`` (robust sigma of the frame over the lamp pattern;
-    NaN while the pattern is learnt counts as first-year); rough ice is platelet, or frazil from
-    ``frazil_features`` features on."""
+    """The ice type a frame's texture points to (Table 15), by Table 14's ranking: smooth ice (point
+    cover below ``smooth_cover_max``) is first-year, or multi-year when its large-scale relief varies
+    the brightness by more than ``smooth_multiyear_relief`` (robust sigma of the frame over the lamp pattern;
+    NaN while the pattern is learnt counts as first-year); medium cover (below ``rough_cover_min``) is
+    multi-year ice's cells; rough ice is platelet, or frazil from ``frazil_features`` features on."""
     if cover_pct < cfg.smooth_cover_max:
-        return "multi-year" if relief_sigma > cfg.multiyear_relief else "first-year"
+        return "multi-year" if relief_sigma > cfg.smooth_multiyear_relief else "first-year"
+    if cover_pct < cfg.rough_cover_min:
+        return "multi-year"
     return "frazil" if n_features >= cfg.frazil_features else "platelet"

@@ -8,7 +8,7 @@ translated into physical amplitudes and wavelengths:
 | type | relief | look |
 | --- | --- | --- |
 | first-year | clouds 3 m / 3 cm, noise 10 cm / 2 mm | smooth, nearly featureless |
-| multi-year | soft Voronoi 3.5 m / 0.45 m, clouds 1 m / 2 cm, noise 5 cm / 2 mm | smooth, strongly undulating |
+| multi-year | soft Voronoi 3.5 m / 0.45 m, clouds 1 m / 2 cm, noise 5 cm / 2 mm | smooth, strongly undulating; 0.2 m Voronoi cells in the albedo |
 | platelet | dunes 0.6 m / 8 cm, clouds 1.5 m / 5 cm, platelets 4 cm / 1 cm | dune-like ridges, medium texture |
 | frazil | crystals 5 cm / 2 cm, clouds 0.8 m / 10 cm, noise 1.5 cm / 4 mm | rough crystalline, most textured |
 
@@ -21,13 +21,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .noise import fractal_noise_grid, salt_of, soft_voronoi_grid, value_noise_grid
+from .noise import fractal_noise_grid, salt_of, soft_voronoi_grid, value_noise_grid, voronoi_cells_grid
 
 ICE_TYPES = ("first-year", "multi-year", "platelet", "frazil")
 #: Short names used in scenario names.
 ICE_SHORT = {"firstyear": "first-year", "multiyear": "multi-year", "platelet": "platelet", "frazil": "frazil"}
 
 BASE_ALBEDO = 0.7 * np.array([0.5, 0.7, 0.8])
+#: multi-year ice's small Voronoi cells (Table 7: Voronoi, size 0.2) as seen by the camera: cell size and
+#: the half-width of the darker walls between cells (m), and the walls' and the facets' share of its texture.
+#: They give the point cover of Table 14's Voronoi ice (48 %: between first-year ice with features and
+#: platelet ice); the relief stays the smooth large-scale undulation, so the sonar sees no change.
+MY_CELL, MY_WALL, MY_WALLS, MY_FACET = 0.2, 0.015, 0.6, 0.25
 
 
 @dataclass(frozen=True)
@@ -44,7 +49,7 @@ class IceProps:
 
 ICE_PROPS = {
     "first-year": IceProps("first-year", reflectivity=0.35, roughness=0.08, albedo_contrast=0.03, transmission=1.0),
-    "multi-year": IceProps("multi-year", reflectivity=0.5, roughness=0.15, albedo_contrast=0.06, transmission=0.5),
+    "multi-year": IceProps("multi-year", reflectivity=0.5, roughness=0.15, albedo_contrast=0.4, transmission=0.5),
     "platelet": IceProps("platelet", reflectivity=0.8, roughness=0.55, albedo_contrast=0.22, transmission=0.7),
     "frazil": IceProps("frazil", reflectivity=1.0, roughness=0.9, albedo_contrast=0.35, transmission=0.6),
 }
@@ -64,7 +69,11 @@ def ice_fields(name: str, xs: np.ndarray, ys: np.ndarray, cell: float, seed: int
         relief = 0.45 * (1.0 - np.clip(vor, 0.0, 1.0)) ** 2
         relief += 0.02 * fractal_noise_grid(xs, ys, 1.0, s("clouds"), octaves=3, min_wavelength=nyq)
         relief += 0.002 * fractal_noise_grid(xs, ys, 0.05, s("noise"), octaves=2, min_wavelength=nyq)
-        tex = 0.6 * (relief / 0.45 - 0.3) + 0.4 * fractal_noise_grid(xs, ys, 0.4, s("alb"), octaves=4, min_wavelength=nyq)
+        edge, facet = voronoi_cells_grid(xs, ys, MY_CELL, s("cells"))
+        wall = max(MY_WALL, nyq)
+        walls = (MY_WALL / wall) * np.exp(-0.5 * (edge / wall) ** 2)
+        tex = (0.09 * (relief / 0.45 - 0.3) + 0.06 * fractal_noise_grid(xs, ys, 0.4, s("alb"), octaves=4, min_wavelength=nyq)
+               + MY_FACET * facet - MY_WALLS * walls)
     elif name == "platelet":
         X, Y = np.asarray(xs)[:, None], np.asarray(ys)[None, :]
         ang = 0.5

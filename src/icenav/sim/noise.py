@@ -105,24 +105,57 @@ def fractal_noise_grid(
     return total / norm
 
 
+def _seed_lattice(xs: np.ndarray, ys: np.ndarray, cell: float, salt: int, values: int = 2):
+    """Grid coordinates in cells (u along axis 0, v along axis 1), and ``lookup(du, dv)`` giving, for
+    every grid point, ``values`` hashes of its cell shifted by (du, dv): the seed jitter (u, v) and any
+    further per-cell values.  Hashes are drawn once per cell of the grid's span, not once per point."""
+    u = np.asarray(xs, dtype=np.float64)[:, None] / cell
+    v = np.asarray(ys, dtype=np.float64)[None, :] / cell
+    iu, iv = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    u0, v0 = int(iu.min()) - 1, int(iv.min()) - 1
+    cu = np.arange(u0, int(iu.max()) + 2)[:, None]
+    cv = np.arange(v0, int(iv.max()) + 2)[None, :]
+    tables = [hash_uniform(cu, cv, salt + k) for k in range(values)]
+    ru, rv = iu - u0, iv - v0
+
+    def lookup(du: int, dv: int):
+        return [t[ru + du, rv + dv] for t in tables]
+
+    return u, v, iu, iv, lookup
+
+
 def soft_voronoi_grid(xs: np.ndarray, ys: np.ndarray, cell: float, salt: int, sharpness: float = 6.0) -> np.ndarray:
     """Smooth distance (in cells, ~0..1) to the nearest jittered seed: a soft Worley F1 field.
 
     A soft minimum replaces the hard one, so the field undulates smoothly with gentle creases where
     cells meet (the Voronoi look of multi-year ice without sharp edges).
     """
-    u = np.asarray(xs, dtype=np.float64)[:, None] / cell
-    v = np.asarray(ys, dtype=np.float64)[None, :] / cell
-    iu, iv = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    u, v, iu, iv, lookup = _seed_lattice(xs, ys, cell, salt)
     acc = np.zeros(np.broadcast_shapes(u.shape, v.shape))
     for du in (-1, 0, 1):
         for dv in (-1, 0, 1):
-            cu, cv = iu + du, iv + dv
-            su = cu + hash_uniform(cu, cv, salt)
-            sv = cv + hash_uniform(cu, cv, salt + 1)
-            d2 = (u - su) ** 2 + (v - sv) ** 2
-            acc += np.exp(-sharpness * d2)
+            ju, jv = lookup(du, dv)
+            acc += np.exp(-sharpness * ((u - (iu + du + ju)) ** 2 + (v - (iv + dv + jv)) ** 2))
     return np.sqrt(np.maximum(-np.log(np.maximum(acc, 1e-300)) / sharpness, 0.0))
+
+
+def voronoi_cells_grid(xs: np.ndarray, ys: np.ndarray, cell: float, salt: int) -> tuple[np.ndarray, np.ndarray]:
+    """Hard Worley cells of a jittered seed lattice: (F2 - F1 in metres, zero on the walls between
+    cells; a value in [-1, 1] drawn once per cell).  The cellular look of Blender's Voronoi texture
+    that the dissertation's multi-year ice was displaced with (Table 7)."""
+    u, v, iu, iv, lookup = _seed_lattice(xs, ys, cell, salt, values=3)
+    shape = np.broadcast_shapes(u.shape, v.shape)
+    f1, f2 = np.full(shape, np.inf), np.full(shape, np.inf)
+    val = np.zeros(shape)
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            ju, jv, jval = lookup(du, dv)
+            d2 = (u - (iu + du + ju)) ** 2 + (v - (iv + dv + jv)) ** 2
+            nearer = d2 < f1
+            f2 = np.where(nearer, f1, np.minimum(f2, d2))
+            val = np.where(nearer, jval, val)
+            f1 = np.where(nearer, d2, f1)
+    return cell * (np.sqrt(f2) - np.sqrt(f1)), 2.0 * val - 1.0
 
 
 def noise_at_points(x: np.ndarray, y: np.ndarray, wavelength: float, salt: int) -> np.ndarray:
