@@ -210,14 +210,15 @@ def test_level_prior_separates_a_small_surge_from_a_pitch():
     assert lev[:, 1].mean() < 0.002  # 2 mm of a 5 cm step
 
 
-@pytest.mark.parametrize("ice,min_ratio", [("first-year", 0.6), ("multi-year", 0.9)])
-def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio):
-    """A rendered 5 cm surge at 2.4 m from faint ice (expected flow 0.05 / 2.4 * f = 9.5 px): the lamp's
-    pattern and the vignetting, fixed to the camera, hold Lucas-Kanade back (measured 0.37-0.42 of the
-    flow on first-year, 0.60-0.69 on multi-year, render seeds 1-3); dividing each frame by its own blur
-    restores multi-year (1.00-1.02) and most of first-year (0.67-0.79: its texture is below one grey
-    level, so the lamp's residual still holds tracks back; 0.86 before the renderer's noise was drawn
-    fresh per frame)."""
+@pytest.mark.parametrize("ice,min_ratio,faint", [("first-year", 0.6, True), ("multi-year", 0.9, False)])
+def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio, faint):
+    """A rendered 5 cm surge at 2.4 m from the ice (expected flow 0.05 / 2.4 * f = 9.5 px): on faint
+    first-year ice the lamp's pattern and the vignetting, fixed to the camera, hold Lucas-Kanade back
+    (measured 0.37-0.42 of the flow, render seeds 1-3); dividing each frame by its own blur restores
+    most of it (0.67-0.79: its texture is below one grey level, so the lamp's residual still holds
+    tracks back; 0.86 before the renderer's noise was drawn fresh per frame).  Multi-year ice's cells
+    are texture enough with or without it (1.02 and 1.03; 0.60-0.69 without, 1.00-1.02 with, when it
+    had only its smooth relief)."""
     w = IceWorld(ice, 5, [])
     spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
     r = CameraRenderer(w, spec, seed=1)
@@ -230,7 +231,10 @@ def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio):
         g0, g1 = est.prepare(a), est.prepare(b)
         a0, a1, _ = est.track(g0, g1, est.features(g0))
         med[flat] = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
-    assert med[0.0] < 0.7 * expected, med  # the bias this guards against is real
+    if faint:
+        assert med[0.0] < 0.7 * expected, med  # the bias this guards against is real
+    else:
+        assert med[0.0] > min_ratio * expected, med
     assert med[20.0] > min_ratio * expected, med
 
 

@@ -302,7 +302,9 @@ class MappingConfig(_Model):
                                                             "below T_A)")
     texture_smooth: float = Field(10.0, ge=0, le=100, description="% point cover below which the ice counts as smooth: "
                                                                  "feature clusters trusted")
-    # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate) --
+    # --- ice classes (Table 15), chosen on the surge-all-up mission (benchmarks/mapping_reference.py --calibrate;
+    # 2026-12-18, its camera at 2 Hz: 97.96 % of 2400 frames consistent, 99.9 % away from ice-type boundaries;
+    # smooth 10-25 x rough 50-65 all within 97.2-98.0 %), not on the rectangle they are scored on ---------------
     smooth_cover_max: float = Field(15.0, gt=0, le=100, description="% point cover below which the ice is smooth: "
                                                                      "first-year, or multi-year by its relief")
     rough_cover_min: float = Field(55.0, gt=0, le=100, description="% point cover from which the ice is rough: "
