@@ -313,3 +313,44 @@ def test_relief_context_needs_the_ice_own_relief_too():
     a += flat.finish()
     b += domes.finish()
     assert not any(f for _, f in a) and all(f for _, f in b)
+
+
+def test_boundary_crossing_settles_to_the_neighbouring_classes():
+    """A short multi-year run between first-year and platelet is the footprint crossing the boundary:
+    its first half takes the class before, the rest the class after; between two first-year frames it is
+    first-year; a long run, or one not closed on both sides, stays multi-year."""
+    from icenav.mapping.texture import settled_class
+
+    t = [0.1 * i for i in range(12)]
+    c = ["first-year"] * 3 + ["multi-year"] * 6 + ["platelet"] * 3  # run 0.3 .. 0.8 s, middle 0.55
+    got = [settled_class(t, c, k, 2.0) for k in range(12)]
+    assert got == ["first-year"] * 6 + ["platelet"] * 6
+    c2 = ["first-year"] * 3 + ["multi-year"] * 6 + ["first-year"] * 3
+    assert all(settled_class(t, c2, k, 2.0) == "first-year" for k in range(12))
+    assert settled_class(t, c, 5, 0.4) == "multi-year"  # the run lasts 0.5 s
+    assert settled_class(t, c, 5, 0.0) == "multi-year"  # off
+    assert settled_class(t, c[3:], 2, 2.0) == "multi-year"  # not closed before
+    assert settled_class(t, c, 1, 2.0) == "first-year"
+
+
+def test_mapping_stream_settles_classes_as_frames_leave_its_window():
+    from icenav.mapping.frame import FrameMap
+
+    seq = ["first-year"] * 30 + ["multi-year"] * 20 + ["platelet"] * 30 + ["multi-year"] * 150 + ["frazil"] * 10
+
+    class Mapper:
+        cfg = MappingConfig(relief_window=20.0, boundary_run=5.0)
+
+        def process(self, image, features=None):
+            return FrameMap(True, "", 10.0, seq[image], 0.0, 5, {"features": []}, [], (48, 64), relief_sigma=0.01)
+
+    stream = MappingStream(Mapper())
+    out = []
+    for k in range(len(seq)):
+        out += stream.push(k, 0.1 * k, k)
+    out += stream.finish()
+    got = [fm.ice_class for _, _, fm in out]
+    assert [i for i, _, _ in out] == list(range(len(seq)))
+    assert got[:40] == ["first-year"] * 40 and got[40:80] == ["platelet"] * 40  # 2 s run settled at its middle
+    assert got[80:230] == ["multi-year"] * 150  # 15 s: multi-year ice
+    assert all(fm.texture_class == s for (_, _, fm), s in zip(out, seq))

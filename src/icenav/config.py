@@ -314,6 +314,9 @@ class MappingConfig(_Model):
                                                                    "the lamp pattern above which it is multi-year")
     multiyear_relief: float = Field(0.022, gt=0, description="median of that spread around a frame above which its "
                                                               "relief edges are the ice's (domes 0.45 m high)")
+    boundary_run: float = Field(6.0, ge=0, description="s: a shorter run of multi-year frames between two other "
+                                                         "classes is a crossing from smooth to rough ice, settled "
+                                                         "to its neighbours (0: off; at most relief_window / 2)")
     frazil_features: int = Field(1800, ge=1, description="features per frame from which rough ice is frazil (point "
                                                          "cover saturates on platelet and frazil alike; the count does not)")
     # --- georeferencing and merging ----------------------------------------------------------------
@@ -331,6 +334,14 @@ class MappingConfig(_Model):
         lo = info.data.get("blue_low", 0)
         if v <= lo:
             raise ValueError(f"must be above blue_low ({lo})")
+        return v
+
+    @field_validator("boundary_run")
+    @classmethod
+    def _run_in_window(cls, v, info):
+        w = info.data.get("relief_window", 0)
+        if v > w / 2:
+            raise ValueError(f"must be at most relief_window / 2 ({w / 2:g} s): the frames around are only kept that long")
         return v
 
     @field_validator("rough_cover_min")

@@ -20,7 +20,7 @@ from .features import FeatureExtractor, MapFeatures
 from .flatfield import FlatField, region_candidates, spread
 from .fused import ReliefContext, decide, fused_candidates, is_relief, scaled_config
 from .hue import blue_threshold_detections, local_max_detections, non_blue_percent, outside_band
-from .texture import ice_class, point_cover
+from .texture import ice_class, point_cover, settled_class
 
 DETECTORS = ("features", "local-max", "blue-threshold", "fused")
 
@@ -30,7 +30,7 @@ class FrameMap:
     valid: bool
     reason: str = ""
     texture: float = float("nan")
-    ice_class: str = ""
+    ice_class: str = ""  # settled across ice-type boundaries by ``MappingStream`` (``texture_class`` before)
     non_blue: float = float("nan")
     n_features: int = 0
     detections: dict[str, list[Detection]] = field(default_factory=dict)
@@ -41,12 +41,17 @@ class FrameMap:
     relief_ice: bool = False
     #: robust spread of the frame's brightness over the lamp pattern (the ice's large-scale relief)
     relief_sigma: float = float("nan")
+    #: the ice class the frame's own texture points to
+    texture_class: str = ""
+
+    def __post_init__(self):
+        self.texture_class = self.texture_class or self.ice_class
 
     @property
     def has_relief(self) -> bool:
         """The ice shows its own topography: relief-shaped edges among the fused detector's candidates,
         or the texture of multi-year ice (its cells raise the local noise above most wall edges)."""
-        return self.ice_class == "multi-year" or any(is_relief(d) for d in self.candidates)
+        return self.texture_class == "multi-year" or any(is_relief(d) for d in self.candidates)
 
 
 def is_grayscale(image: np.ndarray) -> bool:
@@ -154,11 +159,21 @@ class MappingStream:
 
     def _done(self, decided):
         out = []
-        for (i, t, fm), relief_ice in decided:
+        cfg = self.mapper.cfg
+        if decided and cfg.boundary_run > 0:
+            # the context's buffer holds the frames around each decided one (half its window either side)
+            valid = [b[3] for b in self.context.buf if b[3][2].valid]
+            times = [it[1] for it in valid]
+            classes = [it[2].texture_class for it in valid]
+            where = {id(it): n for n, it in enumerate(valid)}
+        for item, relief_ice in decided:
+            i, t, fm = item
             if fm.valid:
-                cfg = self.mapper.cfg
                 fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, cfg)
                 fm.relief_ice = relief_ice
+                k = where.get(id(item)) if cfg.boundary_run > 0 else None
+                if k is not None:  # (not there only after a gap longer than the context's half window)
+                    fm.ice_class = settled_class(times, classes, k, cfg.boundary_run)
             out.append((i, t, fm))
         return out
 

@@ -50,3 +50,25 @@ def ice_class(cover_pct: float, n_features: int, relief_sigma: float, cfg) -> st
     if cover_pct < cfg.rough_cover_min:
         return "multi-year"
     return "frazil" if n_features >= cfg.frazil_features else "platelet"
+
+
+def settled_class(times, classes, k: int, max_run: float, mid: str = "multi-year") -> str:
+    """Frame ``k``'s ice class with ice-type boundaries settled: the footprint of a camera crossing from
+    smooth to rough ice (first-year to platelet) is partly each for a moment, and its cover is then
+    that of ``mid`` (multi-year) ice.  A run of ``mid`` frames lasting less than ``max_run`` s between
+    two frames of other classes is such a crossing: its frames up to the run's middle take the class
+    before it, the rest the class after (both, when they agree).  Runs not closed on both sides within
+    the frames given keep their class; ``max_run`` 0 settles nothing."""
+    c = classes[k]
+    if c != mid or max_run <= 0:
+        return c
+    i = k
+    while i > 0 and classes[i - 1] == mid:
+        i -= 1
+    j = k
+    while j + 1 < len(classes) and classes[j + 1] == mid:
+        j += 1
+    if i == 0 or j + 1 == len(classes) or times[j] - times[i] >= max_run:
+        return c
+    before, after = classes[i - 1], classes[j + 1]
+    return before if before == after or times[k] <= 0.5 * (times[i] + times[j]) else after
