@@ -160,8 +160,10 @@ class MappingStream:
     def _done(self, decided):
         out = []
         cfg = self.mapper.cfg
-        if decided and cfg.boundary_run > 0:
-            # the context's buffer holds the frames around each decided one (half its window either side)
+        where: dict = {}
+        if cfg.boundary_run > 0 and any(it[2].valid and it[2].texture_class == "multi-year" for it, _ in decided):
+            # only a multi-year frame can be settled; the context's buffer holds the frames around each
+            # decided one (half its window either side)
             valid = [b[3] for b in self.context.buf if b[3][2].valid]
             times = [it[1] for it in valid]
             classes = [it[2].texture_class for it in valid]
@@ -171,8 +173,8 @@ class MappingStream:
             if fm.valid:
                 fm.detections["fused"] = decide(fm.candidates, relief_ice, fm.shape, cfg)
                 fm.relief_ice = relief_ice
-                k = where.get(id(item)) if cfg.boundary_run > 0 else None
-                if k is not None:  # (not there only after a gap longer than the context's half window)
+                k = where.get(id(item))
+                if k is not None:  # (none unless multi-year; not there after a gap longer than half the window)
                     fm.ice_class = settled_class(times, classes, k, cfg.boundary_run)
             out.append((i, t, fm))
         return out
