@@ -30,6 +30,23 @@ def test_same_seed_same_bytes(tmp_path, tiny_dataset):
     assert a.keys() == b.keys() and a["cam_up/000000.png"] != b["cam_up/000000.png"]
 
 
+def test_worker_processes_write_the_same_bytes(tmp_path, tiny_dataset):
+    """Frames rendered by two spawned processes, in chunks out of order, make the same dataset."""
+    par = simulate(tiny_config(), tmp_path / "par", workers=2)
+    assert _digest(par) == _digest(tiny_dataset)
+
+
+def test_interrupted_parallel_simulation_leaves_nothing(tmp_path):
+    out = tmp_path / "cut"
+
+    def stop(done, total):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(tiny_config(), out, progress=stop, workers=2)
+    assert not out.exists() and not list(tmp_path.glob("cut*"))
+
+
 def test_every_named_scenario_builds():
     names = scenarios.all_names()
     assert len(names) == 75 and set(scenarios.REFERENCE) <= set(names)

@@ -73,6 +73,7 @@ def simulate(
     lens: str = typer.Option("radtan", help="calibration: radtan | fisheye (dome port)"),
     force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
     dump_config: bool = typer.Option(False, "--dump-config", help="print the resolved configuration and exit"),
+    workers: Optional[int] = typer.Option(None, min=1, help="rendering processes (default: one per core for missions of 400+ frames)"),
 ) -> None:
     """Simulate an under-ice mission (camera + forward-looking sonar + nav, with exact truth)."""
     from .core.errors import IcenavError
@@ -106,7 +107,7 @@ def simulate(
 
         prog, cb = _progress(f"simulating {cfg.name}")
         try:
-            path = run(cfg, out, overwrite=force, progress=cb)
+            path = run(cfg, out, overwrite=force, progress=cb, workers=workers)
         finally:
             if prog.live.is_started:
                 prog.stop()

@@ -16,7 +16,7 @@ import numpy as np
 
 from .core.errors import DatasetError, FileFormatError
 from .core.types import Trajectory
-from .io.dataset import Dataset
+from .io.dataset import Dataset, frame_name
 from .io.files import StreamedFile, read_image, write_yaml
 from .pipeline import _altitude_series, _pick_sensor
 
@@ -143,7 +143,7 @@ class MapRecorder:
                     "" if not np.isfinite(fm.non_blue) else f"{fm.non_blue:.5f}", fm.n_features,
                     *["" if d not in fm.detections else n[d] for d in DETECTORS], ";".join(ev), f"{x:.4f}", f"{y:.4f}"])
         self.per_frame.append((i, t, fm.texture, fm.non_blue, n, x, y))
-        self.coco_images.append({"id": i + 1, "file_name": f"{self.sensor_id}/{i:06d}.png", "width": K.width,
+        self.coco_images.append({"id": i + 1, "file_name": f"{self.sensor_id}/{frame_name(i)}", "width": K.width,
                                  "height": K.height, "t": round(t, 9)})
         for d, dets in fm.detections.items():
             for det in dets:

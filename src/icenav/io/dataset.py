@@ -36,6 +36,16 @@ NAV_FILES = {"depth": "depth", "altitude": "altitude", "heading": "heading"}
 
 # --- writing -----------------------------------------------------------------------------------
 
+def frame_name(idx: int) -> str:
+    """File name of a sensor's frame ``idx`` in its folder (the one naming rule)."""
+    return f"{idx:06d}.png"
+
+
+def frame_file(root: Path, sensor_id: str, idx: int) -> Path:
+    """A sensor's frame ``idx`` under a dataset folder."""
+    return Path(root) / sensor_id / frame_name(idx)
+
+
 class DatasetWriter:
     """Writes a dataset into a temporary folder; :meth:`commit` moves it into place."""
 
@@ -56,9 +66,19 @@ class DatasetWriter:
         self.sensors[sensor_id] = {"type": kind, "path": sensor_id}
         self._stamps[sensor_id] = []
 
-    def add_frame(self, sensor_id: str, t: float, image: np.ndarray) -> int:
+    def frame_file(self, sensor_id: str, idx: int) -> Path:
+        """Where frame ``idx`` of a sensor goes while the dataset is being written."""
+        return frame_file(self.tmp, sensor_id, idx)
+
+    def add_frame(self, sensor_id: str, t: float, image: np.ndarray | None = None) -> int:
+        """Record the sensor's next frame at time ``t``; with ``image`` None, the frame was already
+        written to :meth:`frame_file` (by a worker process) and must be there."""
         idx = len(self._stamps[sensor_id])
-        write_png(self.tmp / sensor_id / f"{idx:06d}.png", image)
+        path = self.frame_file(sensor_id, idx)
+        if image is not None:
+            write_png(path, image)
+        elif not path.is_file():
+            raise FileNotFoundError(path)
         self._stamps[sensor_id].append(float(t))
         return idx
 
@@ -106,7 +126,7 @@ class SensorStream:
         return len(self.stamps)
 
     def frame_path(self, i: int) -> Path:
-        return self.source.path(i) if self.source is not None else self.path / f"{i:06d}.png"
+        return self.source.path(i) if self.source is not None else self.path / frame_name(i)
 
     def read(self, i: int) -> np.ndarray:
         img = self.source.read(i) if self.source is not None else read_image(self.frame_path(i))

@@ -8,6 +8,7 @@ callback.  The dataset appears under its final name only when it is complete.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -19,7 +20,7 @@ from ..core.errors import ConfigError
 from ..core.geometry import wrap_angle
 from ..core.lens import CameraIntrinsics
 from ..core.types import Trajectory
-from ..io.dataset import DatasetWriter
+from ..io.dataset import DatasetWriter, frame_file
 from ..io.files import write_yaml
 from ..io.tables import write_csv
 from ..io.tum import write_tum
@@ -135,55 +136,89 @@ def build(cfg: SimulationConfig) -> Mission:
 ProgressFn = Callable[[int, int], None]
 
 
-def simulate(cfg: SimulationConfig, out: str | Path, overwrite: bool = False, progress: ProgressFn | None = None) -> Path:
-    """Render the mission and write the dataset folder; returns its path."""
+def simulate(cfg: SimulationConfig, out: str | Path, overwrite: bool = False, progress: ProgressFn | None = None,
+             workers: int | None = None) -> Path:
+    """Render the mission and write the dataset folder; returns its path.
+
+    ``workers`` processes render the frames (each builds the same world from ``cfg``; every frame
+    depends only on its pose and index, so the bytes are the same for any number of workers).
+    None: one per available core when the mission has at least :data:`PARALLEL_MIN_FRAMES` frames."""
     m = build(cfg)
     writer = DatasetWriter(out, overwrite=overwrite)
     try:
-        return _write(m, writer, progress)
+        return _write(m, writer, progress, workers)
     except BaseException:
         writer.abort()
         raise
 
 
-def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None) -> Path:
-    cfg, world, dense = m.config, m.world, m.trajectory
-    renderers: dict = {}
-    for spec in m.cameras:
-        r = CameraRenderer(world, spec, seed=cfg.seed)
-        meta = spec.intrinsics.to_dict()
-        meta["T_body_sensor"] = [[float(v) for v in row] for row in spec.T_body_sensor]
-        meta["tilt"] = float(spec.tilt)
-        extra = {}
-        if r.mask is not None:
-            meta["static_mask"] = "mask.png"
-            extra["mask.png"] = r.mask
-        writer.add_sensor(spec.id, "camera", "calibration.yaml", meta, extra)
-        renderers[spec.id] = ("camera", r)
+PARALLEL_MIN_FRAMES = 400
+
+
+def available_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def _renderers(m: Mission) -> dict:
+    """Sensor id -> (kind, renderer); pure, so worker processes rebuild the same ones."""
+    out: dict = {c.id: ("camera", CameraRenderer(m.world, c, seed=m.config.seed)) for c in m.cameras}
     if m.sonar is not None:
-        meta = m.sonar.geometry.to_dict()
-        meta["amplitude"] = "linear"
-        meta["gain"] = float(m.sonar.gain)
-        writer.add_sensor(m.sonar.id, "fls", "sonar.yaml", meta)
-        renderers[m.sonar.id] = ("fls", SonarRenderer(world, m.sonar, seed=cfg.seed))
+        out[m.sonar.id] = ("fls", SonarRenderer(m.world, m.sonar, seed=m.config.seed))
+    return out
+
+
+def _render(renderers: dict, job: tuple) -> tuple[np.ndarray, list | None]:
+    """One sensor sample: its image, and for a camera its truth-label row."""
+    t, sid, i, T, dropout, silent = job
+    kind, r = renderers[sid]
+    if kind == "camera":
+        img, info = r.render(T, index=i, black=dropout)
+        return img, [sid, i, t, info["ice_type"], info["anomaly_ids"], round(info["ice_fraction"], 4), int(dropout)]
+    img, _ = r.render(T, index=i, no_returns=silent)
+    return img, None
+
+
+def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, workers: int | None = None) -> Path:
+    cfg, dense = m.config, m.trajectory
+    renderers = _renderers(m)
+    for sid, (kind, r) in renderers.items():
+        if kind == "camera":
+            spec = r.spec
+            meta = spec.intrinsics.to_dict()
+            meta["T_body_sensor"] = [[float(v) for v in row] for row in spec.T_body_sensor]
+            meta["tilt"] = float(spec.tilt)
+            extra = {"mask.png": r.mask} if r.mask is not None else {}
+            if r.mask is not None:
+                meta["static_mask"] = "mask.png"
+            writer.add_sensor(sid, "camera", "calibration.yaml", meta, extra)
+        else:
+            meta = m.sonar.geometry.to_dict()
+            meta["amplitude"] = "linear"
+            meta["gain"] = float(m.sonar.gain)
+            writer.add_sensor(sid, "fls", "sonar.yaml", meta)
 
     # every sample of every sensor, in time order
     order = sorted((float(t), sid, i) for sid, ts in m.times.items() for i, t in enumerate(ts))
-    poses = dense.poses(np.array([o[0] for o in order]))
-    dropout = dense.flags("camera-dropout", np.array([o[0] for o in order]))
-    silent = dense.flags("sonar-no-returns", np.array([o[0] for o in order]))
-    labels = []
-    total = len(order)
-    for n, ((t, sid, i), T) in enumerate(zip(order, poses)):
-        kind, r = renderers[sid]
-        if kind == "camera":
-            img, info = r.render(T, index=i, black=bool(dropout[n]))
-            labels.append([sid, i, t, info["ice_type"], info["anomaly_ids"], round(info["ice_fraction"], 4), int(dropout[n])])
-        else:
-            img, _ = r.render(T, index=i, no_returns=bool(silent[n]))
-        writer.add_frame(sid, t, img)
-        if progress is not None:
-            progress(n + 1, total)
+    stamps = np.array([o[0] for o in order])
+    poses = dense.poses(stamps)
+    dropout = dense.flags("camera-dropout", stamps)
+    silent = dense.flags("sonar-no-returns", stamps)
+    jobs = [(t, sid, i, T, bool(d), bool(s)) for (t, sid, i), T, d, s in zip(order, poses, dropout, silent)]
+    n_workers = min(available_cores(), 8) if workers is None and len(jobs) >= PARALLEL_MIN_FRAMES else (workers or 1)
+    if n_workers > 1:
+        labels = _render_parallel(cfg, writer, jobs, n_workers, progress)
+    else:
+        labels = []
+        for n, job in enumerate(jobs):
+            img, label = _render(renderers, job)
+            writer.add_frame(job[1], job[0], img)
+            if label is not None:
+                labels.append(label)
+            if progress is not None:
+                progress(n + 1, len(jobs))
 
     if cfg.nav.enabled:
         _write_nav(m, writer)
@@ -192,6 +227,69 @@ def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None) -> Pa
     if cfg.world.origin_lat is not None and cfg.world.origin_lon is not None:
         origin = {"lat": cfg.world.origin_lat, "lon": cfg.world.origin_lon}
     return writer.commit(cfg.name, origin, {"generator": "icenav simulate"})
+
+
+# --- rendering in worker processes ---------------------------------------------------------------
+
+_worker: dict = {}
+
+
+def _worker_start(config: dict, root: str) -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    import cv2
+
+    cv2.setNumThreads(1)
+    _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)))
+    _worker["root"] = Path(root)
+
+
+def _worker_chunk(chunk: list[tuple]) -> list[list | None]:
+    from ..io.files import write_png
+
+    out = []
+    for job in chunk:
+        img, label = _render(_worker["renderers"], job)
+        write_png(frame_file(_worker["root"], job[1], job[2]), img)
+        out.append(label)
+    return out
+
+
+def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tuple], n_workers: int,
+                     progress: ProgressFn | None) -> list[list]:
+    """Frames rendered in time-contiguous chunks by ``n_workers`` processes (spawned: the caller
+    may run threads, a progress bar's, that a fork would copy mid-lock), recorded in time order."""
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    size = int(np.clip(len(jobs) // (n_workers * 8), 8, 64))
+    chunks = [jobs[k:k + size] for k in range(0, len(jobs), size)]
+    results: list = [None] * len(chunks)
+    pool = ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_worker_start,
+                               initargs=(cfg.model_dump(mode="json"), str(writer.tmp)))
+    try:
+        pending = {pool.submit(_worker_chunk, c): k for k, c in enumerate(chunks)}
+        done_frames = 0
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                k = pending.pop(f)
+                results[k] = f.result()
+                done_frames += len(chunks[k])
+                if progress is not None:
+                    progress(done_frames, len(jobs))
+    except BaseException:
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    labels = []
+    for chunk, res in zip(chunks, results):
+        for job, label in zip(chunk, res):
+            if writer.add_frame(job[1], job[0]) != job[2]:  # pragma: no cover - stamps are increasing per sensor
+                raise RuntimeError(f"{job[1]}: frame {job[2]} out of order")
+            if label is not None:
+                labels.append(label)
+    return labels
 
 
 def _write_nav(m: Mission, writer: DatasetWriter) -> None:
