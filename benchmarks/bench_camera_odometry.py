@@ -47,6 +47,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=60, help="frames per ice type")
     ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (YAML value: 1.3, plane, [1, 2])")
+    ap.add_argument("--methods", nargs="*", default=["auto", "homography", "essential"])
     args = ap.parse_args()
     cv2.setNumThreads(1)
     params = parse_assignments(args.param)
@@ -56,7 +57,7 @@ def main():
     print("| method | ice | frames/s | ms per frame | " + " | ".join(f"{s} ms" for s in STAGES)
           + " | valid | yaw err rms mdeg | step err rms mm | budget |")
     print("|---|---|---|---|" + "---|" * len(STAGES) + "---|---|---|---|")
-    for method in ("auto", "homography", "essential"):
+    for method in args.methods:
         total = 0.0
         for ice, (spec, poses, imgs) in data.items():
             est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, method, **params)
