@@ -157,9 +157,11 @@ def table(results: dict) -> str:
         L.append("\n| Table 14: texture % (median) | icenav | dissertation |\n|---|---|---|")
         for g, v in truth["texture"].items():
             L.append(f"| {g} | {v['median']:.2f} (mean {v['mean']:.2f}, {v['frames']} frames) | {DISSERTATION['texture_pct'].get(g, '-')} |")
-        L.append("\n| Table 15: ice class consistent with the ice type, % | icenav | dissertation |\n|---|---|---|")
+        L.append("\n| Table 15: ice class consistent with the ice type (an ice type making >= 1/3 of the view), % "
+                 "| icenav | strict (the larger share) | dissertation |\n|---|---|---|---|")
+        strict = truth.get("texture_consistent_strict_pct") or {}
         for g, v in truth["texture_consistent_pct"].items():
-            L.append(f"| {g} | {v:.1f} | {DISSERTATION['texture_consistent_pct'].get(g, '-')} |")
+            L.append(f"| {g} | {v:.2f} | {strict.get(g, float('nan')):.2f} | {DISSERTATION['texture_consistent_pct'].get(g, '-')} |")
         st = truth.get("texture_consistent_steady_pct") or {}
         if st:
             L.append(f"\naway from ice-type transitions ({st['frames_excluded']} frames within 2.5 m of one left out): " +

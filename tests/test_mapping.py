@@ -301,6 +301,38 @@ def test_scorer_counts_found_false_and_frame_accuracy():
     assert s["texture_consistent_pct"]["all"] == 100.0
 
 
+def test_table15_counts_a_class_of_either_ice_type_in_a_mixed_view():
+    """Over a boundary the view holds two ice types: a class naming either, with at least a third of
+    the view, is consistent; strictly only the larger share is."""
+    from icenav.evaluation.mapping import MappingScorer
+
+    sc = MappingScorer([], ("fused",))
+    sc.add("platelet", 8.0, "first-year", {}, {}, 0.0, {"platelet": 0.58, "first-year": 0.42})   # mixed: either
+    sc.add("platelet", 8.0, "first-year", {}, {}, 1.0, {"platelet": 0.8, "first-year": 0.2})     # mostly platelet: wrong
+    sc.add("platelet", 80.0, "platelet", {}, {}, 2.0, {"platelet": 1.0})
+    sc.add("first-year", 1.0, "first-year", {}, {}, 3.0)                                         # mix unknown: strict
+    s = sc.summary()
+    assert s["texture_consistent_pct"] == {"first-year": 100.0, "platelet": pytest.approx(200 / 3), "all": 75.0}
+    assert s["texture_consistent_strict_pct"] == {"first-year": 100.0, "platelet": pytest.approx(100 / 3), "all": 50.0}
+
+
+def test_ice_mix_of_a_view_over_a_straight_boundary():
+    """An up-looking camera centred over a boundary sees each side half; moved 10 m in, one type."""
+    from icenav.core.geometry import se3
+    from icenav.core.lens import CameraIntrinsics
+    from icenav.evaluation.mapping_truth import TruthProjector
+
+    K = CameraIntrinsics.from_fov(640, 480, 70.0)
+    weights = lambda n, e: {"first-year": (n < 0).astype(float), "platelet": (n >= 0).astype(float)}  # noqa: E731
+    pr = TruthProjector([], K, 3.0, ice_weights=weights)
+    up = np.diag([1.0, -1.0, -1.0])  # camera z (optical axis) to world -z, toward the ice above
+    mix = pr.ice_mix(se3(up, [0.0, 0.0, 5.5]))
+    assert mix["first-year"] == pytest.approx(0.5, abs=0.04) and mix["platelet"] == pytest.approx(0.5, abs=0.04)
+    assert pr.ice_mix(se3(up, [10.0, 0.0, 5.5])) == {"first-year": 0.0, "platelet": 1.0}
+    assert pr.ice_mix(se3(np.eye(3), [0.0, 0.0, 5.5])) is None  # looking down: no ice in view
+    assert TruthProjector([], K, 3.0).ice_mix(se3(up, [0.0, 0.0, 5.5])) is None  # layout unknown
+
+
 def test_relief_context_needs_the_ice_own_relief_too():
     """Edges in most frames on ice whose large-scale relief is flat (first-year dense with cracks) are
     anomalies, not multi-year cell walls."""

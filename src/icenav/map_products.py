@@ -201,9 +201,15 @@ def scores_markdown(sc: dict) -> str:
          "## Texture (Table 14): % point cover", "", "| ice | icenav mean | median | frames | dissertation |", "|---|---|---|---|---|"]
     for g, v in sc["texture"].items():
         L.append(f"| {g} | {v['mean']:.2f} | {v['median']:.2f} | {v['frames']} | {D['texture_pct'].get(g, '')} |")
-    L += ["", "## Texture consistent with the ice type (Table 15), % of frames", "", "| ice | icenav | dissertation |", "|---|---|---|"]
+    share = sc.get("mixed_share", 1 / 3)
+    L += ["", "## Texture consistent with the ice type (Table 15), % of frames", "",
+          f"Consistent: the frame's ice class is its ice type, or an ice type making at least {100 * share:.0f} % of "
+          "its view (over a boundary a view holds two types, and its texture lies between theirs). Strict: the class "
+          "is the type with the larger share.", "",
+          "| ice | icenav | strict | dissertation |", "|---|---|---|---|"]
+    strict = sc.get("texture_consistent_strict_pct") or {}
     for g, v in sc["texture_consistent_pct"].items():
-        L.append(f"| {g} | {_f(v, 1)} | {D['texture_consistent_pct'].get(g, '')} |")
+        L.append(f"| {g} | {_f(v, 1)} | {_f(strict.get(g), 1)} | {D['texture_consistent_pct'].get(g, '')} |")
     st = sc.get("texture_consistent_steady_pct") or {}
     if st:
         L += ["", f"Away from ice-type transitions ({st['frames_excluded']} frames within 2.5 m of one left out): " +

@@ -98,11 +98,13 @@ class MapRecorder:
     @staticmethod
     def _projector(ds: Dataset, sensor):
         """The truth anomalies as seen by this camera, on the simulated ice's relief."""
-        from .evaluation.mapping_truth import TruthProjector, simulated_relief, truth_anomalies
+        from .evaluation.mapping_truth import TruthProjector, simulated_ice_weights, simulated_relief, truth_anomalies
 
         mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
+        truth = ds.path / "truth"
         return TruthProjector(truth_anomalies(ds.truth_anomalies()), sensor.calibration, float(ds.truth_world()["ice_draft"]),
-                              None if mask is None else (mask == 0).astype(np.uint8), relief=simulated_relief(ds.path / "truth"))
+                              None if mask is None else (mask == 0).astype(np.uint8), relief=simulated_relief(truth),
+                              ice_weights=simulated_ice_weights(truth))
 
     def __getstate__(self):  # the projector holds the rebuilt simulated world: remade, not pickled
         st = self.__dict__.copy()
@@ -164,8 +166,9 @@ class MapRecorder:
         if self.scorer is not None:
             Tt = self.truth_poses.at(t)
             views = self.projector.views(Tt @ self.T_bc) if Tt is not None else {}
+            mix = self.projector.ice_mix(Tt @ self.T_bc) if Tt is not None else None
             along = float(np.interp(t, self.truth_poses.stamps, self.truth_along))
-            self.scorer.add(self.labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views, along)
+            self.scorer.add(self.labels.get(i, ""), fm.texture, fm.ice_class, fm.detections, views, along, mix)
         for d in DETECTORS:
             self.mapped[d] += self.mergers[d].pop_final(i)
 

@@ -5,7 +5,12 @@ truth anomalies in view (``mapping_truth``).  A detection that touches no truth 
 false; an anomaly is *present* in a frame when at least ``present_px`` of it are visible, and *found*
 by a detector when some detection of that detector touches it in some frame.  A frame is correct for a
 detector when it has no false detection and every present anomaly is touched (Table 20's per-frame
-accuracy).  Texture consistency (Table 15): the frame's texture class is its truth ice type.
+accuracy).  Texture consistency (Table 15): the frame's texture class is its truth ice type, or, when
+the ice types in view are known (``mix``), an ice type making at least ``mixed_share`` of the view.  A
+frame over an ice-type boundary shows both types, and its texture lies between theirs; the
+dissertation's Table 15 counted such frames ("the estimated texture value makes a linear translation,
+as would be expected") as consistent, listing only missed deformations and false features as errors.
+The strict figure (the class is the view's larger share) is kept beside it.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ def _pair() -> list[int]:
 
 class MappingScorer:
     def __init__(self, anomalies: list[TruthAnomaly], detectors: tuple[str, ...], present_px: int = 30,
-                 transition_m: float = 2.5):
+                 transition_m: float = 2.5, mixed_share: float = 1 / 3):
         self.anoms = {a.id: a for a in anomalies}
         self.detectors = detectors
         self.present_px = present_px
@@ -37,12 +42,15 @@ class MappingScorer:
         self.by_ice = defaultdict(int)
         self.texture = defaultdict(list)  # group -> values
         self.consistent = defaultdict(_pair)  # picklable (a run's checkpoint holds the scorer)
+        self.consistent_strict = defaultdict(_pair)
+        self.mixed_share = mixed_share
         self.transition_m = transition_m
         self.classes: list[tuple[str, str, float]] = []  # (truth ice, class, distance along the path)
 
     def add(self, ice_type: str, texture: float, ice_class: str, dets: dict[str, list], views: dict[int, TruthView],
-            along: float = float("nan")):
-        """``along``: the frame's distance along the truth path (m), to tell ice-type transitions."""
+            along: float = float("nan"), mix: dict[str, float] | None = None):
+        """``along``: the frame's distance along the truth path (m), to tell ice-type transitions;
+        ``mix``: the share of each ice type in the view, when known."""
         self.frames += 1
         self.by_ice[ice_type] += 1
         present = {i for i, v in views.items() if v.area >= self.present_px}
@@ -51,9 +59,12 @@ class MappingScorer:
             group = ice_type if not views else (ice_type + " with features" if present else None)
             if group:
                 self.texture[group].append(texture)
-            c = self.consistent[ice_type]
-            c[0] += ice_class == ice_type
-            c[1] += 1
+            strict = ice_class == ice_type
+            for table, ok in ((self.consistent_strict, strict),
+                              (self.consistent, strict or (mix is not None and mix.get(ice_class, 0.0) >= self.mixed_share))):
+                c = table[ice_type]
+                c[0] += ok
+                c[1] += 1
             self.classes.append((ice_type, ice_class, along))
         for d in self.detectors:
             boxes = [x.bbox for x in dets.get(d, [])]
@@ -101,8 +112,12 @@ class MappingScorer:
                            for g, v in sorted(self.texture.items())},
                "texture_consistent_pct": {k: 100.0 * c[0] / c[1] for k, c in sorted(self.consistent.items()) if c[1]},
                "detectors": {}}
-        tot = sum(c[1] for c in self.consistent.values())
-        out["texture_consistent_pct"]["all"] = 100.0 * sum(c[0] for c in self.consistent.values()) / tot if tot else None
+        strict = getattr(self, "consistent_strict", {})  # not in checkpoints of older runs
+        out["texture_consistent_strict_pct"] = {k: 100.0 * c[0] / c[1] for k, c in sorted(strict.items()) if c[1]}
+        for key, table in (("texture_consistent_pct", self.consistent), ("texture_consistent_strict_pct", strict)):
+            tot = sum(c[1] for c in table.values())
+            out[key]["all"] = 100.0 * sum(c[0] for c in table.values()) / tot if tot else None
+        out["mixed_share"] = getattr(self, "mixed_share", 1 / 3)
         out["texture_consistent_steady_pct"] = self._steady()
         for d in self.detectors:
             f = self.found[d]

@@ -5,6 +5,7 @@ projected through the truth pose, the calibration and the lens.  Numpy + OpenCV 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -46,10 +47,20 @@ class TruthProjector:
     """``views(T_world_cam)`` -> {anomaly id: TruthView} of the anomalies in a frame."""
 
     def __init__(self, anomalies: list[TruthAnomaly], K: CameraIntrinsics, z_ice: float,
-                 usable: np.ndarray | None = None, margin_px: int = 6, reach: float = 12.0, relief=None):
+                 usable: np.ndarray | None = None, margin_px: int = 6, reach: float = 12.0, relief=None,
+                 ice_weights=None):
         """``relief(north, east)``: how far the ice hangs below ``z_ice`` there (m, + toward the vehicle),
-        when known (the simulator's world); on multi-year domes 0.45 m moves an object by up to ~50 px."""
+        when known (the simulator's world); on multi-year domes 0.45 m moves an object by up to ~50 px.
+        ``ice_weights(north, east)``: {ice type: (N,) weight} of the ice types blended there, when known
+        (:meth:`ice_mix`)."""
         self.anoms, self.K, self.z_ice = anomalies, K, z_ice
+        self.ice_weights = ice_weights
+        u, v = np.meshgrid(np.linspace(0, K.width - 1, 32), np.linspace(0, K.height - 1, 24))
+        u, v = u.ravel(), v.ravel()
+        if usable is not None:
+            keep = usable[np.round(v).astype(int), np.round(u).astype(int)] > 0
+            u, v = u[keep], v[keep]
+        self._mix_rays = K.pixel_rays(u, v)  # (N, 3), camera frame
         self.usable = usable
         self.margin = margin_px
         self.reach = reach
@@ -97,6 +108,23 @@ class TruthProjector:
         return out
 
 
+    def ice_mix(self, T_world_cam: np.ndarray) -> dict[str, float] | None:
+        """Share of each ice type in the frame's view (blend weights averaged over a 32 x 24 grid of the
+        usable pixels, projected onto the ice plane), or None when unknown or nothing is in view.  Near
+        a boundary the view holds two types: the simulator's labels name only the larger share."""
+        if self.ice_weights is None:
+            return None
+        d = self._mix_rays @ T_world_cam[:3, :3].T
+        o = T_world_cam[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = (self.z_ice - o[2]) / d[:, 2]
+        ok = np.isfinite(lam) & (lam > 0) & (lam < self.reach)
+        if not ok.any():
+            return None
+        P = o + lam[ok, None] * d[ok]
+        return {k: float(np.mean(w)) for k, w in self.ice_weights(P[:, 0], P[:, 1]).items()}
+
+
 def touches(bbox: tuple[int, int, int, int], v: TruthView) -> bool:
     """Whether a detection's box covers any pixel of a truth view (with its margin)."""
     x, y, w, h = bbox
@@ -116,19 +144,45 @@ def _densify(ring: np.ndarray, step: float) -> np.ndarray:
     return np.vstack(out)
 
 
-def simulated_relief(truth_dir):
-    """``relief(north, east)`` of a simulated dataset's ice (from ``truth/simulation.yaml``), or None."""
+def simulated_world(truth_dir):
+    """The simulated dataset's world, rebuilt from ``truth/simulation.yaml`` (cached), or None."""
     from pathlib import Path
 
     p = Path(truth_dir) / "simulation.yaml"
     if not p.is_file():
         return None
+    return _world(str(p.resolve()), p.stat().st_mtime_ns)
+
+
+@lru_cache(maxsize=2)
+def _world(path: str, _mtime: int):
     from ..config import SimulationConfig
     from ..io.files import read_yaml
     from ..sim.mission import build
 
     try:
-        world = build(SimulationConfig(**read_yaml(p))).world
-    except Exception:  # a truth folder we cannot rebuild is scored on the flat plane
+        return build(SimulationConfig(**read_yaml(path))).world
+    except Exception:  # a truth folder we cannot rebuild is scored without it
+        return None
+
+
+def simulated_relief(truth_dir):
+    """``relief(north, east)`` of a simulated dataset's ice, or None (then scored on the flat plane)."""
+    world = simulated_world(truth_dir)
+    if world is None:
         return None
     return lambda n, e: world.relief_at(np.asarray(n, float), np.asarray(e, float))
+
+
+def simulated_ice_weights(truth_dir):
+    """``weights(north, east)`` -> {ice type: weights} of a simulated dataset's ice-type layout, or None."""
+    world = simulated_world(truth_dir)
+    if world is None:
+        return None
+    from ..sim.ice import ICE_TYPES
+
+    def weights(n, e):
+        W = world.layout.weights(np.asarray(n, float), np.asarray(e, float))
+        return {k: W[..., i] for i, k in enumerate(ICE_TYPES)}
+
+    return weights
