@@ -3,7 +3,7 @@ frames at 10 Hz), against the simulator's labels, beside Tables 14-20: with the 
 with the fused one (sonar + camera, factor graph).  Uses the fusion benchmarks' cached datasets and
 odometry (``fusion_data.py`` makes them).
 
-    .venv/bin/python benchmarks/mapping_reference.py [--mission rectangle-all-up] [--every N] [--calibrate]
+    .venv/bin/python benchmarks/mapping_reference.py [--mission rectangle-all-up] [--every N] [--calibrate] [--rescore [DATASET FRAMES_CSV]]
 
 ``--calibrate [DATASET]`` prints the texture statistics of the surge-all-up mission (or of the dataset
 given) that the ice-class thresholds (``smooth_cover_max``, ``rough_cover_min``, ``frazil_features``)
@@ -109,6 +109,40 @@ def threshold_sweep(lab: dict, frames: Path) -> None:
             print(f"| {thr} | {rough} | {100 * np.mean(every):.2f} | {per} |")
 
 
+def rescore_table15(ds_path: Path, frames: Path) -> None:
+    """Table 15 re-scored from a finished truth mapping run's ``frames.csv`` (texture, features, relief
+    per frame) with the classes and scorer of the code as it is now: each frame's ice class, the
+    boundary settling ``MappingStream`` applies, and the view's ice-type mix from the simulated layout."""
+    import csv
+
+    from icenav.config import MappingConfig
+    from icenav.evaluation.mapping import MappingScorer
+    from icenav.evaluation.mapping_truth import TruthProjector, simulated_ice_weights
+    from icenav.io.dataset import Dataset
+    from icenav.mapping.texture import ice_class, settled_class
+
+    ds = Dataset(ds_path, check_images=False)
+    cam = next(s for s in ds.sensors.values() if s.type == "camera")
+    lab = {int(r[1]): r[3] for r in ds.truth_labels()[1] if r[0] == cam.id}
+    rows = [r for r in csv.DictReader(frames.open()) if r["valid"] == "1"]
+    cfg = MappingConfig()
+    t = [float(r["t"]) for r in rows]
+    raw = [ice_class(float(r["texture_pct"]), int(r["features"]), float(r["relief_sigma"]) if r["relief_sigma"] else float("nan"), cfg)
+           for r in rows]
+    pr = TruthProjector([], cam.calibration, float(ds.truth_world()["ice_draft"]), ice_weights=simulated_ice_weights(ds_path / "truth"))
+    truth = ds.truth_poses()
+    sc = MappingScorer([], ())
+    for k, r in enumerate(rows):
+        T = truth.at(t[k])
+        mix = pr.ice_mix(T @ cam.T_body_sensor) if T is not None else None
+        sc.add(lab[int(r["index"])], float(r["texture_pct"]), settled_class(t, raw, k, cfg.boundary_run), {}, {}, mix=mix)
+    s = sc.summary()
+    print(f"\nTable 15 re-scored from {frames} ({len(rows)} frames)\n")
+    print("| ice | consistent % (a type with >= 1/3 of the view) | strict % (the larger share) |\n|---|---|---|")
+    for g, v in s["texture_consistent_pct"].items():
+        print(f"| {g} | {v:.2f} | {s['texture_consistent_strict_pct'][g]:.2f} |")
+
+
 def fused_map_errors(mission: str, run: Path, gate_m: float = 5.0) -> dict:
     """The fused run's mapped anomalies against the truth, from its files: nearest within ``gate_m``,
     after aligning the fused trajectory to the truth at its first pose; and the fused trajectory's own
@@ -195,7 +229,15 @@ def main():
     ap.add_argument("--calibrate", nargs="?", const="surge-all-up", default=None, metavar="DATASET",
                     help="threshold sweep on the calibration mission (surge-all-up) or on the dataset folder given")
     ap.add_argument("--fused", nargs="*", default=["rectangle-all-up"], help="missions also mapped on the fused trajectory")
+    ap.add_argument("--rescore", nargs="*", metavar="DATASET FRAMES_CSV", default=None,
+                    help="Table 15 only, from the missions' finished truth mapping runs (or from the dataset and frames.csv given)")
     a = ap.parse_args()
+    if a.rescore is not None:
+        if a.rescore:
+            rescore_table15(Path(a.rescore[0]), Path(a.rescore[1]))
+        for m in [] if a.rescore else a.mission:
+            rescore_table15(prepare(m)[0], OUT / f"{m}-truth" / "mapping" / "frames.csv")
+        return
     if a.calibrate:
         calibrate(a.every, None if a.calibrate == "surge-all-up" else Path(a.calibrate))
         return
