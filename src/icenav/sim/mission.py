@@ -261,6 +261,7 @@ def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tu
     may run threads, a progress bar's, that a fork would copy mid-lock), recorded in time order."""
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
     size = int(np.clip(len(jobs) // (n_workers * 8), 8, 64))
     chunks = [jobs[k:k + size] for k in range(0, len(jobs), size)]
@@ -274,7 +275,12 @@ def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tu
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in finished:
                 k = pending.pop(f)
-                results[k] = f.result()
+                try:
+                    results[k] = f.result()
+                except BrokenProcessPool:
+                    raise RuntimeError("a simulation worker process died; a script that simulates must start under "
+                                       "`if __name__ == \"__main__\":` (workers are spawned and import it again), "
+                                       "or pass workers=1") from None
                 done_frames += len(chunks[k])
                 if progress is not None:
                     progress(done_frames, len(jobs))
