@@ -11,6 +11,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import line as machine_line
+
 CACHE = Path(tempfile.gettempdir()) / "icenav-bench-batch"
 
 
@@ -47,6 +49,7 @@ def main():
         batch = time.perf_counter() - t
         same = all(files(tmp / "serial" / d.name) == files(tmp / "batch" / r) for d, r in zip(dives, res["dives"]))
         frames = sum(r["frames"] for r in res["dives"].values())
+    print(f"\n{machine_line()}")
     print(f"\n{args.dives} dives of {args.distance:g} m ({frames} frames), {args.workers} local workers, chunk {args.chunk} pairs")
     print("| mode | wall s | speed-up | identical files |")
     print("|---|---|---|---|")

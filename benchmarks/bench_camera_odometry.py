@@ -25,6 +25,7 @@ from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se3, 
 from icenav.sim.camera import CameraRenderer  # noqa: E402
 from icenav.sim.mission import camera_spec  # noqa: E402
 from icenav.sim.world import IceWorld  # noqa: E402
+from machine import line as machine_line  # noqa: E402
 
 ICE = ("first-year", "multi-year", "platelet", "frazil")
 STAGES = ("preprocess", "features", "LK", "homography", "essential", "GRIC", "dense")
@@ -52,6 +53,7 @@ def main():
     cv2.setNumThreads(1)
     params = parse_assignments(args.param)
     data = {ice: frames(ice, args.frames) for ice in ICE}
+    print(f"\n{machine_line()}")
     print(f"\ncamera odometry on one core, 640 x 480, {args.frames} pairs per ice type in stream order"
           f"{' ' + json.dumps(params) if params else ''} (budget: auto >= 30 frames/s)\n")
     print("| method | ice | frames/s | ms per frame | " + " | ".join(f"{s} ms" for s in STAGES)

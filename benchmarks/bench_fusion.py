@@ -23,6 +23,7 @@ from icenav.config import FusionConfig  # noqa: E402
 from icenav.core.geometry import euler_zyx_to_matrix, rot_z, se3  # noqa: E402
 from icenav.core.types import ALL_AXES, SONAR_AXES, Motion  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
+from machine import line as machine_line  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -141,6 +142,7 @@ def main():
             r = run_mode(mode, n)
             rows.append(r)
             print(r, flush=True)
+    print(f"\n{machine_line()}")
     print("\n| mode | nodes | wall s | nodes/s wall (>= 2000) | nodes per CPU-s | RSS growth MB | process peak MB | iSAM2 update median / p99 ms |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:

@@ -20,6 +20,7 @@ from icenav.config import MappingConfig  # noqa: E402
 from icenav.mapping import clusters, fused, hue, texture  # noqa: E402
 from icenav.mapping.flatfield import region_candidates  # noqa: E402
 from icenav.mapping.frame import FrameMapper  # noqa: E402
+from machine import line as machine_line  # noqa: E402
 
 
 def frames(n: int) -> list[np.ndarray]:
@@ -77,6 +78,7 @@ def main():
     both = timed(lambda k: fm.process(imgs[k], feats[k]), range(len(imgs)))
     own = timed(lambda k: fm.process(imgs[k]), range(len(imgs)))
     n_pts = np.array([len(F) for F in feats])
+    print(f"\n{machine_line()}")
     print(f"\nmapping on one core, {len(imgs)} frames of {imgs[0].shape[1]}x{imgs[0].shape[0]} across the four ice types "
           f"(features per frame: median {int(np.median(n_pts))}, max {n_pts.max()})\n")
     print("| stage | ms per frame | frames/s |")

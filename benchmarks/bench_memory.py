@@ -17,6 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from machine import line as machine_line
+
 
 def main():
     ap = argparse.ArgumentParser()
@@ -38,6 +40,7 @@ def main():
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     frames = sum(1 for _ in out.rglob("[0-9]" * 6 + ".png"))
     size_gb = sum(p.stat().st_size for p in out.rglob("*") if p.is_file()) / 1e9
+    print(f"\n{machine_line()}")
     print("\n| scenario | distance | frames | wall (s) | frames/s | peak RSS (MB) | on disk (GB) | budget < 2048 MB |")
     print("|---|---|---|---|---|---|---|---|")
     dist = f"{args.distance:g} m" if args.distance else "full"

@@ -25,6 +25,7 @@ from icenav.sim.camera import CameraRenderer  # noqa: E402
 from icenav.sim.mission import camera_spec, sonar_spec  # noqa: E402
 from icenav.sim.sonar import SonarRenderer  # noqa: E402
 from icenav.sim.world import IceWorld  # noqa: E402
+from machine import line as machine_line  # noqa: E402
 
 
 def fps(render, poses):
@@ -56,6 +57,7 @@ def main():
     moving = [se3(np.eye(3), [200.0 + 0.25 * i, 0.0, z]) for i in range(n)]
     rows.append((f"sonar {g.n_beams} beams x {g.n_bins} bins", fps(lambda T, i=0: s.render(T, i), still),
                  fps(lambda T, i=0: s.render(T, i), moving)))
+    print(f"\n{machine_line()}")
     print(f"\nrendering on one core, {n} frames each (budget >= 15 frames/s)\n")
     print(f"| {'sensor':32s} | steady (fr/s) | moving (fr/s) | budget |")
     print(f"|{'-' * 34}|{'-' * 15}|{'-' * 15}|{'-' * 8}|")

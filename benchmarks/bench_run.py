@@ -12,6 +12,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from machine import line as machine_line
+
 CACHE = Path(tempfile.gettempdir()) / "icenav-bench-run"
 
 CHILD = r"""
@@ -62,7 +64,7 @@ def main():
             if out.returncode != 0:
                 sys.exit(out.stderr)
             rows.append((label, json.loads(out.stdout.strip().splitlines()[-1])))
-    print(f"\ndataset {ds}")
+    print(f"\ndataset {ds}; {machine_line()}")
     print("| run | frames | mission s | wall s | x real time | frames/s | peak RSS MB | budget 3x |")
     print("|---|---|---|---|---|---|---|---|")
     for label, r in rows:

@@ -19,6 +19,7 @@ from icenav.core.geometry import se3  # noqa: E402
 from icenav.sim.sonar import SonarRenderer, SonarSpec  # noqa: E402
 from icenav.sim.world import IceWorld  # noqa: E402
 from icenav.sonar.odometry import ESTIMATORS, make_estimator  # noqa: E402
+from machine import line as machine_line  # noqa: E402
 
 
 def main():
@@ -30,6 +31,7 @@ def main():
     r = SonarRenderer(w, SonarSpec())
     g = r.spec.geometry
     frames = [r.render(se3(np.eye(3), [100 + 0.25 * i, 0.0, w.ice_draft + 2.5]), i)[0] for i in range(args.pairs + 1)]
+    print(f"\n{machine_line()}")
     print(f"\nsonar odometry on one core, {args.pairs} pairs of {g.n_beams} beams x {g.n_bins} bins (budget >= 30 pairs/s)\n")
     print("| method | pairs/s | ms per pair | valid | budget (speed and >= 90 % valid) |")
     print("|---|---|---|---|---|")
