@@ -107,7 +107,6 @@ class TruthProjector:
             out[a.id] = TruthView(a.id, area, (x0, y0, x1 - x0, y1 - y0), mm)
         return out
 
-
     def ice_mix(self, T_world_cam: np.ndarray) -> dict[str, float] | None:
         """Share of each ice type in the frame's view (blend weights averaged over a 32 x 24 grid of the
         usable pixels, projected onto the ice plane), or None when unknown or nothing is in view.  Near

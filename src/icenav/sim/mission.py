@@ -235,11 +235,9 @@ _worker: dict = {}
 
 
 def _worker_start(config: dict, root: str) -> None:
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"
     import cv2
 
-    cv2.setNumThreads(1)
+    cv2.setNumThreads(1)  # the workers fill the cores; OpenCV's own threads would only contend
     _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)))
     _worker["root"] = Path(root)
 
