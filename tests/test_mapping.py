@@ -59,14 +59,26 @@ def test_point_cover_of_the_three_cases():
     assert even > 10 * few and even > 10 * packed
 
 
-def test_coverage_mask_distance_transform_equals_drawing():
+@pytest.mark.parametrize("radius", [1, 7, 20])
+def test_coverage_mask_row_runs_equal_the_euclidean_discs(radius):
+    # many features (the row-run path) against the definition, discs cut by every frame edge included
     rng = np.random.default_rng(3)
-    pts = rng.uniform(0, 600, (1500, 2))
-    drawn = np.zeros((H, W), np.uint8)
-    for x, y in np.round(pts).astype(int):
-        if x < W and y < H:
-            cv2.circle(drawn, (int(x), int(y)), 20, 1, -1)
-    assert np.array_equal(coverage_mask(pts, (H, W), 20), drawn)
+    pts = rng.uniform(-30, 670, (1500, 2))
+    p = np.round(pts).astype(int)
+    p = p[(p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)]
+    seeds = np.zeros((H + 2 * radius, W + 2 * radius), bool)
+    seeds[p[:, 1] + radius, p[:, 0] + radius] = True
+    want = np.zeros((H, W), bool)  # a pixel is covered when a seed lies at an offset inside the disc
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            if dx * dx + dy * dy <= radius * radius:
+                want |= seeds[radius + dy:radius + dy + H, radius + dx:radius + dx + W]
+    want = want.astype(np.uint8)
+    assert np.array_equal(coverage_mask(pts, (H, W), radius), want)
+    # and the drawing path (few features) gives the same discs
+    few = pts[:150]
+    drawn = coverage_mask(few, (H, W), radius)
+    assert np.array_equal(drawn, coverage_mask(np.vstack([few] * 2), (H, W), radius))  # 300: row runs
 
 
 def test_point_cover_ignores_the_static_mask_area():

@@ -13,6 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..core.robust import mad_sigma, median
 from ..core.types import Detection
 from .hue import label
 
@@ -51,8 +52,8 @@ def spread(ratio: np.ndarray, usable: np.ndarray | None = None) -> tuple[float, 
     v = ratio if usable is None else ratio[usable > 0]
     if v.size == 0:
         return 0.0, float("nan")
-    med = float(np.median(v))
-    return med, 1.4826 * float(np.median(np.abs(v - med)))
+    med = median(v)
+    return med, mad_sigma(v, med)
 
 
 def region_candidates(ratio: np.ndarray, scale: int, cfg, usable: np.ndarray | None = None) -> list[Detection]:

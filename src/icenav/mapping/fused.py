@@ -18,6 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..core.robust import mad_sigma, median
 from ..core.types import Detection
 from .hue import close, components, label, min_area_px
 
@@ -37,14 +38,14 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     cb = (R + G - 2 * B) * np.float32(1 / np.sqrt(6))
     c = np.hypot(ca, cb)
     step = max(1, c.size // 20000)
-    med = float(np.median(c.ravel()[::step] if usable is None else c[usable > 0][::step]))
+    med = median(c.ravel()[::step] if usable is None else c[usable > 0][::step])
     sel = c > med if usable is None else (c > med) & (usable > 0)
     u = np.array([ca[sel].sum(), cb[sel].sum()], float)
     u /= max(np.linalg.norm(u), 1e-9)
     cross = ca * np.float32(-u[1]) + cb * np.float32(u[0])
     along = ca * np.float32(u[0]) + cb * np.float32(u[1])
     s = cross.ravel()[:: max(1, cross.size // 20000)]
-    sigma = max(1.4826 * float(np.median(np.abs(s - np.median(s)))), 0.25)
+    sigma = max(mad_sigma(s), 0.25)
     m = ((np.abs(cross) > cfg.colour_k * sigma) | (along < -cfg.colour_k * sigma)).astype(np.uint8)
     return m if usable is None else m & (usable > 0).astype(np.uint8)
 
@@ -72,7 +73,7 @@ def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     if u is not None:
         r *= u
     step = max(1, r.size // 20000)
-    typical = float(np.median(np.abs(r.ravel()[::step] if usable is None else r[usable > 0][::step])))
+    typical = median(np.abs(r.ravel()[::step] if usable is None else r[usable > 0][::step]))
     cap = np.float32(cfg.noise_clip * typical)
     win = (cfg.noise_window, cfg.noise_window)
     # the Gaussian background misses the curvature of the lamp's falloff (vignetted corners come out

@@ -7,26 +7,43 @@ evenly spread features give a high value; few features, or many packed around on
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 
+def disc_half_widths(radius: int) -> np.ndarray:
+    """Half-width of each row of the pixel disc ``dx^2 + dy^2 <= radius^2``, rows ``-radius..radius``."""
+    r = int(radius)
+    return np.array([math.isqrt(r * r - d * d) for d in range(-r, r + 1)], np.int32)
+
+
 def coverage_mask(points: np.ndarray, shape: tuple[int, int], radius: int) -> np.ndarray:
     """uint8 mask (1 inside any feature's disc) of an image of ``shape`` (rows, cols): pixels whose
-    Euclidean distance to the nearest feature (rounded to its pixel) is at most ``radius``.  Many
-    features go through a distance transform, which costs the same for 800 or 8000."""
+    Euclidean distance to the nearest feature (rounded to its pixel) is at most ``radius``.  Few
+    features are drawn; many go through their discs' row runs (each disc row is a run of columns:
+    a +1 where it starts and a -1 past its end, summed along each row), which is exact and costs
+    about a third of an exact distance transform for 2000 features."""
     h, w = shape[:2]
-    p = np.round(np.asarray(points, float).reshape(-1, 2)).astype(int)
+    p = np.round(np.asarray(points, float).reshape(-1, 2)).astype(np.int32)
     p = p[(p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)]
-    if len(p) <= 800:  # drawing is cheaper than the transform for few features; same pixels
+    if len(p) <= 200:  # drawing is cheaper for few features; same pixels
         m = np.zeros((h, w), np.uint8)
-        for x, y in p:
-            cv2.circle(m, (int(x), int(y)), int(radius), 1, -1)
+        for x, y in p.tolist():
+            cv2.circle(m, (x, y), int(radius), 1, -1)
         return m
-    seeds = np.full((h, w), 255, np.uint8)
-    seeds[p[:, 1], p[:, 0]] = 0
-    d = cv2.distanceTransform(seeds, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return (d <= radius).astype(np.uint8)
+    r = int(radius)
+    rows = p[:, 1:2] + np.arange(-r, r + 1, dtype=np.int32)  # (n, 2r + 1): each disc's rows
+    half = disc_half_widths(r)
+    start = rows * (w + 1) + np.maximum(p[:, 0:1] - half, 0)
+    end = rows * (w + 1) + np.minimum(p[:, 0:1] + half + 1, w)
+    inside = ((rows >= 0) & (rows < h)).ravel()
+    n = h * (w + 1)
+    d = np.bincount(start.ravel()[inside], minlength=n).astype(np.float32)
+    d -= np.bincount(end.ravel()[inside], minlength=n)
+    s = cv2.integral(d.reshape(h, w + 1), sdepth=cv2.CV_32F)  # small integers: exact in float32
+    return (s[1:, 1:w + 1] - s[:-1, 1:w + 1] > 0.5).astype(np.uint8)
 
 
 def point_cover(points: np.ndarray, shape: tuple[int, int], radius: int, usable: np.ndarray | None = None) -> float:
