@@ -16,7 +16,7 @@ from ..core.types import Detection
 def kmeans(points: np.ndarray, k: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """(labels (N,), centres (k, 2)) of k-means++ on ``points``; deterministic in ``seed``."""
     cv2.setRNGSeed(seed)
-    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 0.2)
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 20, 1.0)  # centres settled to 1 px (the box is S = 30 px)
     _, labels, centres = cv2.kmeans(np.asarray(points, np.float32), k, None, crit, 1, cv2.KMEANS_PP_CENTERS)
     return labels.ravel(), centres
 

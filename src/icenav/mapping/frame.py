@@ -105,7 +105,7 @@ class FrameMapper:
             return f"unsupported image ({image.dtype}, {image.ndim} dims)"
         if self.shape is not None and image.shape[:2] != tuple(self.shape):
             return f"wrong size {image.shape[1]}x{image.shape[0]} (calibration: {self.shape[1]}x{self.shape[0]})"
-        m = float(image.mean())
+        m = float(np.mean(cv2.mean(image)[: 1 if image.ndim == 2 else image.shape[2]]))  # ~10x numpy's speed
         if m < 3 or m > 252:
             return "black or saturated frame"
         return ""
@@ -125,7 +125,7 @@ class FrameMapper:
         nb = float("nan")
         if not is_grayscale(image):
             hsv = cv2.cvtColor(image, cv2.COLOR_BGR2HSV)
-            hue = hsv[..., 0]
+            hue = cv2.extractChannel(hsv, 0)  # contiguous: OpenCV's calls take it without a copy each
             outside = outside_band(hue, cfg.blue_low, cfg.blue_high)
             nb = non_blue_percent(hue, cfg.blue_low, cfg.blue_high, usable, outside)
             dets["local-max"] = local_max_detections(hue, cfg, usable)

@@ -29,18 +29,19 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     (or chroma opposite to the ice's).  Unlike a fixed hue band
     this measures colour in units of the noise: the hue of a dark or grey pixel (vignetted corners,
     shadows) is noise, the cross-hue chroma of one is small."""
-    f = image.astype(np.float32)
-    if cfg.colour_blur > 0:
-        f = cv2.GaussianBlur(f, (0, 0), cfg.colour_blur)
-    B, G, R = f[..., 0], f[..., 1], f[..., 2]
-    # opponent chroma plane (linear in the pixel values, so no hue quantisation)
+    B, G, R = (p.astype(np.float32) for p in cv2.split(image))
+    # opponent chroma plane (linear in the pixel values, so no hue quantisation), blurred after the
+    # projection (the same as blurring the colours first: two planes to blur instead of three)
     ca = (R - G) * np.float32(1 / np.sqrt(2))
     cb = (R + G - 2 * B) * np.float32(1 / np.sqrt(6))
-    c = np.hypot(ca, cb)
+    if cfg.colour_blur > 0:
+        ca, cb = (cv2.GaussianBlur(x, (0, 0), cfg.colour_blur) for x in (ca, cb))
+    c = cv2.magnitude(ca, cb)
     step = max(1, c.size // 20000)
     med = median(c.ravel()[::step] if usable is None else c[usable > 0][::step])
-    sel = c > med if usable is None else (c > med) & (usable > 0)
-    u = np.array([ca[sel].sum(), cb[sel].sum()], float)
+    sel = (c > med).view(np.uint8) if usable is None else ((c > med) & (usable > 0)).view(np.uint8)
+    # the ice's chroma direction: the mean chroma of the more colourful half
+    u = np.array(cv2.mean(ca, sel)[:1] + cv2.mean(cb, sel)[:1], float) if cv2.countNonZero(sel) else np.zeros(2)
     u /= max(np.linalg.norm(u), 1e-9)
     cross = ca * np.float32(-u[1]) + cb * np.float32(u[0])
     along = ca * np.float32(u[0]) + cb * np.float32(u[1])
@@ -128,18 +129,19 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
         n, lab, stats, cents = label(close(low, 2))
         if n <= 1:
             continue
-        peak = np.zeros(n, np.float32)
-        np.maximum.at(peak, lab.ravel(), zz.ravel())
-        for j in range(1, n):
-            x, y, w, h, area = (int(v) for v in stats[j])
-            if peak[j] <= cfg.contrast_k or area < cfg.contrast_min_area_px:
+        for j in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= cfg.contrast_min_area_px):
+            if j == 0:
                 continue
+            x, y, w, h, area = (int(v) for v in stats[j])
             comp = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
+            peak = float(zz[y:y + h, x:x + w][comp > 0].max())
+            if peak <= cfg.contrast_k:
+                continue
             shape = shape_of(comp, (x, y, w, h), z.shape, cfg)
             cs, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y]
             out.append(Detection("fused", (x, y, w, h), (float(cents[j][0]), float(cents[j][1])), float(area), hull,
-                                 score=float(peak[j]), evidence=(f"{name}-{shape}",)))
+                                 score=peak, evidence=(f"{name}-{shape}",)))
     return out
 
 

@@ -17,20 +17,21 @@ _KERNEL = np.ones((3, 3), np.uint8)
 
 
 def outside_band(hue: np.ndarray, low: int, high: int) -> np.ndarray:
-    """bool mask of pixels whose hue is outside the blue band [low, high]."""
-    return (hue < low) | (hue > high)
+    """uint8 mask (1) of pixels whose hue is outside the blue band [low, high]."""
+    inside = cv2.inRange(np.ascontiguousarray(hue), int(low), int(high))
+    return cv2.threshold(inside, 0, 1, cv2.THRESH_BINARY_INV)[1]
 
 
 def non_blue_percent(hue: np.ndarray, low: int, high: int, usable: np.ndarray | None = None,
                      outside: np.ndarray | None = None) -> float:
     """Figure 64: % of the (usable) pixels whose hue is outside the blue band (``outside``: that mask,
     when already computed)."""
-    nb = outside_band(hue, low, high) if outside is None else outside
+    nb = (outside_band(hue, low, high) if outside is None else outside).astype(np.uint8, copy=False)
     if usable is None:
-        return 100.0 * float(nb.mean())
-    u = usable > 0
-    n = int(u.sum())
-    return 100.0 * float(nb[u].sum()) / n if n else 0.0
+        return 100.0 * cv2.countNonZero(nb) / nb.size
+    u = (usable > 0).astype(np.uint8)
+    n = cv2.countNonZero(u)
+    return 100.0 * cv2.countNonZero(nb & u) / n if n else 0.0
 
 
 def close(mask: np.ndarray, times: int) -> np.ndarray:
