@@ -147,15 +147,15 @@ def _noise(r: list, roll: float, pitch: float, idx: list[int], cov) -> gtsam.noi
     square-root information are worked out as Python floats (numpy's per-call overhead would dominate)."""
     n = len(idx)
     c = np.asarray(cov, float)
-    cl = c.tolist()
-    d = [cl[i][i] for i in range(n)] if c.shape == (n, n) else []
-    if len(d) != n or not all(0 < v < math.inf for v in d) or not all(math.isfinite(v) for row in cl for v in row):
-        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {cl}")
+    ok = c.shape == (n, n) and bool(np.isfinite(c).all())
+    d = c.diagonal().tolist() if ok else []
+    if not ok or not all(v > 0 for v in d):
+        raise ValueError(f"covariance of {n} axes must be finite with positive variances, got {c.tolist()}")
     e_inv = _body_to_euler_rates(roll, pitch) if roll or pitch else _IDENTITY3
     zero = [0.0, 0.0, 0.0]
     # row k of M: our axis k from the factor's tangent (omega, u): translation Rm u, angles E^-1 omega
     M = [zero + r[k] if k < 3 else e_inv[k - 3] + zero for k in idx]
-    if all(v == 0.0 for i, row in enumerate(cl) for j, v in enumerate(row) if i != j):  # diagonal
+    if np.count_nonzero(c) == n:  # diagonal (its n variances are the only nonzeros)
         sd = [math.sqrt(v) for v in d]
         rows = [[v / sd[i] for v in M[i]] for i in range(n)]
     else:
