@@ -19,6 +19,7 @@ from ..config import SimulationConfig
 from ..core.errors import ConfigError
 from ..core.geometry import wrap_angle
 from ..core.lens import CameraIntrinsics
+from ..core.threads import single_threaded_children
 from ..core.types import Trajectory
 from ..io.dataset import DatasetWriter, frame_file
 from ..io.files import write_yaml
@@ -264,28 +265,30 @@ def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tu
     size = int(np.clip(len(jobs) // (n_workers * 8), 8, 64))
     chunks = [jobs[k:k + size] for k in range(0, len(jobs), size)]
     results: list = [None] * len(chunks)
-    pool = ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_worker_start,
-                               initargs=(cfg.model_dump(mode="json"), str(writer.tmp)))
-    try:
-        pending = {pool.submit(_worker_chunk, c): k for k, c in enumerate(chunks)}
-        done_frames = 0
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                k = pending.pop(f)
-                try:
-                    results[k] = f.result()
-                except BrokenProcessPool:
-                    raise RuntimeError("a simulation worker process died; a script that simulates must start under "
-                                       "`if __name__ == \"__main__\":` (workers are spawned and import it again), "
-                                       "or pass workers=1") from None
-                done_frames += len(chunks[k])
-                if progress is not None:
-                    progress(done_frames, len(jobs))
-    except BaseException:
-        pool.shutdown(wait=True, cancel_futures=True)
-        raise
-    pool.shutdown(wait=True)
+    # workers start as chunks are submitted; they must find one BLAS thread each in their environment
+    with single_threaded_children():
+        pool = ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_worker_start,
+                                   initargs=(cfg.model_dump(mode="json"), str(writer.tmp)))
+        try:
+            pending = {pool.submit(_worker_chunk, c): k for k, c in enumerate(chunks)}
+            done_frames = 0
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    k = pending.pop(f)
+                    try:
+                        results[k] = f.result()
+                    except BrokenProcessPool:
+                        raise RuntimeError("a simulation worker process died; a script that simulates must start under "
+                                           "`if __name__ == \"__main__\":` (workers are spawned and import it again), "
+                                           "or pass workers=1") from None
+                    done_frames += len(chunks[k])
+                    if progress is not None:
+                        progress(done_frames, len(jobs))
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
     labels = []
     for chunk, res in zip(chunks, results):
         for job, label in zip(chunk, res):
