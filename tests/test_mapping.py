@@ -8,7 +8,7 @@ import pytest
 
 from icenav.config import MappingConfig
 from icenav.core.lens import CameraIntrinsics
-from icenav.mapping.clusters import dense_clusters
+from icenav.mapping.clusters import dense_clusters, kmeans
 from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
 from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
 from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
@@ -116,6 +116,27 @@ def test_dense_knot_of_features_is_an_anomaly_and_even_texture_is_not(seed):
 
 
 # --- hue (sections 6.2.3-6.2.4) ----------------------------------------------------------------------
+def test_kmeans_recovers_separated_groups_and_is_a_lloyd_fixed_point():
+    rng = np.random.default_rng(5)
+    centres = np.array([[60, 60], [300, 80], [580, 60], [120, 400], [400, 300], [600, 420]], float)
+    pts = np.vstack([c + rng.normal(0, 6, (40, 2)) for c in centres])
+    labels, got = kmeans(pts, len(centres))
+    # each true group is one cluster, its centre the group's mean
+    for g in range(len(centres)):
+        mine = labels[g * 40:(g + 1) * 40]
+        assert len(set(mine.tolist())) == 1
+        assert np.allclose(got[mine[0]], pts[g * 40:(g + 1) * 40].mean(0), atol=1e-3)
+    # Lloyd's fixed point: every point is nearest its own centre
+    d = ((pts[:, None, :] - got[None]) ** 2).sum(2)
+    assert np.array_equal(d.argmin(1), labels)
+    # deterministic in the seed, whatever came before
+    again, _ = kmeans(pts, len(centres))
+    assert np.array_equal(again, labels)
+    # all points the same: k clusters on one spot, no error
+    lab1, c1 = kmeans(np.full((30, 2), 7.0), 3)
+    assert np.allclose(c1, 7.0) and lab1.shape == (30,)
+
+
 def test_pure_ice_hues_give_zero_non_blue_and_no_detection():
     img = ice_image()
     hue = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)[..., 0]
