@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .core.robust import MAD_TO_SIGMA
 from .io.files import atomic_write_text, write_png, write_yaml
 from .io.geo import anomalies_feature_collection, coco_document, write_geojson
 from .io.tables import number_or_dash as _f, write_csv
@@ -80,7 +81,7 @@ def frames_of_interest(fused_anoms, per_frame, top: int) -> list[list]:
             half = max(5, n // 100)
             base = np.array([np.median(v[max(0, k - 10 * half):k + 10 * half]) for k in range(0, n, half)])
             base = np.repeat(base, half)[:n]
-            mad = 1.4826 * np.median(np.abs(v - base)) + 1e-9
+            mad = MAD_TO_SIGMA * np.median(np.abs(v - base)) + 1e-9
             hi = v - base > max(floor, 6 * mad)
             for k in np.flatnonzero(hi):
                 lo_, up_ = max(0, k - half), min(n, k + half + 1)

@@ -33,6 +33,8 @@ from collections import deque
 import cv2
 import numpy as np
 
+from ..core.robust import mad_sigma
+
 
 class SequenceFlat:
     """The mean of the last ``frames`` small frames before the newest two (the pair being estimated).
@@ -94,7 +96,7 @@ def contrast(d: np.ndarray, mask: np.ndarray) -> float:
     v = d[mask > 0]
     if v.size == 0:
         return float("inf")
-    return float(1.4826 * np.median(np.abs(v - np.median(v))))
+    return mad_sigma(v)
 
 
 def align(d0: np.ndarray, d1: np.ndarray, mask: np.ndarray, start: np.ndarray | None, iterations: int,

@@ -29,4 +29,4 @@ def mad_sigma(x: np.ndarray, centre: float | None = None) -> float:
     """``MAD_TO_SIGMA`` times the median absolute deviation of ``x`` from ``centre`` (its median)."""
     v = np.asarray(x)
     c = median(v) if centre is None else centre
-    return MAD_TO_SIGMA * median(np.abs(v - v.dtype.type(c)) if v.dtype.kind == "f" else np.abs(v - c))
+    return MAD_TO_SIGMA * median(np.abs(v - c))  # a Python float keeps a float array's precision

@@ -129,9 +129,7 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
         n, lab, stats, cents = label(close(low, 2))
         if n <= 1:
             continue
-        for j in np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= cfg.contrast_min_area_px):
-            if j == 0:
-                continue
+        for j in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.contrast_min_area_px) + 1:  # 0: background
             x, y, w, h, area = (int(v) for v in stats[j])
             comp = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
             peak = float(zz[y:y + h, x:x + w][comp > 0].max())
