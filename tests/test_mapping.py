@@ -13,7 +13,7 @@ from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
 from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
 from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
 from icenav.mapping.hue import (blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
-from icenav.mapping.texture import coverage_mask, ice_class, point_cover
+from icenav.mapping.texture import DRAW_MAX, coverage_mask, ice_class, point_cover
 
 H, W = 480, 640
 CFG = MappingConfig()
@@ -59,26 +59,31 @@ def test_point_cover_of_the_three_cases():
     assert even > 10 * few and even > 10 * packed
 
 
-@pytest.mark.parametrize("radius", [1, 7, 20])
-def test_coverage_mask_row_runs_equal_the_euclidean_discs(radius):
-    # many features (the row-run path) against the definition, discs cut by every frame edge included
-    rng = np.random.default_rng(3)
-    pts = rng.uniform(-30, 670, (1500, 2))
+def euclidean_cover(pts, radius):
+    """The definition: a pixel is covered when a feature (rounded to its pixel) lies at an offset inside
+    the disc."""
     p = np.round(pts).astype(int)
     p = p[(p[:, 0] >= 0) & (p[:, 0] < W) & (p[:, 1] >= 0) & (p[:, 1] < H)]
     seeds = np.zeros((H + 2 * radius, W + 2 * radius), bool)
     seeds[p[:, 1] + radius, p[:, 0] + radius] = True
-    want = np.zeros((H, W), bool)  # a pixel is covered when a seed lies at an offset inside the disc
+    want = np.zeros((H, W), bool)
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
             if dx * dx + dy * dy <= radius * radius:
                 want |= seeds[radius + dy:radius + dy + H, radius + dx:radius + dx + W]
-    want = want.astype(np.uint8)
-    assert np.array_equal(coverage_mask(pts, (H, W), radius), want)
-    # and the drawing path (few features) gives the same discs
-    few = pts[:150]
-    drawn = coverage_mask(few, (H, W), radius)
-    assert np.array_equal(drawn, coverage_mask(np.vstack([few] * 2), (H, W), radius))  # 300: row runs
+    return want.astype(np.uint8)
+
+
+@pytest.mark.parametrize("radius", [1, 7, 20])
+def test_coverage_mask_both_paths_equal_the_euclidean_discs(radius):
+    # the row-run path (more than DRAW_MAX features in the frame) and the drawing path (fewer) against
+    # the definition, discs cut by every frame edge included
+    rng = np.random.default_rng(3)
+    many = rng.uniform(-30, 670, (2 * DRAW_MAX, 2))
+    assert int(((many >= -0.5) & (many < [W - 0.5, H - 0.5])).all(1).sum()) > DRAW_MAX
+    assert np.array_equal(coverage_mask(many, (H, W), radius), euclidean_cover(many, radius))
+    few = many[: DRAW_MAX // 2]
+    assert np.array_equal(coverage_mask(few, (H, W), radius), euclidean_cover(few, radius))
 
 
 def test_point_cover_ignores_the_static_mask_area():

@@ -77,17 +77,13 @@ def hue_histogram(hue: np.ndarray, usable: np.ndarray | None = None) -> np.ndarr
 def local_max_hues(hist: np.ndarray, low: int, high: int, share_low: float, share_high: float) -> list[int]:
     """Figure 67's candidate hues: local maxima of the histogram outside the blue band and off 0 and
     179, holding between ``share_low`` and ``share_high`` of the pixels."""
-    total = max(int(hist.sum()), 1)
-    out = []
-    for i in range(1, 179):
-        if low <= i <= high:
-            continue
-        share = hist[i] / total
-        if share < share_low or share > share_high:
-            continue
-        if hist[i] > hist[i - 1] and hist[i] > hist[i + 1]:
-            out.append(i)
-    return out
+    h = np.asarray(hist, np.int64)
+    total = max(int(h.sum()), 1)
+    i = np.arange(1, 179)
+    c = h[1:179]
+    share = c / total
+    keep = ((i < low) | (i > high)) & (share >= share_low) & (share <= share_high) & (c > h[:178]) & (c > h[2:180])
+    return [int(v) for v in i[keep]]
 
 
 def local_max_detections(hue: np.ndarray, cfg, usable: np.ndarray | None = None) -> list[Detection]:

@@ -13,6 +13,11 @@ import cv2
 import numpy as np
 
 
+#: up to this many features the discs are drawn: cheaper than the row runs' fixed cost (2026-12-22, the
+#: bench frames with a warm heap: 900 features 2.4 ms drawn against 3.6 ms by runs, 2000: 5.1 against 4.4)
+DRAW_MAX = 1000
+
+
 def disc_half_widths(radius: int) -> np.ndarray:
     """Half-width of each row of the pixel disc ``dx^2 + dy^2 <= radius^2``, rows ``-radius..radius``."""
     r = int(radius)
@@ -28,7 +33,7 @@ def coverage_mask(points: np.ndarray, shape: tuple[int, int], radius: int) -> np
     h, w = shape[:2]
     p = np.round(np.asarray(points, float).reshape(-1, 2)).astype(np.int32)
     p = p[(p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)]
-    if len(p) <= 200:  # drawing is cheaper for few features; same pixels
+    if len(p) <= DRAW_MAX:  # same pixels
         m = np.zeros((h, w), np.uint8)
         for x, y in p.tolist():
             cv2.circle(m, (x, y), int(radius), 1, -1)
