@@ -51,6 +51,22 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     return m if usable is None else m & (usable > 0).astype(np.uint8)
 
 
+def odd_pad(a: np.ndarray, n: int) -> np.ndarray:
+    """``np.pad(a, n, mode="reflect", reflect_type="odd")`` of a 2-D array, bit for bit, at half its cost:
+    each padded value is twice the edge minus its mirror image, rows first, then columns (corners
+    from the padded rows)."""
+    h, w = a.shape
+    if n <= 0 or n >= min(h, w):
+        return np.pad(a, n, mode="reflect", reflect_type="odd")
+    p = np.empty((h + 2 * n, w + 2 * n), a.dtype)
+    p[n:n + h, n:n + w] = a
+    np.subtract(2 * a[0], a[n:0:-1], out=p[:n, n:n + w])
+    np.subtract(2 * a[-1], a[-2:-n - 2:-1], out=p[n + h:, n:n + w])
+    np.subtract(2 * p[:, n:n + 1], p[:, 2 * n:n:-1], out=p[:, :n])
+    np.subtract(2 * p[:, n + w - 1:n + w], p[:, n + w - 2:w - 2:-1], out=p[:, n + w:])
+    return p
+
+
 def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
     """Each pixel's ratio to the local background (a Gaussian of ``contrast_scale`` px) minus one, less
     its local robust mean, in local sigmas.  The sigma is the local mean absolute ratio over a wider window (each pixel's share
@@ -65,12 +81,15 @@ def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     # into a ridge and make every border look dark
     pad = int(3 * cfg.contrast_scale) + 1
     if u is None:
-        bg = cv2.GaussianBlur(np.pad(g, pad, mode="reflect", reflect_type="odd"), (0, 0), cfg.contrast_scale)[pad:-pad, pad:-pad]
+        bg = cv2.GaussianBlur(odd_pad(g, pad), (0, 0), cfg.contrast_scale)[pad:-pad, pad:-pad]
     else:
         up = np.pad(u, pad, mode="reflect")
-        num = cv2.GaussianBlur(np.pad(g, pad, mode="reflect", reflect_type="odd") * up, (0, 0), cfg.contrast_scale)
+        num = cv2.GaussianBlur(odd_pad(g, pad) * up, (0, 0), cfg.contrast_scale)
         bg = (num / np.maximum(cv2.GaussianBlur(up, (0, 0), cfg.contrast_scale), 1e-3))[pad:-pad, pad:-pad]
-    r = g / np.maximum(bg, 1.0) - 1.0
+    # in place from here on (the same operations, without a fresh array each)
+    r = np.maximum(bg, np.float32(1.0))  # contiguous
+    np.divide(g, r, out=r)
+    r -= np.float32(1.0)
     if u is not None:
         r *= u
     step = max(1, r.size // 20000)
@@ -85,8 +104,11 @@ def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
         return cv2.blur(x * u, win) / np.maximum(cv2.blur(u, win), 1e-3)
 
     r -= mean(np.clip(r, -cap, cap))
-    local = mean(np.minimum(np.abs(r), cap))
-    z = r / (1.25 * np.maximum(local, np.float32(0.5 * typical)))
+    t = np.abs(r)
+    local = mean(np.minimum(t, cap, out=t))
+    np.maximum(local, np.float32(0.5 * typical), out=local)
+    local *= np.float32(1.25)
+    z = np.divide(r, local, out=r)
     e = cfg.edge_px  # the outermost pixels are noisier (less blur support) and unreliable
     if e > 0:
         z[:e], z[-e:], z[:, :e], z[:, -e:] = 0, 0, 0, 0
