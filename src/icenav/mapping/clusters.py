@@ -33,16 +33,23 @@ def kmeans(points: np.ndarray, k: int, seed: int = 0, max_iter: int = 20, eps: f
     n = len(p)
     u = _uniforms(seed, max(64, 1 << (k - 1).bit_length()))[:k]
     x, y = p[:, 0].astype(np.float64), p[:, 1].astype(np.float64)
-    pick = [min(int(u[0] * n), n - 1)]
-    d2 = (x - x[pick[0]]) ** 2 + (y - y[pick[0]]) ** 2
+    i = min(int(u[0] * n), n - 1)
+    pick = [i]
+    d2 = (x - x[i]) ** 2 + (y - y[i]) ** 2
+    cs, dx, dy = np.empty(n), np.empty(n), np.empty(n)  # reused: the loop is numpy-call bound
     for j in range(1, k):
-        cs = np.cumsum(d2)
+        np.cumsum(d2, out=cs)
         if cs[-1] <= 0:  # every point is a centre already: the rest coincide
             pick += [pick[-1]] * (k - j)
             break
         i = min(int(np.searchsorted(cs, u[j] * cs[-1], side="right")), n - 1)
         pick.append(i)
-        np.minimum(d2, (x - x[i]) ** 2 + (y - y[i]) ** 2, out=d2)
+        np.subtract(x, x[i], out=dx)
+        np.multiply(dx, dx, out=dx)
+        np.subtract(y, y[i], out=dy)
+        np.multiply(dy, dy, out=dy)
+        np.add(dx, dy, out=dx)
+        np.minimum(d2, dx, out=d2)
     c = p[pick].astype(np.float64)
     ph = np.column_stack([p, np.ones(n, np.float32)])  # |p - c|^2 = |p|^2 + [p, 1] . [-2c, |c|^2]
 
