@@ -12,7 +12,7 @@ from icenav.mapping.clusters import dense_clusters, kmeans
 from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
 from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
 from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
-from icenav.mapping.hue import (blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
+from icenav.mapping.hue import (big_components, blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
 from icenav.mapping.texture import DRAW_MAX, coverage_mask, ice_class, point_cover
 
 H, W = 480, 640
@@ -424,3 +424,26 @@ def test_mapping_stream_settles_classes_as_frames_leave_its_window():
     assert got[:40] == ["first-year"] * 40 and got[40:80] == ["platelet"] * 40  # 2 s run settled at its middle
     assert got[80:230] == ["multi-year"] * 150  # 15 s: multi-year ice
     assert all(fm.texture_class == s for (_, _, fm), s in zip(out, seq))
+
+
+def test_big_components_equal_labelling_the_whole_frame():
+    # scattered pixels, and rings holding discs and other rings (components inside holes), at random
+    # sizes and thresholds: the same components, areas, masks and order as OpenCV's whole-frame labelling
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        h, w = (int(v) for v in rng.integers(5, 80, 2))
+        m = (rng.random((h, w)) < rng.uniform(0.05, 0.7)).astype(np.uint8)
+        if trial % 2:
+            m[:] = 0
+            for _ in range(int(rng.integers(1, 5))):
+                c, r = (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(2, 20))
+                cv2.circle(m, c, r, 1, int(rng.integers(1, 3)))
+                cv2.circle(m, c, r // 3, 1, -1)
+        min_area = int(rng.integers(1, 30))
+        n, lab, stats, cents = cv2.connectedComponentsWithStatsWithAlgorithm(m, 8, cv2.CV_32S, cv2.CCL_BBDT)
+        want = [j for j in range(1, n) if stats[j, cv2.CC_STAT_AREA] >= min_area]
+        got = big_components(m, min_area)
+        assert [tuple(int(v) for v in stats[j]) for j in want] == [(c.x, c.y, c.w, c.h, c.area) for c in got]
+        for j, c in zip(want, got):
+            assert np.allclose(cents[j], c.centroid, rtol=0, atol=1e-9)
+            assert np.array_equal(c.mask, (lab[c.y:c.y + c.h, c.x:c.x + c.w] == j).astype(np.uint8))

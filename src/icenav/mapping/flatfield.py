@@ -10,12 +10,14 @@ dome on platelet ice, whose own ridges raise the local noise above its rim.
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 from ..core.robust import mad_sigma, median
 from ..core.types import Detection
-from .hue import label
+from .hue import big_components
 
 
 class FlatField:
@@ -68,15 +70,10 @@ def region_candidates(ratio: np.ndarray, scale: int, cfg, usable: np.ndarray | N
         m = m.astype(np.uint8)
         if cv2.countNonZero(m) < min_area:
             continue
-        n, lab, stats, cents = label(m)
-        for j in range(1, n):
-            x, y, w, h, area = (int(v) for v in stats[j])
-            if area < min_area:
-                continue
-            comp = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
-            cs, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            hull = (cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y] + 0.5) * scale
-            out.append(Detection("fused", (x * scale, y * scale, w * scale, h * scale),
-                                 ((cents[j][0] + 0.5) * scale, (cents[j][1] + 0.5) * scale), float(area * scale * scale),
-                                 hull, score=float(np.abs(ratio[y:y + h, x:x + w][comp > 0]).max()), evidence=(name,)))
+        for c in big_components(m, math.ceil(min_area)):
+            cs, _ = cv2.findContours(c.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            hull = (cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [c.x, c.y] + 0.5) * scale
+            out.append(Detection("fused", (c.x * scale, c.y * scale, c.w * scale, c.h * scale),
+                                 ((c.centroid[0] + 0.5) * scale, (c.centroid[1] + 0.5) * scale), float(c.area * scale * scale),
+                                 hull, score=float(np.abs(ratio[c.y:c.y + c.h, c.x:c.x + c.w][c.mask > 0]).max()), evidence=(name,)))
     return out

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..core.robust import mad_sigma, median
 from ..core.types import Detection
-from .hue import close, components, label, min_area_px
+from .hue import big_components, close, components, min_area_px
 
 
 def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
@@ -148,19 +148,14 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
         low = cv2.morphologyEx((zz > 0.5 * cfg.contrast_k).astype(np.uint8), cv2.MORPH_OPEN, k)
         if cv2.countNonZero(low) < cfg.contrast_min_area_px:
             continue
-        n, lab, stats, cents = label(close(low, 2))
-        if n <= 1:
-            continue
-        for j in np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= cfg.contrast_min_area_px) + 1:  # 0: background
-            x, y, w, h, area = (int(v) for v in stats[j])
-            comp = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
-            peak = float(zz[y:y + h, x:x + w][comp > 0].max())
+        for c in big_components(close(low, 2), cfg.contrast_min_area_px):
+            peak = float(zz[c.y:c.y + c.h, c.x:c.x + c.w][c.mask > 0].max())
             if peak <= cfg.contrast_k:
                 continue
-            shape = shape_of(comp, (x, y, w, h), z.shape, cfg)
-            cs, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y]
-            out.append(Detection("fused", (x, y, w, h), (float(cents[j][0]), float(cents[j][1])), float(area), hull,
+            shape = shape_of(c.mask, (c.x, c.y, c.w, c.h), z.shape, cfg)
+            cs, _ = cv2.findContours(c.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [c.x, c.y]
+            out.append(Detection("fused", (c.x, c.y, c.w, c.h), c.centroid, float(c.area), hull,
                                  score=peak, evidence=(f"{name}-{shape}",)))
     return out
 

@@ -8,6 +8,9 @@ animals; the fused detector looks at brightness for those).
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
 import cv2
 import numpy as np
 
@@ -42,10 +45,47 @@ def close(mask: np.ndarray, times: int) -> np.ndarray:
     return m
 
 
-def label(mask: np.ndarray):
-    """(n, labels, stats, centroids) of the 8-connected components of a uint8 mask.  BBDT: the same
-    components as OpenCV's default, computed with statistics about 3x faster on one core."""
-    return cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+class Component(NamedTuple):
+    x: int
+    y: int
+    w: int
+    h: int
+    area: int
+    centroid: tuple[float, float]
+    #: uint8 mask (1) of the component over its bounding box
+    mask: np.ndarray
+
+
+def big_components(mask: np.ndarray, min_area: int) -> list[Component]:
+    """The 8-connected components of a uint8 mask with at least ``min_area`` pixels, in the order
+    OpenCV's BBDT labelling numbers them (its 2x2 blocks in raster order).  The masks here are sparse
+    (a hundred pixels of a frame, scattered): each component is found by its outer border
+    (``findContours``, whose 1-pixel borders are 8-connected), those whose bounding box is too small to
+    hold ``min_area`` pixels are dropped unlabelled, and the rest are labelled in their box alone.  The
+    same components, areas and masks as labelling the whole frame (tested against it), a third of its
+    cost on a frame's closed non-blue mask."""
+    cs, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    if hier is None:
+        return []
+    out = []
+    for c, link in zip(cs, hier[0]):
+        if link[3] != -1:  # the border of a hole (RETR_CCOMP puts every component's outer border on top)
+            continue
+        x, y, w, h = cv2.boundingRect(c)
+        if w * h < min_area:
+            continue
+        _, lab, stats, cents = cv2.connectedComponentsWithStatsWithAlgorithm(mask[y:y + h, x:x + w], 8, cv2.CV_32S, cv2.CCL_BBDT)
+        px, py = (int(v) for v in c[0, 0])  # the border starts at the component's first pixel
+        j = lab[py - y, px - x]
+        area = int(stats[j, cv2.CC_STAT_AREA])
+        if area < min_area:
+            continue
+        comp = (lab == j).astype(np.uint8)
+        by = y // 2  # BBDT's order: the first 2x2 block holding a pixel of the component
+        xs = np.flatnonzero(comp[max(0, 2 * by - y):2 * by + 2 - y].any(0))
+        out.append(((by, (int(xs[0]) + x) // 2), Component(x, y, w, h, area, (float(cents[j][0] + x), float(cents[j][1] + y)), comp)))
+    out.sort(key=lambda t: t[0])
+    return [t[1] for t in out]
 
 
 def components(mask: np.ndarray, min_area: float, detector: str, evidence: tuple[str, ...] = ()) -> list[Detection]:
@@ -53,16 +93,11 @@ def components(mask: np.ndarray, min_area: float, detector: str, evidence: tuple
     mask = mask.astype(np.uint8)
     if cv2.countNonZero(mask) <= min_area:
         return []
-    n, lab, stats, cents = label(mask)
     out = []
-    for j in range(1, n):
-        x, y, w, h, area = (int(v) for v in stats[j])
-        if area <= min_area:
-            continue
-        roi = (lab[y:y + h, x:x + w] == j).astype(np.uint8)
-        cs, _ = cv2.findContours(roi, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [x, y]
-        out.append(Detection(detector, (x, y, w, h), (float(cents[j][0]), float(cents[j][1])), float(area), hull,
+    for k in big_components(mask, math.floor(min_area) + 1):
+        cs, _ = cv2.findContours(k.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [k.x, k.y]
+        out.append(Detection(detector, (k.x, k.y, k.w, k.h), k.centroid, float(k.area), hull,
                              evidence=evidence or (detector,)))
     return out
 
