@@ -75,7 +75,10 @@ def main():
         ("fused: brightness cue", timed(lambda k: fused.brightness_candidates(fused.brightness_z(half[k], small), small), range(len(imgs)))),
         ("fused: lamp flat-field regions", timed(lambda k: region_candidates(fm.flat.ratio(fm.flat.small(grays[k])), fm.flat.scale, cfg), range(len(imgs)))),
     ]
-    both = timed(lambda k: fm.process(imgs[k], feats[k]), range(len(imgs)))
+    # the budget line: the median of 5 passes, with their spread (this machine's speed varies by 10-20 %
+    # from one minute to the next, mostly in memory-bound work that the speed index does not see)
+    passes = sorted(timed(lambda k: fm.process(imgs[k], feats[k]), range(len(imgs))) for _ in range(5))
+    both = passes[2]
     own = timed(lambda k: fm.process(imgs[k]), range(len(imgs)))
     n_pts = np.array([len(F) for F in feats])
     print(f"\n{machine_line()}")
@@ -85,7 +88,8 @@ def main():
     print("|---|---|---|")
     for name, dt in rows:
         print(f"| {name} | {dt * 1e3:.2f} | {1 / dt:.0f} |")
-    print(f"| **all detectors, features reused** (budget >= 60 frames/s) | {both * 1e3:.2f} | {1 / both:.0f} "
+    print(f"| **all detectors, features reused** (budget >= 60 frames/s; median of 5 passes, "
+          f"{1 / passes[-1]:.0f}-{1 / passes[0]:.0f} frames/s) | {both * 1e3:.2f} | {1 / both:.0f} "
           f"{'ok' if 1 / both >= 60 else 'MISSED'} |")
     print(f"| everything, features extracted here (`icenav map`) | {own * 1e3:.2f} | {1 / own:.0f} |")
 

@@ -447,3 +447,25 @@ def test_big_components_equal_labelling_the_whole_frame():
         for j, c in zip(want, got):
             assert np.allclose(cents[j], c.centroid, rtol=0, atol=1e-9)
             assert np.array_equal(c.mask, (lab[c.y:c.y + c.h, c.x:c.x + c.w] == j).astype(np.uint8))
+
+
+def test_wide_gaussian_is_the_gaussian_it_replaces():
+    # an impulse at each of the 2x2 phases of the half-resolution grid: unit mass and the width sigma
+    # (to 1 %); a smooth field: the exact blur's values to 1e-4 away from the borders; narrow: exact
+    from icenav.mapping.fused import wide_gaussian
+    yy, xx = np.mgrid[:201, :241]
+    for sigma in (4.0, 6.0, 9.0):
+        var, mass = [], []
+        for dy in (0, 1):
+            for dx in (0, 1):
+                x = np.zeros((201, 241), np.float32)
+                x[100 + dy, 120 + dx] = 1
+                y = wide_gaussian(x, sigma).astype(float)
+                mass.append(y.sum())
+                var.append([(y * (xx - 120 - dx) ** 2).sum() / y.sum(), (y * (yy - 100 - dy) ** 2).sum() / y.sum()])
+        assert abs(np.mean(mass) - 1) < 1e-3
+        assert np.allclose(np.sqrt(np.mean(var, 0)), sigma, rtol=0.01)
+    f = cv2.GaussianBlur(np.random.default_rng(0).normal(100, 20, (240, 320)).astype(np.float32), (0, 0), 2)
+    a, b = wide_gaussian(f, 6.0), cv2.GaussianBlur(f, (0, 0), 6.0)
+    assert np.abs(a / b - 1)[20:-20, 20:-20].max() < 1e-4
+    assert np.array_equal(wide_gaussian(f, 2.0), cv2.GaussianBlur(f, (0, 0), 2.0))

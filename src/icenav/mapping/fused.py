@@ -71,9 +71,10 @@ def wide_gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
     """``cv2.GaussianBlur(x, (0, 0), sigma)`` for a wide ``sigma`` (>= 4 px) at a fifth of its cost:
     blurred at half resolution and interpolated back.  Halving by 2x2 means (variance 1/4 px^2) and
     linear interpolation back (weights 3/4, 1/4 at +-1/2 px: variance 3/4 px^2) blur by 1 px^2 between
-    them, so the half-resolution Gaussian takes the rest, ``sqrt(sigma^2 - 1) / 2``.  On the bench
-    frames' brightness backgrounds (sigma 6) this moves the brightness cue's z by 0.002 in a median
-    frame and 0.02 at most (its threshold is 6); an odd size is cut back by nothing (resize)."""
+    them, so the half-resolution Gaussian takes the rest, ``sqrt(sigma^2 - 1) / 2`` (an impulse's
+    width, averaged over the four phases of the half grid, comes out 0.5 % wide; taking off more made
+    the result worse).  On the bench frames' brightness backgrounds (sigma 6) this moves the
+    brightness cue's z by 0.002 in a median frame and 0.02 at most (its threshold is 6), 1.5 -> 0.3 ms."""
     h, w = x.shape[:2]
     if sigma < 4 or h < 8 or w < 8:
         return cv2.GaussianBlur(x, (0, 0), sigma)
