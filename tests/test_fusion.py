@@ -352,6 +352,23 @@ def test_unit_camera_translation_gets_the_sonar_speed(rule):
         assert s.camera.scale == "sonar"
 
 
+def test_metric_camera_keeps_its_length_or_takes_the_sonars():
+    # a metric camera 3 % short (its plane scale off): "own" keeps its length, "sonar" keeps its
+    # direction and takes the sonar's length, except where the sonar measured nothing
+    son, cam = _streams(son_invalid=lambda t: 8.0 < t < 11.0)
+    for m in cam:
+        m.T[:3, 3] *= 0.97
+    for mode in ("own", "sonar"):
+        steps, _ = build_steps(son, cam, FusionConfig(camera_metric=mode))
+        inner = [s for s in steps if s.camera is not None and son[0].t0 <= s.t0 and s.t1 <= son[-1].t1]
+        assert sum(s.sonar.source != "measured" for s in inner) > 10
+        for s in inner:
+            true = _truth_rel(s.t0, s.t1)[:3, 3]
+            borrowed = mode == "sonar" and s.sonar.source == "measured"
+            np.testing.assert_allclose(s.camera.T[:3, 3], true if borrowed else 0.97 * true, rtol=1e-6, atol=1e-9)
+            assert s.camera.scale == ("sonar" if borrowed else "own")
+
+
 def test_camera_speed_eq45_cases():
     assert camera_speed(np.array([1.0, 0.05, 0]), np.array([0.5, 0.0])) == pytest.approx(0.5)
     assert camera_speed(np.array([0.05, -1.0, 0]), np.array([0.0, -0.3])) == pytest.approx(0.3)

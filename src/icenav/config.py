@@ -209,6 +209,10 @@ class FusionConfig(_Model):
     t_inliers: int = Field(200, gt=0, description="inlier count of a robust estimate (dissertation: 200)")
     camera_scale: Literal["eq45", "projection"] = Field("eq45", description="unit camera translations get their length from the sonar: "
                                                   "eq45 (dissertation) | projection (least squares)")
+    camera_metric: Literal["own", "sonar"] = Field("own", description="metric camera translations (the plane model): "
+                                                   "own (their length as the camera measured it) | sonar (their "
+                                                   "direction only, the length from the sonar as for unit ones, where "
+                                                   "the sonar measured the step; own where it did not)")
     robust: Literal["none", "huber", "cauchy"] = Field("none", description="none | huber | cauchy on odometry factors")
     robust_k: float = Field(1.345, gt=0)
     sonar_correlation: float = Field(0.0, ge=0, le=1, description="share of the sonar's off-diagonal covariance kept "

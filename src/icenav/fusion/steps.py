@@ -366,7 +366,7 @@ class StepBuilder:
         inliers = m.inliers if source == "measured" else 0
         T = np.array(m.T, float)
         sonar_t = 0.5 * float(sonar.cov[0, 0] + sonar.cov[1, 1])
-        if m.scale_known:
+        if m.scale_known and (cfg.camera_metric == "own" or sonar.source != "measured"):
             scale = "own"
             var = camera_variance(inliers, None, cfg.t_inliers)
         else:
