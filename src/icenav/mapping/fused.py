@@ -31,9 +31,14 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     shadows) is noise, the cross-hue chroma of one is small."""
     B, G, R = (p.astype(np.float32) for p in cv2.split(image))
     # opponent chroma plane (linear in the pixel values, so no hue quantisation), blurred after the
-    # projection (the same as blurring the colours first: two planes to blur instead of three)
-    ca = (R - G) * np.float32(1 / np.sqrt(2))
-    cb = (R + G - 2 * B) * np.float32(1 / np.sqrt(6))
+    # projection (the same as blurring the colours first: two planes to blur instead of three); in
+    # place, the same float32 operations as (R - G) * c and (R + G - 2 B) * c
+    ca = np.subtract(R, G)
+    ca *= np.float32(1 / np.sqrt(2))
+    cb = np.add(R, G, out=R)
+    B *= np.float32(2)
+    cb -= B
+    cb *= np.float32(1 / np.sqrt(6))
     if cfg.colour_blur > 0:
         ca, cb = (cv2.GaussianBlur(x, (0, 0), cfg.colour_blur) for x in (ca, cb))
     c = cv2.magnitude(ca, cb)
@@ -43,11 +48,13 @@ def colour_mask(image: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     # the ice's chroma direction: the mean chroma of the more colourful half
     u = np.array(cv2.mean(ca, sel)[:1] + cv2.mean(cb, sel)[:1], float) if cv2.countNonZero(sel) else np.zeros(2)
     u /= max(np.linalg.norm(u), 1e-9)
-    cross = ca * np.float32(-u[1]) + cb * np.float32(u[0])
-    along = ca * np.float32(u[0]) + cb * np.float32(u[1])
+    cross = ca * np.float32(-u[1])
+    cross += cb * np.float32(u[0])
+    along = np.multiply(ca, np.float32(u[0]), out=ca)
+    along += np.multiply(cb, np.float32(u[1]), out=cb)
     s = cross.ravel()[:: max(1, cross.size // 20000)]
     sigma = max(mad_sigma(s), 0.25)
-    m = ((np.abs(cross) > cfg.colour_k * sigma) | (along < -cfg.colour_k * sigma)).astype(np.uint8)
+    m = ((np.abs(cross) > cfg.colour_k * sigma) | (along < -cfg.colour_k * sigma)).view(np.uint8)
     return m if usable is None else m & (usable > 0).astype(np.uint8)
 
 
