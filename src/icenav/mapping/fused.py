@@ -166,13 +166,15 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
     kept when their shape is a blob, a line or a ring (``shape_of``)."""
     out = []
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+    half = 0.5 * cfg.contrast_k
     for name, sign in (("bright", 1.0), ("dark", -1.0)):
-        zz = sign * z
-        low = cv2.morphologyEx((zz > 0.5 * cfg.contrast_k).astype(np.uint8), cv2.MORPH_OPEN, k)
+        above = z > half if sign > 0 else z < -half  # sign * z > half, without the product
+        low = cv2.morphologyEx(above.view(np.uint8), cv2.MORPH_OPEN, k)
         if cv2.countNonZero(low) < cfg.contrast_min_area_px:
             continue
         for c in big_components(close(low, 2), cfg.contrast_min_area_px):
-            peak = float(zz[c.y:c.y + c.h, c.x:c.x + c.w][c.mask > 0].max())
+            inside = z[c.y:c.y + c.h, c.x:c.x + c.w][c.mask > 0]
+            peak = float(inside.max()) if sign > 0 else -float(inside.min())
             if peak <= cfg.contrast_k:
                 continue
             shape = shape_of(c.mask, (c.x, c.y, c.w, c.h), z.shape, cfg)
