@@ -449,10 +449,10 @@ def test_big_components_equal_labelling_the_whole_frame():
             assert np.array_equal(c.mask, (lab[c.y:c.y + c.h, c.x:c.x + c.w] == j).astype(np.uint8))
 
 
-def test_wide_gaussian_is_the_gaussian_it_replaces():
+def test_half_res_gaussian_is_the_gaussian_it_replaces():
     # an impulse at each of the 2x2 phases of the half-resolution grid: unit mass and the width sigma
     # (to 1 %); a smooth field: the exact blur's values to 1e-4 away from the borders; narrow: exact
-    from icenav.mapping.fused import wide_gaussian
+    from icenav.core.blur import half_res_gaussian as wide_gaussian
     yy, xx = np.mgrid[:201, :241]
     for sigma in (4.0, 6.0, 9.0):
         var, mass = [], []

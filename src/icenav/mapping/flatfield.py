@@ -71,8 +71,7 @@ def region_candidates(ratio: np.ndarray, scale: int, cfg, usable: np.ndarray | N
         if cv2.countNonZero(m) < min_area:
             continue
         for c in big_components(m, math.ceil(min_area)):
-            cs, _ = cv2.findContours(c.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            hull = (cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [c.x, c.y] + 0.5) * scale
+            hull = (c.hull() + 0.5) * scale
             out.append(Detection("fused", (c.x * scale, c.y * scale, c.w * scale, c.h * scale),
                                  ((c.centroid[0] + 0.5) * scale, (c.centroid[1] + 0.5) * scale), float(c.area * scale * scale),
                                  hull, score=float(np.abs(ratio[c.y:c.y + c.h, c.x:c.x + c.w][c.mask > 0]).max()), evidence=(name,)))

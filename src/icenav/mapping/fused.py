@@ -18,6 +18,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ..core.blur import half_res_gaussian
 from ..core.robust import mad_sigma, median
 from ..core.types import Detection
 from .hue import big_components, close, components, min_area_px
@@ -74,22 +75,6 @@ def odd_pad(a: np.ndarray, n: int) -> np.ndarray:
     return p
 
 
-def wide_gaussian(x: np.ndarray, sigma: float) -> np.ndarray:
-    """``cv2.GaussianBlur(x, (0, 0), sigma)`` for a wide ``sigma`` (>= 4 px) at a fifth of its cost:
-    blurred at half resolution and interpolated back.  Halving by 2x2 means (variance 1/4 px^2) and
-    linear interpolation back (weights 3/4, 1/4 at +-1/2 px: variance 3/4 px^2) blur by 1 px^2 between
-    them, so the half-resolution Gaussian takes the rest, ``sqrt(sigma^2 - 1) / 2`` (an impulse's
-    width, averaged over the four phases of the half grid, comes out 0.5 % wide; taking off more made
-    the result worse).  On the bench frames' brightness backgrounds (sigma 6) this moves the
-    brightness cue's z by 0.002 in a median frame and 0.02 at most (its threshold is 6), 1.5 -> 0.3 ms."""
-    h, w = x.shape[:2]
-    if sigma < 4 or h < 8 or w < 8:
-        return cv2.GaussianBlur(x, (0, 0), sigma)
-    small = cv2.resize(x, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
-    small = cv2.GaussianBlur(small, (0, 0), float(np.sqrt(sigma * sigma - 1.0)) / 2.0)
-    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
-
-
 def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.ndarray:
     """Each pixel's ratio to the local background (a Gaussian of ``contrast_scale`` px) minus one, less
     its local robust mean, in local sigmas.  The sigma is the local mean absolute ratio over a wider window (each pixel's share
@@ -104,11 +89,11 @@ def brightness_z(gray: np.ndarray, cfg, usable: np.ndarray | None = None) -> np.
     # into a ridge and make every border look dark
     pad = int(3 * cfg.contrast_scale) + 1
     if u is None:
-        bg = wide_gaussian(odd_pad(g, pad), cfg.contrast_scale)[pad:-pad, pad:-pad]
+        bg = half_res_gaussian(odd_pad(g, pad), cfg.contrast_scale)[pad:-pad, pad:-pad]
     else:
         up = np.pad(u, pad, mode="reflect")
-        num = wide_gaussian(odd_pad(g, pad) * up, cfg.contrast_scale)
-        bg = (num / np.maximum(wide_gaussian(up, cfg.contrast_scale), 1e-3))[pad:-pad, pad:-pad]
+        num = half_res_gaussian(odd_pad(g, pad) * up, cfg.contrast_scale)
+        bg = (num / np.maximum(half_res_gaussian(up, cfg.contrast_scale), 1e-3))[pad:-pad, pad:-pad]
     # in place from here on (the same operations, without a fresh array each)
     r = np.maximum(bg, np.float32(1.0))  # contiguous
     np.divide(g, r, out=r)
@@ -178,9 +163,7 @@ def brightness_candidates(z: np.ndarray, cfg) -> list[Detection]:
             if peak <= cfg.contrast_k:
                 continue
             shape = shape_of(c.mask, (c.x, c.y, c.w, c.h), z.shape, cfg)
-            cs, _ = cv2.findContours(c.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [c.x, c.y]
-            out.append(Detection("fused", (c.x, c.y, c.w, c.h), c.centroid, float(c.area), hull,
+            out.append(Detection("fused", (c.x, c.y, c.w, c.h), c.centroid, float(c.area), c.hull(),
                                  score=peak, evidence=(f"{name}-{shape}",)))
     return out
 

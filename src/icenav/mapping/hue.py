@@ -55,6 +55,11 @@ class Component(NamedTuple):
     #: uint8 mask (1) of the component over its bounding box
     mask: np.ndarray
 
+    def hull(self) -> np.ndarray:
+        """(M, 2) convex hull of the component's outer border, frame pixels."""
+        cs, _ = cv2.findContours(self.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        return cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [self.x, self.y]
+
 
 def big_components(mask: np.ndarray, min_area: int) -> list[Component]:
     """The 8-connected components of a uint8 mask with at least ``min_area`` pixels, in the order
@@ -95,9 +100,7 @@ def components(mask: np.ndarray, min_area: float, detector: str, evidence: tuple
         return []
     out = []
     for k in big_components(mask, math.floor(min_area) + 1):
-        cs, _ = cv2.findContours(k.mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-        hull = cv2.convexHull(np.vstack(cs)).reshape(-1, 2).astype(float) + [k.x, k.y]
-        out.append(Detection(detector, (k.x, k.y, k.w, k.h), k.centroid, float(k.area), hull,
+        out.append(Detection(detector, (k.x, k.y, k.w, k.h), k.centroid, float(k.area), k.hull(),
                              evidence=evidence or (detector,)))
     return out
 
