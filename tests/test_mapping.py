@@ -13,7 +13,7 @@ from icenav.mapping.frame import FrameMapper, MappingStream, is_grayscale
 from icenav.mapping.fused import ReliefContext, brightness_candidates, brightness_z, colour_mask, decide
 from icenav.mapping.georef import AnomalyMerger, pixels_to_ice, world_to_pixels
 from icenav.mapping.hue import (big_components, blue_threshold_detections, local_max_detections, local_max_hues, non_blue_percent)
-from icenav.mapping.texture import DRAW_MAX, coverage_mask, ice_class, point_cover
+from icenav.mapping.texture import coverage_mask, ice_class, point_cover
 
 H, W = 480, 640
 CFG = MappingConfig()
@@ -75,15 +75,15 @@ def euclidean_cover(pts, radius):
 
 
 @pytest.mark.parametrize("radius", [1, 7, 20])
-def test_coverage_mask_both_paths_equal_the_euclidean_discs(radius):
-    # the row-run path (more than DRAW_MAX features in the frame) and the drawing path (fewer) against
-    # the definition, discs cut by every frame edge included
+def test_coverage_mask_equals_the_euclidean_discs(radius):
+    # against the definition: many features, few, none, and discs cut by every frame edge
     rng = np.random.default_rng(3)
-    many = rng.uniform(-30, 670, (2 * DRAW_MAX, 2))
-    assert int(((many >= -0.5) & (many < [W - 0.5, H - 0.5])).all(1).sum()) > DRAW_MAX
-    assert np.array_equal(coverage_mask(many, (H, W), radius), euclidean_cover(many, radius))
-    few = many[: DRAW_MAX // 2]
-    assert np.array_equal(coverage_mask(few, (H, W), radius), euclidean_cover(few, radius))
+    many = rng.uniform(-30, 670, (2000, 2))
+    assert int(((many >= -0.5) & (many < [W - 0.5, H - 0.5])).all(1).sum()) > 1000
+    for pts in (many, many[:7], many[:0]):
+        assert np.array_equal(coverage_mask(pts, (H, W), radius), euclidean_cover(pts, radius))
+    corners = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1], [W / 2, 0.4]])
+    assert np.array_equal(coverage_mask(corners, (H, W), radius), euclidean_cover(corners, radius))
 
 
 def test_point_cover_ignores_the_static_mask_area():
