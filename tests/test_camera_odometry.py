@@ -8,9 +8,12 @@ import pytest
 from icenav.camera.odometry import CameraOdometry
 from icenav.config import CameraConfig
 from icenav.core.errors import ConfigError
-from icenav.core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rotation_body_camera, se3
+from icenav.core.geometry import (euler_zyx_to_matrix, matrix_to_euler_zyx, rotation_body_camera, se3, tilt_to_up,
+                                  up_to_tilt)
+from icenav.core.types import Motion
+from icenav.io.odometry import as_written, camera_row
 from icenav.io.tum import read_tum
-from icenav.pipeline import run_camera_odometry
+from icenav.pipeline import integrate, run_camera_odometry
 from icenav.sim.camera import CameraRenderer
 from icenav.sim.mission import camera_spec
 from icenav.sim.world import IceWorld
@@ -394,3 +397,51 @@ def test_ecc_refinement_is_kept_for_turns_and_translation_stays_sparse():
     assert ms.valid and ms.extra["refine"] == "none: translation"
     assert np.array_equal(ms.T, sparse.estimate(a, shifted, 0.0, 0.1, 2.5).T)
     assert mt.valid and mt.extra["refine"] == "ecc"
+
+
+def test_keyframe_fits_measure_the_tilt_against_the_ice_plane(up):
+    """A vehicle gliding pitched 3 deg and rolled -2 deg: from the third frame of a keyframe on, its
+    fits report the ice plane's normal in the body, i.e. the roll and pitch against the ice (level
+    here); frame-to-frame pairs report none.  Measured: within 0.11 deg on this relief-free frazil."""
+    w, spec, r = up
+    R = euler_zyx_to_matrix(0.0, np.radians(3.0), np.radians(-2.0))
+    step = se3(euler_zyx_to_matrix(np.radians(0.1), 0, 0), [0.05, 0.01, 0.0])
+    T = [se3(R, [80.0, 2.0, w.ice_draft + 2.5])]
+    for _ in range(6):
+        T.append(T[-1] @ step)
+    imgs = [r.render(P, 70 + k)[0] for k, P in enumerate(T)]
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, faint="none")
+    ms = _run(est, imgs, 0, 6)
+    assert all(m.valid for m in ms), [m.reason for m in ms]
+    have = ["ice_up" in m.extra for m in ms]
+    assert have == [False, False, True, True, True, False], have
+    for m, P in zip(ms, T[1:]):
+        if "ice_up" in m.extra:
+            roll, pitch = up_to_tilt(m.extra["ice_up"])
+            true_yaw, true_pitch, true_roll = matrix_to_euler_zyx(P[:3, :3])
+            assert abs(np.degrees(pitch - true_pitch)) < 0.5 and abs(np.degrees(roll - true_roll)) < 0.5
+    # the table carries it: ice_roll, ice_pitch, read back as the same normal
+    back = as_written("camera", camera_row(ms[3]))
+    assert np.allclose(back.extra["ice_up"], ms[3].extra["ice_up"] / np.linalg.norm(ms[3].extra["ice_up"]), atol=1e-7)
+    assert "ice_up" not in as_written("camera", camera_row(ms[0])).extra
+
+
+def test_integrate_holds_roll_and_pitch_to_the_measured_tilt():
+    """Steps biased by 0.05 deg of pitch each (a camera over rough ice): integrated, the pitch drifts
+    by the sum; with a level tilt measured at each step the filter holds it at bias (1 - g) / g, and
+    the heading is untouched.  A rejected step's tilt is not used."""
+    bias = np.radians(0.05)
+    level = tilt_to_up(0.0, 0.0)
+
+    def steps(yaw_deg):
+        T = se3(euler_zyx_to_matrix(np.radians(yaw_deg), bias, 0.0), [0.05, 0.0, 0.0])
+        return [Motion(0.1 * k, 0.1 * (k + 1), T.copy(), extra={"ice_up": level}) for k in range(1000)]
+
+    ypr = lambda traj: np.degrees(matrix_to_euler_zyx(traj.poses[-1][:3, :3]))  # noqa: E731
+    assert np.isclose(ypr(integrate(steps(0.0), 0.0, tilt_gain=0.0))[1], 50.0)
+    yaw, pitch, roll = ypr(integrate(steps(0.0), 0.0, tilt_gain=0.1))
+    assert np.isclose(pitch, 0.05 * 0.9 / 0.1, atol=1e-9) and abs(roll) < 1e-9 and abs(yaw) < 1e-9
+    yaw, pitch, roll = ypr(integrate(steps(0.1), 0.0, tilt_gain=0.1))  # turning: the heading is the steps'
+    assert abs(yaw - 100.0) < 0.01 and abs(pitch) < 0.5 and abs(roll) < 0.5
+    bad = [Motion(0.0, 0.1, steps(0.0)[0].T, extra={"ice_up": tilt_to_up(0.3, 0.3)}, valid=False, reason="x")]
+    assert np.allclose(integrate(bad, 0.0, tilt_gain=1.0).poses[-1][:3, :3], np.eye(3))

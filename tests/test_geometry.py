@@ -83,3 +83,12 @@ def test_sonar_frame():
     assert np.allclose(R[:, 1], [0, 1, 0])  # starboard
     T = G.pose_body_sensor(R, (0.6, 0, -0.1))
     assert np.allclose(T[:3, 3], (0.6, 0, -0.1))
+
+
+@given(angle, st.floats(-1.5, 1.5), angle)
+def test_tilt_to_up_is_the_world_up_in_the_body_and_inverts(yaw, p, roll):
+    R = G.euler_zyx_to_matrix(yaw, p, roll)
+    up = G.tilt_to_up(roll, p)
+    assert np.allclose(up, R.T @ [0.0, 0.0, -1.0], atol=1e-12)
+    r2, p2 = G.up_to_tilt(3.0 * up)  # any length
+    assert np.isclose(p2, p, atol=1e-9) and np.isclose(G.wrap_angle(r2 - roll), 0.0, atol=1e-7)

@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from .core.errors import DatasetError
-from .core.geometry import matrix_to_euler_zyx
+from .core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3, up_to_tilt
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
 from .io.files import StreamedFile, write_yaml
@@ -21,9 +21,18 @@ from .io.tum import format_tum, read_tum, write_tum
 
 
 
-def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True) -> Trajectory:
+#: share of the way each step's integrated roll and pitch go toward the ice-plane tilt a camera motion
+#: measured (``extra["ice_up"]``): a complementary filter of about 1 / TILT_GAIN frames' time constant
+TILT_GAIN = 0.1
+
+
+def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True, tilt_gain: float = TILT_GAIN) -> Trajectory:
     """Chain relative motions into poses starting at the identity.  A rejected motion is bridged by
-    the last valid velocity (``hold_velocity``) or by no motion; it is never integrated as measured."""
+    the last valid velocity (``hold_velocity``) or by no motion; it is never integrated as measured.
+    Where a motion measured the body's tilt against the ice plane (``extra["ice_up"]``: the plane's
+    normal, toward the ice, in the body at t1), the pose's roll and pitch move ``tilt_gain`` of the way
+    toward it (the heading stays): the relative rotations' errors no
+    longer add up in roll and pitch, where a camera over rough ice drifts by degrees a minute."""
     poses = [np.eye(4)]
     stamps = [t_first]
     last_v = None  # (T, dt) of the last valid motion
@@ -33,14 +42,18 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True)
             T = m.T
             last_v = (m.T, dt)
         elif hold_velocity and last_v is not None and last_v[1] > 0:
-            from .core.geometry import rot_z, se3
-
             T0, dt0 = last_v
             yaw = matrix_to_euler_zyx(T0[:3, :3])[0] * dt / dt0
             T = se3(rot_z(yaw), T0[:3, 3] * dt / dt0)
         else:
             T = np.eye(4)
-        poses.append(poses[-1] @ T)
+        P = poses[-1] @ T
+        up = m.extra.get("ice_up") if m.valid and tilt_gain > 0 else None
+        if up is not None:
+            yaw, pitch, roll = matrix_to_euler_zyx(P)
+            r_m, p_m = up_to_tilt(up)
+            P[:3, :3] = euler_zyx_to_matrix(yaw, pitch + tilt_gain * (p_m - pitch), roll + tilt_gain * (r_m - roll))
+        poses.append(P)
         stamps.append(m.t1)
     return Trajectory(stamps, poses)
 

@@ -96,6 +96,12 @@ class CameraOdometryParams:
     image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
+    #: a keyframe fit over at least this many frames reports the ice plane's normal in the body at its
+    #: newest frame (``Motion.extra["ice_up"]``; 0: never): an absolute roll and pitch against the ice,
+    #: which ``pipeline.integrate`` holds the camera's trajectory to.  Over a keyframe's baseline the
+    #: normal is observable (rendered platelet ice, vehicle rolling and pitching 2 deg: 0.4-0.6 deg rms
+    #: off the truth from 3 frames on), over one pair it is not
+    tilt_min_frames: int = 3
     keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
     keyframe_max_px: float = 120.0  # ... or when they have moved this far (median, px)
     #: a pair's covariance from a keyframe fit k frames on: the fit's divided by k ** this.  The pairs'
@@ -506,6 +512,8 @@ class CameraOdometry:
         cov = None if m_k.covariance is None else m_k.covariance / k ** p.keyframe_cov_power
         extra = {kk: v for kk, v in m_k.extra.items() if not kk.startswith("_")}
         extra.update({"keyframe": kf.t, "keyframe_frames": k})
+        if p.tilt_min_frames and k >= p.tilt_min_frames and "_up" in m_k.extra:
+            extra["ice_up"] = m_k.extra["_up"]  # the ice plane's normal in the body at t1 (toward the ice)
         before = kf.last.copy()
         last = np.full(kf.pts.shape, np.nan, np.float32)
         last[alive[which]] = a1
@@ -786,7 +794,8 @@ class CameraOdometry:
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
                       covariance=cov, valid=True,
                       extra={"model": "homography", "rms_px": rms_px, "_H": fit.R + np.outer(fit.t, fit.normal) / d,
-                             "_fit": (fit.R, fit.t)})
+                             "_fit": (fit.R, fit.t),
+                             "_up": self.T_bc[:3, :3] @ (fit.R @ fit.normal)})
 
     def _body_covariance(self, fit) -> np.ndarray:
         """Covariance of the body motion (x, y, z, roll, pitch, yaw) from the plane fit's."""

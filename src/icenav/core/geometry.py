@@ -25,6 +25,8 @@ __all__ = [
     "rot_z",
     "euler_zyx_to_matrix",
     "matrix_to_euler_zyx",
+    "tilt_to_up",
+    "up_to_tilt",
     "quat_to_matrix",
     "matrix_to_quat",
     "se3",
@@ -86,6 +88,20 @@ def matrix_to_euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
     pitch = math.atan2(-r[2][0], math.hypot(r[2][1], r[2][2]))
     yaw = math.atan2(r[1][0], r[0][0])
     return yaw, pitch, roll
+
+
+def tilt_to_up(roll: float, pitch: float) -> np.ndarray:
+    """The world's up, (0, 0, -1) in the z-down world, as a body of this roll and pitch sees it (minus
+    the third row of ``euler_zyx_to_matrix``; yaw does not enter)."""
+    cp = math.cos(pitch)
+    return np.array([math.sin(pitch), -cp * math.sin(roll), -cp * math.cos(roll)])
+
+
+def up_to_tilt(up) -> tuple[float, float]:
+    """(roll, pitch) of a body that sees the world's up along ``up`` (any length): ``tilt_to_up``'s inverse."""
+    u = np.asarray(up, float)
+    u = u / np.linalg.norm(u)
+    return math.atan2(-u[1], -u[2]), math.asin(min(1.0, max(-1.0, float(u[0]))))
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:

@@ -11,14 +11,16 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import FileFormatError
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3, tilt_to_up, up_to_tilt
 from ..core.types import ALL_AXES, SONAR_AXES, Motion
 from .tables import read_csv
 
 SONAR_COLUMNS = ["t0", "t1", "dx", "dy", "dyaw", "inliers", "tracked", "residual", "covariance", "valid", "reason"]
 CAMERA_COLUMNS = ["t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers", "model",
-                  "valid", "reason", "covariance"]
-_CAMERA_OPTIONAL = {"covariance"}  # tables written before it existed still read
+                  "valid", "reason", "covariance", "ice_roll", "ice_pitch"]
+#: tables written before these existed still read; ice_roll, ice_pitch: the body's roll and pitch
+#: against the ice plane at t1 when the camera measured them (``extra["ice_up"]``), else empty
+_CAMERA_OPTIONAL = {"covariance", "ice_roll", "ice_pitch"}
 _SONAR_COV = [0, 1, 5]  # x, y, yaw in the 6-axis order
 
 
@@ -33,8 +35,10 @@ def sonar_row(m: Motion) -> list:
 def camera_row(m: Motion) -> list:
     yaw, pitch, roll = matrix_to_euler_zyx(m.T[:3, :3])
     cov = "" if m.covariance is None else " ".join(f"{v:.4g}" for v in np.asarray(m.covariance).ravel())
+    up = m.extra.get("ice_up")
+    tilt = ["", ""] if up is None else [f"{v:.8f}" for v in up_to_tilt(up)]
     return [f"{m.t0:.9f}", f"{m.t1:.9f}", *(f"{v:.6f}" for v in m.T[:3, 3]), f"{roll:.8f}", f"{pitch:.8f}",
-            f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason, cov]
+            f"{yaw:.8f}", int(m.scale_known), m.inliers, m.extra.get("model", ""), int(m.valid), m.reason, cov, *tilt]
 
 
 def _rows(path: Path, columns: list[str], optional=frozenset()):
@@ -97,8 +101,11 @@ def camera_motion(r: dict, path: Path | str = "<row>", line: int = 0) -> Motion:
     cov = _covariance(path, line, r.get("covariance", ""), 6, partial=True)
     # the axes the camera measured: those with a variance (the faint-ice alignment gives x, y, yaw)
     axes = ALL_AXES.copy() if cov is None else np.isfinite(np.diag(cov))
+    extra = {"model": r["model"]}
+    if r.get("ice_roll", "") != "" or r.get("ice_pitch", "") != "":
+        extra["ice_up"] = tilt_to_up(*_num(path, line, r, "ice_roll", "ice_pitch"))
     return Motion(t0=t0, t1=t1, T=T, axes=axes, scale_known=bool(scale_known), inliers=int(inliers),
-                  covariance=cov, valid=bool(valid), reason=r["reason"], extra={"model": r["model"]})
+                  covariance=cov, valid=bool(valid), reason=r["reason"], extra=extra)
 
 
 def as_written(kind: str, row: list) -> Motion:
