@@ -97,7 +97,11 @@ def test_run_files(tmp_path, tiny_dataset):
     res = run_camera_odometry(tiny_dataset, tmp_path / "run")
     rows = list(csv.DictReader(open(res["csv"])))
     assert rows and set(rows[0]) == {"t0", "t1", "dx", "dy", "dz", "droll", "dpitch", "dyaw", "scale_known", "inliers",
-                                     "model", "valid", "reason", "covariance"}
+                                     "model", "valid", "reason", "covariance", "ice_roll", "ice_pitch"}
+    tilted = [r for r in rows if r["ice_roll"] != ""]  # keyframe fits from their third frame on
+    # on this short dive (level truth) 2 of 19 pairs, off by up to 8.9 deg roll and 3.1 deg pitch (2026-12-22)
+    assert tilted and all(r["valid"] == "1" and max(abs(float(r["ice_roll"])), abs(float(r["ice_pitch"]))) < np.radians(15)
+                          for r in tilted)
     tr = read_tum(res["tum"])
     assert len(tr) == len(rows) + 1 and (res["tum"].name.endswith(".unscaled.tum") != res["scale_known"])
 
