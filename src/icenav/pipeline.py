@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from .core.errors import DatasetError
-from .core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3, up_to_tilt
+from .core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3, up_to_tilt, wrap_angle
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
 from .io.files import StreamedFile, write_yaml
@@ -31,8 +31,8 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True,
     the last valid velocity (``hold_velocity``) or by no motion; it is never integrated as measured.
     Where a motion measured the body's tilt against the ice plane (``extra["ice_up"]``: the plane's
     normal, toward the ice, in the body at t1), the pose's roll and pitch move ``tilt_gain`` of the way
-    toward it (the heading stays): the relative rotations' errors no
-    longer add up in roll and pitch, where a camera over rough ice drifts by degrees a minute."""
+    toward it (the heading stays): the relative rotations' errors no longer add up in roll and pitch,
+    where a camera over rough ice drifts by degrees a minute."""
     poses = [np.eye(4)]
     stamps = [t_first]
     last_v = None  # (T, dt) of the last valid motion
@@ -52,7 +52,7 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True,
         if up is not None:
             yaw, pitch, roll = matrix_to_euler_zyx(P)
             r_m, p_m = up_to_tilt(up)
-            P[:3, :3] = euler_zyx_to_matrix(yaw, pitch + tilt_gain * (p_m - pitch), roll + tilt_gain * (r_m - roll))
+            P[:3, :3] = euler_zyx_to_matrix(yaw, pitch + tilt_gain * (p_m - pitch), roll + tilt_gain * float(wrap_angle(r_m - roll)))
         poses.append(P)
         stamps.append(m.t1)
     return Trajectory(stamps, poses)

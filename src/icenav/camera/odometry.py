@@ -96,18 +96,18 @@ class CameraOdometryParams:
     image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
-    #: a keyframe fit over at least this many frames reports the ice plane's normal in the body at its
-    #: newest frame (``Motion.extra["ice_up"]``; 0: never): an absolute roll and pitch against the ice,
-    #: which ``pipeline.integrate`` holds the camera's trajectory to.  Over a keyframe's baseline the
-    #: normal is observable (rendered platelet ice, vehicle rolling and pitching 2 deg: 0.4-0.6 deg rms
-    #: off the truth from 3 frames on), over one pair it is not
-    tilt_min_frames: int = 3
     keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
     keyframe_max_px: float = 120.0  # ... or when they have moved this far (median, px)
     #: a pair's covariance from a keyframe fit k frames on: the fit's divided by k ** this.  The pairs'
     #: errors are differences of the keyframe fits' errors and cancel pairwise over the keyframe, which
     #: independent odometry factors cannot say; 1 makes k pairs add up to about one fit's uncertainty
     keyframe_cov_power: float = 1.0
+    #: a keyframe fit over at least this many frames reports the ice plane's normal in the body at its
+    #: newest frame (``Motion.extra["ice_up"]``; 0: never): an absolute roll and pitch against the ice,
+    #: which ``pipeline.integrate`` holds the camera's trajectory to.  Over a keyframe's baseline the
+    #: normal is observable (rendered platelet ice, vehicle rolling and pitching 2 deg: 0.4-0.6 deg rms
+    #: off the truth from 3 frames on), over one pair it is not
+    tilt_min_frames: int = 3
     #: metric models: "ecc" refines each fit by aligning the whole frames (``camera.dense``), started from
     #: the sparse fit; the sparse tracks cannot follow image motion beyond 2-3 px on faint ice (rendered
     #: first-year turns: -5.9 % sparse, -0.3 % refined; 360 deg yaw-only missions, camera alone, max
