@@ -65,6 +65,28 @@ def test_standing_still_is_not_a_180_degree_turn(up):
     assert h.valid and np.linalg.norm(h.T[:3, 3]) < 0.003 and abs(np.degrees(matrix_to_euler_zyx(h.T[:3, :3])[0])) < 0.05
 
 
+def test_auto_skips_the_essential_matrix_only_when_it_could_not_win(up):
+    """auto fits the essential matrix only when the plane's GRIC is above the least the essential
+    matrix's can be: with the shortcut the same motion comes out as with both models fitted, and
+    the plane's score is indeed below the essential matrix's."""
+    w, spec, r = up
+    checked = []
+    for k, mot in enumerate([(0.08, 0.02, 0.0), (0.0, 0.0, np.radians(0.8)), (0.1, 0.0, np.radians(0.3))]):
+        a, b = _pair(w, r, mot, 10 + k)
+        fast = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "auto")
+        full = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "auto")
+        full._gric_e_least = lambda n: -np.inf  # never skip
+        mf, mb = fast.estimate(a, b, 0.0, 0.1, 2.5), full.estimate(a, b, 0.0, 0.1, 2.5)
+        assert mf.valid and mf.extra["model"] == mb.extra["model"] == "homography"
+        assert "gric_e_least" in mf.extra and fast.seconds["essential"] == 0.0 < full.seconds["essential"]
+        np.testing.assert_array_equal(mf.T, mb.T)
+        assert mf.extra["gric_h"] <= mf.extra["gric_e_least"]
+        if "gric_e" in mb.extra:  # the essential fit was valid: both scored, the bound holds
+            assert mb.extra["gric_h"] == mf.extra["gric_h"] <= mf.extra["gric_e_least"] <= mb.extra["gric_e"]
+        checked.append("gric_e" in mb.extra)
+    assert any(checked)
+
+
 def test_bad_frames_are_rejected_with_reasons(up):
     w, spec, r = up
     a, _ = _pair(w, r, (0.05, 0, 0), 3)
@@ -161,9 +183,10 @@ def test_log_so3_inverts_exp_so3():
         np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-9)
 
 
-def test_plane_model_jacobian_matches_central_differences():
-    """The plane fit's analytic Jacobian (transfer rows, tilt prior, level prior through the inverse
-    right Jacobian of SO(3)) against central differences of its residual, at a generic state."""
+def test_plane_model_normal_equations_match_central_differences():
+    """The plane fit's normal equations (compiled transfer rows, tilt prior, level prior through the
+    inverse right Jacobian of SO(3)) against J^T J and J^T r of the central-difference Jacobian of
+    its residual, at a generic state."""
     from icenav.camera.plane import _Model, exp_so3, log_so3, right_jacobian_inv
 
     rng = np.random.default_rng(7)
@@ -172,14 +195,19 @@ def test_plane_model_jacobian_matches_central_differences():
     model = _Model(X0, rng.normal(0, 0.4, (40, 2)), n, 2.5, np.radians(5), 1e-3,
                    np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1))
     R, t, tilt = exp_so3(np.array([0.02, -0.03, 0.3])), np.array([0.1, -0.05, 0.02]), np.array([0.01, -0.02])
-    J = model.jacobian(R, t, tilt)
+    A, g = model.normal_equations(R, t, tilt)
     h = 1e-6
+    J = np.empty((len(model.residual(R, t, tilt)), 8))
     for k in range(8):
         dp = np.zeros(8)
         dp[k] = h
         rp = model.residual(R @ exp_so3(dp[:3]), t + dp[3:6], tilt + dp[6:])
         rm = model.residual(R @ exp_so3(-dp[:3]), t - dp[3:6], tilt - dp[6:])
-        np.testing.assert_allclose(J[:, k], (rp - rm) / (2 * h), atol=1e-7)
+        J[:, k] = (rp - rm) / (2 * h)
+    r = model.residual(R, t, tilt)
+    np.testing.assert_allclose(A, J.T @ J, rtol=1e-6, atol=1e-7 * np.abs(A).max())
+    np.testing.assert_allclose(g, J.T @ r, rtol=1e-6, atol=1e-7 * np.abs(g).max())
+    np.testing.assert_allclose(model.transfer(R, t, tilt), r[:80], atol=0)
     # the inverse right Jacobian: log(exp(phi) exp(d)) ~ phi + Jr^-1 d, also near zero
     for phi in (np.array([0.3, -1.2, 0.7]), np.array([1e-8, 0, 2e-8])):
         d = np.array([1e-6, -2e-6, 1.5e-6])

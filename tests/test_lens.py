@@ -46,3 +46,18 @@ def test_dict_round_trip():
 def test_unknown_model_is_rejected():
     with pytest.raises(ValueError, match="distortion model"):
         CameraIntrinsics(10, 10, 1, 1, 5, 5, "kb9")
+
+
+@pytest.mark.parametrize("model,dist", [("radtan", (-0.15, 0.05, 0.001, -0.0008, 0.0)), ("fisheye", (0.05, -0.01, 0.0, 0.0))])
+def test_undistort_stopped_at_a_tolerance_is_the_converged_inverse(model, dist):
+    K = CameraIntrinsics(640, 480, 457, 457, 319.5, 239.5, model, dist)
+    v, u = np.mgrid[0:480:7, 0:640:7].astype(float)
+    xd, yd = (u - K.cx) / K.fx, (v - K.cy) / K.fy
+    x, y = K.undistort(xd, yd, tol=1e-15)
+    x_ref, y_ref = K.undistort(xd, yd)  # every iteration (30)
+    assert max(np.abs(x - x_ref).max(), np.abs(y - y_ref).max()) < 1e-14
+    dx, dy = K.distort(x, y)
+    # 30 fixed-point iterations invert radtan to rounding; this fisheye converges more slowly (~3e-10)
+    assert max(np.abs(dx - xd).max(), np.abs(dy - yd).max()) < (1e-14 if model == "radtan" else 1e-9)
+    e, f = K.undistort(np.zeros(0), np.zeros(0), tol=1e-15)  # no points
+    assert e.size == f.size == 0

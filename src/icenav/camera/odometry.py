@@ -192,6 +192,7 @@ class _Frame:
     level: float  # the raw frame's mean level
     key: tuple  # stamp, shape and a pixel sample: the cache key, and the light pattern's
     features: np.ndarray | None = None  # ``_features``
+    features_n: np.ndarray | None = None  # ... undistorted, normalised
     dense: np.ndarray | None = None  # the ECC frame (``_dense``)
     small: np.ndarray | None = None  # small grey frame for the faint-ice alignment (``_small``)
 
@@ -204,6 +205,7 @@ class _Keyframe:
     t: float
     gray: np.ndarray
     pts: np.ndarray  # N x 2, px, in the keyframe
+    pts_n: np.ndarray  # ... undistorted, normalised
     last: np.ndarray  # N x 2, in the newest frame tracked
     before: np.ndarray  # N x 2, in the frame before that (the velocity of the prediction)
     t_last: float
@@ -327,10 +329,12 @@ class CameraOdometry:
                 self._cache.pop(next(iter(self._cache)))
         return hit
 
-    def _features(self, hit: _Frame) -> np.ndarray:
+    def _features(self, hit: _Frame) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's features, px and undistorted normalised."""
         if hit.features is None:
             hit.features = self.features(hit.gray)
-        return hit.features
+            hit.features_n = self.normalised(hit.features)
+        return hit.features, hit.features_n
 
     def _dense(self, hit: _Frame, img: np.ndarray) -> np.ndarray:
         """The frame's ECC image: ``dense_image``, undistorted to the pinhole of the same K."""
@@ -389,7 +393,7 @@ class CameraOdometry:
     def normalised(self, px: np.ndarray) -> np.ndarray:
         xd = (px[:, 0] - self.K.cx) / self.K.fx
         yd = (px[:, 1] - self.K.cy) / self.K.fy
-        x, y = self.K.undistort(xd, yd)
+        x, y = self.K.undistort(xd, yd, tol=1e-15)
         return np.column_stack([x, y])
 
     # --- motion ---------------------------------------------------------------------------------
@@ -464,25 +468,26 @@ class CameraOdometry:
     def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None) -> Motion:
         """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0(), d1() when given)."""
         p = self.p
-        f0 = self._features(h0)
+        f0, f0_n = self._features(h0)
         if len(f0) < p.min_tracks:
             return rejected(t0, t1, f"too few features ({len(f0)})", len(f0))
         a0, a1, which = self.track(h0.gray, h1.gray, f0)
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
-        m = self._fit(a0, a1, t0, t1, altitude)
+        n0, n1 = f0_n[which], self.normalised(a1)
+        m = self._fit(a0, a1, n0, n1, t0, t1, altitude)
         if d0 is not None:
-            m = self._refined(m, d0, d1, a0, a1, t0, t1, altitude)
+            m = self._refined(m, d0, d1, n0, n1, t0, t1, altitude)
         if m.valid and self.p.keyframe_max > 0:
-            m.extra["_tracks"] = (f0, which, a1)
+            m.extra["_tracks"] = (f0, f0_n, which, a1)
         return m
 
     def _new_keyframe(self, g0, t0, m: Motion, t1, index, dense=None) -> None:
         """img0 becomes the keyframe; the pair just fitted is its first tracked frame."""
-        f0, which, a1 = m.extra.pop("_tracks")
+        f0, f0_n, which, a1 = m.extra.pop("_tracks")
         last = np.full(f0.shape, np.nan, np.float32)
         last[which] = a1
-        self._kf = _Keyframe(t0, g0, f0, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1,
+        self._kf = _Keyframe(t0, g0, f0, f0_n, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1,
                              fit_last=m.extra.get("_fit"), dense=dense)
         self._check_keyframe(self._kf)
 
@@ -502,9 +507,10 @@ class CameraOdometry:
         a0, a1, which = self.track(kf.gray, g1, kf.pts[alive], guess)
         if len(a0) < p.min_tracks:
             return None
-        m_k = self._fit(a0, a1, kf.t, t1, altitude, start=kf.fit_last)
+        n0, n1 = kf.pts_n[alive[which]], self.normalised(a1)
+        m_k = self._fit(a0, a1, n0, n1, kf.t, t1, altitude, start=kf.fit_last)
         if d1 is not None and kf.dense is not None:
-            m_k = self._refined(m_k, kf.dense, d1, a0, a1, kf.t, t1, altitude, start=kf.fit_last)
+            m_k = self._refined(m_k, kf.dense, d1, n0, n1, kf.t, t1, altitude, start=kf.fit_last)
         if not m_k.valid or not m_k.scale_known:
             return None
         T = se3_inverse(kf.T_last) @ m_k.T
@@ -524,8 +530,8 @@ class CameraOdometry:
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=m_k.inliers,
                       covariance=cov, valid=True, extra=extra)
 
-    def _refined(self, m: Motion, d0, d1, a0, a1, t0, t1, altitude, start=None) -> Motion:
-        """A metric fit ``m`` of the tracks a0 -> a1 refined by ECC between the frames' ECC images
+    def _refined(self, m: Motion, d0, d1, n0, n1, t0, t1, altitude, start=None) -> Motion:
+        """A metric fit ``m`` of the tracks n0 -> n1 (undistorted, normalised) refined by ECC between the frames' ECC images
         (``d0()``, ``d1()``, made only for a pair that is refined): the
         pixel homography of the tracks' undistorted points, refined, sampled on a grid and fitted
         again.  The covariance and inlier count stay the sparse fit's (the grid points are not
@@ -540,7 +546,7 @@ class CameraOdometry:
             return m
         c = time.perf_counter()
         f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
-        u0, u1 = self.normalised(a0) * f + cc, self.normalised(a1) * f + cc
+        u0, u1 = n0 * f + cc, n1 * f + cc
         H0, _ = cv2.findHomography(u0, u1, cv2.RANSAC, p.ransac_px)
         H, rho = (None, 0.0) if H0 is None else refine_homography(d0(), d1(), H0, p.ecc_scale, self._ecc_maps()[2],
                                                                  p.ecc_iterations, p.ecc_eps)
@@ -676,29 +682,40 @@ class CameraOdometry:
             J[:, j] = (xy_yaw(mj.T) - base) / h
         return m.T, J, f0
 
-    def _fit(self, a0, a1, t0, t1, altitude, start=None) -> Motion:
-        """The motion model(s) fitted to tracked pixel pairs a0 -> a1; ``start``: the plane fit's
-        camera (R, t) to start from (the keyframe's previous frame), instead of every branch."""
+    def _fit(self, a0, a1, n0, n1, t0, t1, altitude, start=None) -> Motion:
+        """The motion model(s) fitted to tracked pixel pairs a0 -> a1 (n0 -> n1: the same undistorted,
+        normalised); ``start``: the plane fit's camera (R, t) to start from (the keyframe's previous
+        frame), instead of every branch."""
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
-        return self._fit_normalised(self.normalised(a0), self.normalised(a1), parallax, t0, t1, altitude, start)
+        return self._fit_normalised(n0, n1, parallax, t0, t1, altitude, start)
 
     def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None) -> Motion:
-        """``_fit`` on undistorted normalised points; ``parallax``: the tracks' median length, px."""
+        """``_fit`` on undistorted normalised points; ``parallax``: the tracks' median length, px.
+        ``auto`` skips the essential matrix when the plane's GRIC is already below the least the
+        epipolar model's can be (its penalties alone, every residual zero): the plane would be
+        chosen whatever the essential fit gave."""
         want_h = self.method in ("homography", "auto")
-        want_e = self.method in ("essential", "auto")
         c = time.perf_counter()
         mh = self._homography(n0, n1, t0, t1, altitude, start) if want_h else None
         c2 = time.perf_counter()
-        me = self._essential(n0, n1, t0, t1, parallax) if want_e else None
-        c3 = time.perf_counter()
         self.seconds["homography"] += c2 - c
-        self.seconds["essential"] += c3 - c2
         if self.method == "homography":
             return mh
+        g_h = None
+        if mh is not None and mh.valid:
+            g_h, g_e_least = self._gric_h(n0, n1, mh), self._gric_e_least(len(n0))
+            self.seconds["GRIC"] += time.perf_counter() - c2
+            if g_h <= g_e_least:
+                mh.extra.update({"gric_h": g_h, "gric_e_least": g_e_least})  # essential not fitted
+                return mh
+        c2 = time.perf_counter()
+        me = self._essential(n0, n1, t0, t1, parallax)
+        c3 = time.perf_counter()
+        self.seconds["essential"] += c3 - c2
         if self.method == "essential":
             return me
-        if mh.valid and me.valid:
-            g_h, g_e = self._gric(n0, n1, mh, me)
+        if g_h is not None and me.valid:
+            g_e = self._gric_e(n0, n1, me)
             self.seconds["GRIC"] += time.perf_counter() - c3
             best = mh if g_h <= g_e else me
             best.extra.update({"gric_h": g_h, "gric_e": g_e})
@@ -707,23 +724,35 @@ class CameraOdometry:
             return mh
         return me if me.valid else mh
 
-    def _gric(self, n0, n1, mh: Motion, me: Motion) -> tuple[float, float]:
-        """Torr's geometric robust information criterion of the plane and the epipolar model over
-        all tracks (lower is better): residuals capped at the outlier level, plus a penalty for the
-        model's dimension (plane 2, epipolar 3) and its parameters (homography 8, essential 5)."""
+    # Torr's geometric robust information criterion (Torr 1998) of the plane and the epipolar model
+    # over all tracks (lower is better): residuals capped at the outlier level, plus a penalty for the
+    # model's dimension (plane 2, epipolar 3) and its parameters (homography 8, essential 5)
+    _GRIC_R = 4.0  # dimension of the data (two image points)
+
+    def _gric_penalty(self, n: int, dim: int, params: int) -> float:
+        r = self._GRIC_R
+        return float(np.log(r) * dim * n + np.log(r * n) * params)
+
+    def _gric_e_least(self, n: int) -> float:
+        """The least GRIC the essential matrix can have over n tracks: its penalties alone."""
+        return self._gric_penalty(n, 3, 5)
+
+    def _gric_h(self, n0, n1, mh: Motion) -> float:
+        s2 = (self.p.gric_sigma_px / self.K.fx) ** 2
+        X0 = np.column_stack([n0, np.ones(len(n0))])
+        p = X0 @ mh.extra["_H"].T
+        e_h = ((p[:, :2] / p[:, 2:3] - n1) ** 2).sum(1)
+        return float(np.minimum(e_h / s2, 2 * (self._GRIC_R - 2)).sum()) + self._gric_penalty(len(n0), 2, 8)
+
+    def _gric_e(self, n0, n1, me: Motion) -> float:
         n = len(n0)
         s2 = (self.p.gric_sigma_px / self.K.fx) ** 2
         X0 = np.column_stack([n0, np.ones(n)])
         X1 = np.column_stack([n1, np.ones(n)])
-        p = X0 @ mh.extra["_H"].T
-        e_h = ((p[:, :2] / p[:, 2:3] - n1) ** 2).sum(1)
         E = me.extra["_E"]
         Ex0, Etx1 = X0 @ E.T, X1 @ E
         e_e = (np.einsum("ij,ij->i", X1, Ex0) ** 2) / (Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30)
-        r = 4.0
-        g_h = float(np.minimum(e_h / s2, 2 * (r - 2)).sum() + np.log(r) * 2 * n + np.log(r * n) * 8)
-        g_e = float(np.minimum(e_e / s2, 2 * (r - 3)).sum() + np.log(r) * 3 * n + np.log(r * n) * 5)
-        return g_h, g_e
+        return float(np.minimum(e_e / s2, 2 * (self._GRIC_R - 3)).sum()) + self._gric_penalty(n, 3, 5)
 
     def _to_body(self, R_21: np.ndarray, t_21: np.ndarray) -> np.ndarray:
         """Body motion T_b0_b1 from the camera's point map X1 = R X0 + t."""

@@ -8,7 +8,8 @@ pitch and the ice's slope: rotation, metric translation and a small tilt of the 
 tilt held to the level normal by a prior of ``tilt_sigma``) are fitted to the tracked points by
 Levenberg-Marquardt on the transfer error, started from every decomposition branch and from the pure
 rotation, and the best fit is kept.  Its covariance follows from the Jacobian and the residual spread.
-numpy only.
+The per-point sums (residuals and the normal equations) are compiled loops (numba): in numpy the
+fit cost ~8 ms a frame, most of it call overhead on N x 2 x 8 arrays.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 
 def _hat(w):
@@ -70,11 +72,67 @@ def _basis(n):
     return e1, np.cross(n, e1)
 
 
+@njit(cache=True, nogil=True)
+def _transfer(X0, x1, H):
+    """Transfer residuals (2N,) of the homography ``H`` mapping X0 (N x 3) onto x1 (N x 2)."""
+    n = X0.shape[0]
+    r = np.empty(2 * n)
+    for i in range(n):
+        a, b, c = X0[i, 0], X0[i, 1], X0[i, 2]
+        iz = 1.0 / (H[2, 0] * a + H[2, 1] * b + H[2, 2] * c)
+        r[2 * i] = (H[0, 0] * a + H[0, 1] * b + H[0, 2] * c) * iz - x1[i, 0]
+        r[2 * i + 1] = (H[1, 0] * a + H[1, 1] * b + H[1, 2] * c) * iz - x1[i, 1]
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _normal_equations(X0, x1, R, t, m, dm, d):
+    """J^T J (8 x 8) and J^T r (8,) of the transfer residuals at (R, t, normal m), J their derivative
+    with respect to (rotation vector right-multiplied on R, t, the normal's two tilts, whose
+    derivative of m is ``dm``, 3 x 2), analytic: du/dp = [I | -u] / z, dp/dtheta = -R [X0]x,
+    dp/dt = X0 . m / d, dp/dtilt = t (X0 . dm) / d."""
+    A = np.zeros((8, 8))
+    g = np.zeros(8)
+    J = np.empty(8)
+    H = R + np.outer(t, m) / d
+    for i in range(X0.shape[0]):
+        X = X0[i]
+        p0 = H[0, 0] * X[0] + H[0, 1] * X[1] + H[0, 2] * X[2]
+        p1 = H[1, 0] * X[0] + H[1, 1] * X[1] + H[1, 2] * X[2]
+        iz = 1.0 / (H[2, 0] * X[0] + H[2, 1] * X[1] + H[2, 2] * X[2])
+        s = (X[0] * m[0] + X[1] * m[1] + X[2] * m[2]) / d
+        q0 = (X[0] * dm[0, 0] + X[1] * dm[1, 0] + X[2] * dm[2, 0]) / d
+        q1 = (X[0] * dm[0, 1] + X[1] * dm[1, 1] + X[2] * dm[2, 1]) / d
+        for k in range(2):
+            u = (p0 if k == 0 else p1) * iz
+            a0 = (R[k, 0] - u * R[2, 0]) * iz
+            a1 = (R[k, 1] - u * R[2, 1]) * iz
+            a2 = (R[k, 2] - u * R[2, 2]) * iz
+            J[0] = X[1] * a2 - X[2] * a1
+            J[1] = X[2] * a0 - X[0] * a2
+            J[2] = X[0] * a1 - X[1] * a0
+            J[3] = s * iz if k == 0 else 0.0
+            J[4] = s * iz if k == 1 else 0.0
+            J[5] = -u * s * iz
+            at = (t[k] - u * t[2]) * iz
+            J[6] = at * q0
+            J[7] = at * q1
+            r = u - x1[i, k]
+            for a in range(8):
+                g[a] += J[a] * r
+                for b in range(a, 8):
+                    A[a, b] += J[a] * J[b]
+    for a in range(8):
+        for b in range(a):
+            A[a, b] = A[b, a]
+    return A, g
+
+
 class _Model:
     """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
 
     def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None):
-        self.X0, self.x1, self.n, self.d = X0, x1, n, d
+        self.X0, self.x1, self.n, self.d = np.ascontiguousarray(X0, float), np.ascontiguousarray(x1, float), n, d
         self.e1, self.e2 = _basis(n)
         self.w = prior_unit / tilt_sigma
         # optional prior on the rotation about the vehicle's roll and pitch axes (camera frame)
@@ -85,41 +143,28 @@ class _Model:
         m = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
         return m / np.linalg.norm(m)
 
-    def jacobian(self, R, t, tilt):
-        """d residual / d (rotation vector right-multiplied on R, t, tilt), analytic."""
+    def normal_equations(self, R, t, tilt):
+        """J^T J and J^T r of all residuals (transfer and priors) at (R, t, tilt); J is the derivative
+        with respect to (rotation vector right-multiplied on R, t, tilt)."""
         m = self.normal(tilt)
         v = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
         dm = (np.eye(3) - np.outer(m, m)) @ np.column_stack([self.e1, self.e2]) / np.linalg.norm(v)  # 3 x 2
-        X0, d = self.X0, self.d
-        p = X0 @ (R + np.outer(t, m) / d).T
-        iz = 1.0 / p[:, 2]
-        u = p[:, :2] * iz[:, None]
-        # du/dp = [I | -u] / z; rows of du/dp @ R
-        AR = (R[None, :2, :] - u[:, :, None] * R[None, 2:3, :]) * iz[:, None, None]  # N x 2 x 3
-        # dp/dtheta = -R [X0]x, so a row a of du/dp @ R gives -a [X0]x = X0 x a
-        X = X0[:, None, :]
-        Jth = np.stack([X[..., 1] * AR[..., 2] - X[..., 2] * AR[..., 1],
-                        X[..., 2] * AR[..., 0] - X[..., 0] * AR[..., 2],
-                        X[..., 0] * AR[..., 1] - X[..., 1] * AR[..., 0]], axis=-1)
-        s = X0 @ m / d
-        Jt = np.empty((len(X0), 2, 3))
-        Jt[:, :, :2] = 0.0
-        Jt[:, 0, 0] = Jt[:, 1, 1] = s * iz
-        Jt[:, :, 2] = -u * (s * iz)[:, None]
-        # dp/dtilt = t (X0 . dm) / d, and du/dp t = (t_xy - u t_z) / z
-        At = (t[None, :2] - u * t[2]) * iz[:, None]  # N x 2
-        Jtilt = At[:, :, None] * (X0 @ dm / d)[:, None, :]
-        J = np.concatenate([Jth, Jt, Jtilt], axis=2).reshape(-1, 8)
-        rows = [J, np.hstack([np.zeros((2, 6)), self.w * np.eye(2)])]
+        A, g = _normal_equations(self.X0, self.x1, np.ascontiguousarray(R, float), np.asarray(t, float), m, dm, self.d)
+        A[6:, 6:] += self.w ** 2 * np.eye(2)
+        g[6:] += self.w ** 2 * np.asarray(tilt)
         if self.level_axes is not None:
-            rows.append(np.hstack([self.wl * self.level_axes @ right_jacobian_inv(log_so3(R)), np.zeros((len(self.level_axes), 5))]))
-        return np.vstack(rows)
+            phi = log_so3(R)
+            L = self.wl * self.level_axes @ right_jacobian_inv(phi)
+            A[:3, :3] += L.T @ L
+            g[:3] += L.T @ (self.wl * (self.level_axes @ phi))
+        return A, g
+
+    def transfer(self, R, t, tilt):
+        """The transfer residuals (2N,) alone."""
+        return _transfer(self.X0, self.x1, R + np.outer(t, self.normal(tilt)) / self.d)
 
     def residual(self, R, t, tilt):
-        H = R + np.outer(t, self.normal(tilt)) / self.d
-        p = self.X0 @ H.T
-        r = (p[:, :2] / p[:, 2:3] - self.x1).ravel()
-        out = [r, self.w * np.asarray(tilt)]
+        out = [self.transfer(R, t, tilt), self.w * np.asarray(tilt)]
         if self.level_axes is not None:
             out.append(self.wl * (self.level_axes @ log_so3(R)))
         return np.concatenate(out)
@@ -131,16 +176,14 @@ def _refine(R, t, model: _Model, iterations=20):
     cost = r @ r
     lam = 1e-6
     it = 0
-    J = None
+    A = None
     for it in range(1, iterations + 1):
-        J = model.jacobian(R, t, tilt)
-        A = J.T @ J
-        g = J.T @ r
+        A, g = model.normal_equations(R, t, tilt)
         while True:
             try:
                 step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
             except np.linalg.LinAlgError:
-                return R, t, tilt, cost, J, it
+                return R, t, tilt, cost, A, it
             R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
             r2 = model.residual(R2, t2, tilt2)
             c2 = r2 @ r2
@@ -148,13 +191,13 @@ def _refine(R, t, model: _Model, iterations=20):
                 break
             lam *= 10
             if lam > 1e6:
-                return R, t, tilt, cost, J, it
+                return R, t, tilt, cost, A, it
         done = cost - c2 < 1e-12 * max(cost, 1e-30) or np.abs(step).max() < 1e-10
         R, t, tilt, r, cost = R2, t2, tilt2, r2, c2
         lam = max(lam / 10, 1e-9)
         if done:
             break
-    return R, t, tilt, cost, J, it
+    return R, t, tilt, cost, A, it
 
 
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
@@ -175,13 +218,13 @@ def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, st
         out = _refine(nearest_rotation(R0), np.asarray(t0, float).ravel(), model)
         if best is None or out[3] < best[3]:
             best = out
-    R, t, tilt, cost, J, it = best
+    R, t, tilt, cost, A, it = best
     m = len(x0)
-    r = model.residual(R, t, tilt)[: 2 * m]
+    r = model.transfer(R, t, tilt)
     dof = max(1, 2 * m - 8)
     s2 = (r @ r) / dof
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)[:6, :6]
+        cov = s2 * np.linalg.inv(A)[:6, :6]
     except np.linalg.LinAlgError:
         cov = np.full((6, 6), np.inf)
     return PlaneFit(R, t, float(np.sqrt((r @ r) / max(1, m))), cov, it, model.normal(tilt))

@@ -62,13 +62,18 @@ class CameraIntrinsics:
         s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
         return x * s, y * s
 
-    def undistort(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
-        """Inverse of :meth:`distort` by fixed-point iteration (Newton-free, as OpenCV does)."""
+    def undistort(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 30, tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Inverse of :meth:`distort` by fixed-point iteration (Newton-free, as OpenCV does), stopped
+        early once no point moves by more than ``tol`` (> 0; normalised units) in an iteration.  Each
+        iteration gains a factor ~5 on the simulator's lens; 1e-15 stops after ~20."""
         x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
         for _ in range(iterations):
             dx, dy = self.distort(x, y)
-            x = x + (xd - dx)
-            y = y + (yd - dy)
+            ux, uy = xd - dx, yd - dy
+            x = x + ux
+            y = y + uy
+            if tol > 0 and x.size and max(float(np.abs(ux).max()), float(np.abs(uy).max())) <= tol:
+                break
         return x, y
 
     # --- pixels ---------------------------------------------------------------------------------
