@@ -273,6 +273,29 @@ def test_flattening_lets_tracks_follow_faint_ice(ice, min_ratio, faint):
     assert med[20.0] > min_ratio * expected, med
 
 
+def test_lk_stops_by_lk_eps_from_a_prediction_and_by_lk_eps_cold_from_zero_flow():
+    """Which stopping threshold a track gets: from zero flow lk_eps_cold only, from a prediction
+    lk_eps only (first-year ice, where the iterations run to the threshold)."""
+    w = IceWorld("first-year", 5, [])
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    r = CameraRenderer(w, spec, seed=1)
+    T0 = se3(np.eye(3), [10.0, 0.0, w.ice_draft + 2.5])
+    a, b = r.render(T0, 0)[0], r.render(T0 @ se3(np.eye(3), [0.05, 0.0, 0.0]), 1)[0]
+
+    def tracks(**kw):
+        est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", **kw)
+        g0, g1 = est.prepare(a), est.prepare(b)
+        f = est.features(g0)
+        return est.track(g0, g1, f)[1], est.track(g0, g1, f, guess=f + [9.0, 0.0])[1]
+
+    cold, guided = tracks()
+    cold_e, guided_e = tracks(lk_eps=1.0)
+    cold_c, guided_c = tracks(lk_eps_cold=1.0)
+    np.testing.assert_array_equal(cold, cold_e)
+    np.testing.assert_array_equal(guided, guided_c)
+    assert not np.array_equal(guided, guided_e) and not np.array_equal(cold, cold_c)
+
+
 @pytest.fixture(scope="module")
 def glide(up):
     """13 frames of a steady glide over the ice: 5 cm surge, 1 cm sway and 0.2 deg yaw per frame."""

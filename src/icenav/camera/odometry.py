@@ -77,7 +77,18 @@ class CameraOdometryParams:
     levels: int = 3
     lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most, tracks started from a prediction
     lk_iters_cold: int = 30  # ... and tracks started from zero flow (on faint ice 10 stop short: 7.0 of 9.5 px)
-    lk_eps: float = 0.03  # px (of the resized frame): ... or until the update is below this
+    #: px (of the resized frame): tracks started from a prediction iterate until the update is below
+    #: this.  There a track starts next to its answer, and below ~0.1 px the updates only wander (on
+    #: faint ice they rarely fell below 0.03, the old value, so every iteration ran).  0.03 -> 0.1 on the
+    #: reference missions (pairs valid either way): s-curve step error rms 5.01 -> 4.60 mm, yaw 68.6 ->
+    #: 67.8 mdeg, fused unchanged (0.110 / 0.112 / 0.096 %); rectangle the same to 0.1 mm and 1 mdeg,
+    #: fused 0.298 / 0.189 % -> 0.293 / 0.180 %; textured bench frames 8-15 % less LK time
+    lk_eps: float = 0.1
+    #: ... tracks started from zero flow (frame to frame).  They must still cover the motion: with
+    #: 0.1 they stop short on faint ice (rendered first-year surge: 0.57 of the flow against 0.67-0.79)
+    #: and on the s-curve more first-year pairs passed (56 against 46 %) with steps 54 % off and the
+    #: first-year turns under-followed by 9 % (camera alone x 8 -> 41 %)
+    lk_eps_cold: float = 0.03
     fb_max: float = 1.0  # px
     min_tracks: int = 30
     min_parallax_px: float = 1.5  # median track length below which the essential matrix is not trusted
@@ -370,9 +381,9 @@ class CameraOdometry:
     def track(self, g0, g1, pts, guess=None):
         """Pyramidal LK of ``pts`` from g0 into g1 (from ``guess`` when given) with the forward-backward
         check; returns the tracked points of g0 and where they are in g1, and which of ``pts`` they are."""
-        iters = self.p.lk_iters if guess is not None else self.p.lk_iters_cold
+        iters, eps = (self.p.lk_iters, self.p.lk_eps) if guess is not None else (self.p.lk_iters_cold, self.p.lk_eps_cold)
         lk = dict(winSize=(self._win, self._win), maxLevel=self.p.levels,
-                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, self.p.lk_eps))
+                  criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iters, eps))
         c = time.perf_counter()
         full = np.asarray(pts, np.float32)
         pts = np.ascontiguousarray(self._work(full), np.float32).reshape(-1, 1, 2)
