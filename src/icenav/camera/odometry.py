@@ -542,10 +542,10 @@ class CameraOdometry:
                       covariance=cov, valid=True, extra=extra)
 
     def _refined(self, m: Motion, d0, d1, n0, n1, t0, t1, altitude, start=None) -> Motion:
-        """A metric fit ``m`` of the tracks n0 -> n1 (undistorted, normalised) refined by ECC between the frames' ECC images
-        (``d0()``, ``d1()``, made only for a pair that is refined): the
-        pixel homography of the tracks' undistorted points, refined, sampled on a grid and fitted
-        again.  The covariance and inlier count stay the sparse fit's (the grid points are not
+        """A metric fit ``m`` of the tracks n0 -> n1 (undistorted, normalised) refined by ECC between
+        the frames' ECC images (``d0()``, ``d1()``, made only for a pair that is refined): the pixel
+        homography of the tracks' undistorted points, refined, sampled on a grid and fitted again.
+        The covariance and inlier count stay the sparse fit's (the grid points are not
         measurements); ``m`` itself when ECC or the refit fails."""
         if not (m.valid and m.scale_known):
             return m
