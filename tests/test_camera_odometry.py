@@ -65,6 +65,57 @@ def test_standing_still_is_not_a_180_degree_turn(up):
     assert h.valid and np.linalg.norm(h.T[:3, 3]) < 0.003 and abs(np.degrees(matrix_to_euler_zyx(h.T[:3, :3])[0])) < 0.05
 
 
+def test_essential_matrix_needs_most_tracks_behind_it():
+    """Tracks that are mostly noise (faint first-year ice) let a wrong essential matrix collect a
+    quarter of them within a pixel of its epipolar lines: such a fit is rejected with a reason, while
+    tracks of a real motion with a tenth of outliers give the motion."""
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential")
+    f = spec.intrinsics.fx
+    rng = np.random.default_rng(4)
+    n = 300
+    X = np.column_stack([rng.uniform(-1.2, 1.2, n), rng.uniform(-0.9, 0.9, n), rng.uniform(2.0, 3.0, n)])
+    t = np.array([0.05, 0.01, 0.0])  # camera point map X1 = X0 + t
+    n0 = X[:, :2] / X[:, 2:]
+    X1 = X + t
+    n1 = X1[:, :2] / X1[:, 2:] + rng.normal(0, 0.2 / f, (n, 2))
+    bad = rng.random(n) < 0.1
+    n1[bad] = n0[bad] + rng.normal(0, 6 / f, (bad.sum(), 2))
+    m = od._essential(n0, n1, 0.0, 0.1, 15.0)
+    assert m.valid, m.reason
+    d_true = od._to_body(np.eye(3), t)[:3, 3]
+    assert np.degrees(np.arccos(m.T[:3, 3] @ d_true / np.linalg.norm(d_true))) < 3
+    noise = n0 + (np.array([7.0, 0.0]) + rng.normal(0, 4, (n, 2))) / f  # a common drift, then noise
+    m = od._essential(n0, noise, 0.0, 0.1, 7.0)
+    assert not m.valid and "small share of the tracks" in m.reason and m.inliers >= od.p.min_inliers
+
+
+@pytest.fixture(scope="module")
+def first_year_run():
+    """Rendered first-year ice under an up camera, 5 cm steps along x."""
+    w = IceWorld("first-year", 3, [])
+    spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    r = CameraRenderer(w, spec, seed=3)
+    return spec, [r.render(se3(np.eye(3), [50.0 + 0.05 * i, 0.0, w.ice_draft + 2.5]), i)[0] for i in range(13)]
+
+
+@pytest.mark.parametrize("ratio,wrong", [(None, False), (0.0, True)])
+def test_essential_matrix_on_faint_ice_is_rejected_not_wrong(first_year_run, ratio, wrong):
+    """Every essential fit that comes out valid on faint first-year ice has the direction of travel;
+    with the inlier-share gate off (the check that the check matters) some valid fits point elsewhere."""
+    spec, imgs = first_year_run
+    od = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential")
+    if ratio is not None:
+        od.p.essential_min_inlier_ratio = ratio
+    off = valid = 0
+    for i in range(len(imgs) - 1):
+        m = od.estimate(imgs[i], imgs[i + 1], 0.1 * i, 0.1 * (i + 1), 2.5)
+        if m.valid:
+            valid += 1
+            off += np.degrees(np.arccos(np.clip(m.T[0, 3], -1, 1))) > 10
+    assert (off > 0) == wrong, (off, valid)
+
+
 def test_auto_skips_the_essential_matrix_only_when_it_could_not_win(up):
     """auto fits the essential matrix only when the plane's GRIC is above the least the essential
     matrix's can be: with the shortcut the same motion comes out as with both models fitted, and

@@ -95,6 +95,13 @@ class CameraOdometryParams:
     ransac_px: float = 1.0
     min_inliers: int = 25
     min_cheirality_ratio: float = 0.5
+    #: the essential matrix's inliers at least this share of the tracks it was fitted to.  Its
+    #: constraint is one-dimensional (a point's distance to its epipolar line), so on tracks that are
+    #: mostly noise a wrong model still collects a quarter of them within ``ransac_px``: rendered
+    #: first-year frames (bench_camera_odometry's motion, 40 pairs) gave 16 valid essential fits with
+    #: 16-32 % inliers, 13 of them with the direction of travel 12-175 deg off; every fit on
+    #: multi-year, platelet and frazil ice had 50-99 % (p5 0.53-0.84) and its direction within 2 deg
+    essential_min_inlier_ratio: float = 0.4
     gric_sigma_px: float = 1.0  # image noise assumed by the model-selection score
     plane_rms_px: float = 1.5  # transfer error above which the plane model is rejected
     plane_tilt_deg: float = 5.0  # prior on how far the ice normal leans from the level vehicle's up (roll, pitch, slope)
@@ -781,6 +788,9 @@ class CameraOdometry:
         inl = inl.ravel().astype(bool)
         if inl.sum() < p.min_inliers:
             return rejected(t0, t1, f"too few essential inliers ({int(inl.sum())})", int(inl.sum()), "essential")
+        if inl.sum() < p.essential_min_inlier_ratio * len(inl):
+            return rejected(t0, t1, f"essential inliers a small share of the tracks ({int(inl.sum())} of {len(inl)})",
+                            int(inl.sum()), "essential")
         n_good, R, t, mask = cv2.recoverPose(E, n0[inl], n1[inl], np.eye(3))
         if n_good < p.min_cheirality_ratio * inl.sum():
             return rejected(t0, t1, f"only {n_good} of {int(inl.sum())} points in front of both views", int(n_good), "essential")
