@@ -174,13 +174,22 @@ def test_resume_after_any_checkpoint_gives_the_same_files(ran, dive, tmp_path, s
     """The kill test above stops wherever the signal lands; this one stops right after the first, second
     and third checkpoint.  Resuming after the first once differed (the camera's keyframe state was
     rebuilt one pair short)."""
-    from icenav.streaming import DiveRun, run_dive
+    from icenav.streaming import run_dive
 
     out = tmp_path / "stopped"
+    _checkpointed(dive, out, stop_after)
+    run_dive(None, out, resume=True)
+    assert _files(out) == _files(ran)
+
+
+def _checkpointed(dive, out, checkpoints: int = 1) -> None:
+    """A run of ``dive`` into ``out`` stopped right after its ``checkpoints``-th checkpoint."""
+    from icenav.streaming import DiveRun
+
     cfg = RunConfig(checkpoint_every=1.0)
     run = DiveRun(dive, out, cfg)
     seen = 0
-    while seen < stop_after:
+    while seen < checkpoints:
         t, _ = run.step()
         if t >= run.next_checkpoint:
             run.checkpoint()
@@ -188,9 +197,40 @@ def test_resume_after_any_checkpoint_gives_the_same_files(ran, dive, tmp_path, s
             seen += 1
     for w in run.workers.values():
         w.stop()
-    del run
-    run_dive(None, out, resume=True)
-    assert _files(out) == _files(ran)
+
+
+def _resume_fails_in_one_line(out, part, *words):
+    before = part.read_bytes()
+    r = runner.invoke(app, ["run", "--resume", "--out", str(out)])
+    assert r.exit_code == 2
+    line = r.output.strip()
+    assert "\n" not in line and part.name in line and all(w in line for w in words), line
+    assert part.read_bytes() == before  # nothing already written is touched
+
+
+def test_resume_of_a_table_with_another_versions_columns_is_one_line(dive, tmp_path, monkeypatch):
+    """A run checkpointed by a version whose camera table had fewer columns (before ice_roll and
+    ice_pitch) must not go on appending this version's rows under the old header."""
+    from icenav import streaming
+
+    out = tmp_path / "old"
+    old = [c for c in streaming.CAMERA_COLUMNS if c not in ("ice_roll", "ice_pitch")]
+    with monkeypatch.context() as m:
+        m.setitem(streaming._COLUMNS, 1, old)
+        _checkpointed(dive, out)
+    part = next((out / "odometry").glob("cam_*.csv.partial"))
+    assert part.read_text().splitlines()[0] == ",".join(old)
+    _resume_fails_in_one_line(out, part, "another icenav version", "without --resume")
+
+
+def test_resume_of_a_table_shorter_than_its_checkpoint_is_one_line(dive, tmp_path):
+    """A result file cut short after the checkpoint (a full disk, a careless copy) would have been
+    padded with zero bytes up to the checkpoint's offset; it is an error naming the file."""
+    out = tmp_path / "cut"
+    _checkpointed(dive, out)
+    part = out / "odometry" / "fls.csv.partial"
+    part.write_bytes(part.read_bytes()[:-10])
+    _resume_fails_in_one_line(out, part, "the checkpoint says", "without --resume")
 
 
 def test_camera_chunks_starting_anywhere_equal_the_stream(ran, dive):

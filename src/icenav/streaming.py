@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from .config import RunConfig
-from .core.errors import DatasetError
+from .core.errors import DatasetError, IcenavError
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
 from .io.files import StreamedFile, read_image, write_yaml
@@ -45,6 +45,7 @@ from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
+_COLUMNS = {0: SONAR_COLUMNS, 1: CAMERA_COLUMNS}  # each kind's odometry table
 
 
 def merged_events(sonar_stamps, camera_stamps) -> list[tuple[float, int, int]]:
@@ -257,9 +258,9 @@ class DiveRun:
         self.rows = {0: 0, 1: 0}
         self.tables: dict[int, StreamedFile] = {}
         if son:
-            self.tables[0] = StreamedFile(self.out / "odometry" / f"{son.id}.csv", SONAR_COLUMNS)
+            self.tables[0] = StreamedFile(self.out / "odometry" / f"{son.id}.csv", _COLUMNS[0])
         if cam:
-            self.tables[1] = StreamedFile(self.out / "odometry" / f"{cam.id}.csv", CAMERA_COLUMNS)
+            self.tables[1] = StreamedFile(self.out / "odometry" / f"{cam.id}.csv", _COLUMNS[1])
         self.reasons: dict[str, Counter] = {"sonar": Counter(), "camera": Counter()}
         self.mapping = self.recorder = None
         self.pending: deque = deque()
@@ -466,6 +467,8 @@ class DiveRun:
         try:
             with open(p, "rb") as fh:
                 run = pickle.load(fh)
+        except IcenavError:  # a result file the checkpoint reopens is not what it wrote
+            raise
         except Exception as e:  # a checkpoint from another icenav version, or damaged
             raise DatasetError(p, f"cannot be read ({type(e).__name__}): run again without --resume") from None
         run._live()
@@ -478,13 +481,15 @@ class DiveRun:
         for kind, tab in self.tables.items():
             tab.flush()
             header, rows = read_csv(tab.part)
+            if header != _COLUMNS[kind]:  # rows of this version would go on under the old header
+                raise DatasetError(tab.part, f"its columns are another icenav version's ({len(header)}, this one "
+                                             f"writes {len(_COLUMNS[kind])}): run again without --resume")
             tables[kind] = iter(rows)
         seen = {0: False, 1: False}
         for t, kind, i in self.events[:self.k]:
             if seen[kind]:
                 name = "sonar" if kind == 0 else "camera"
-                cols = SONAR_COLUMNS if kind == 0 else CAMERA_COLUMNS
-                self.fusion.push(name, as_written(name, next(tables[kind])[:len(cols)]))
+                self.fusion.push(name, as_written(name, next(tables[kind])[:len(_COLUMNS[kind])]))
             seen[kind] = True
 
     # --- the end --------------------------------------------------------------------------------

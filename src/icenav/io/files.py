@@ -174,6 +174,11 @@ class StreamedFile:
 
     def __setstate__(self, st):
         self.final, self.part = st["final"], st["part"]
+        size = self.part.stat().st_size if self.part.is_file() else None
+        if size is None or size < st["offset"]:  # r+ would fail, truncate would pad with zero bytes
+            have = "missing" if size is None else f"{size} bytes"
+            raise DatasetError(self.part, f"{have}, the checkpoint says {st['offset']} were written: "
+                                          "run again without --resume")
         self._open("r+")
         self._fh.truncate(st["offset"])
         self._fh.seek(st["offset"])
