@@ -1,7 +1,8 @@
 """Where along a reference mission each sensor's odometry goes wrong: per ice section (from the
 simulator's labels), the accumulated yaw error of sonar alone, camera alone and fused; and per ice
 type, each odometry's valid share, yaw ratio (sum estimated / sum true over valid pairs), yaw error
-rms per pair and step-length ratio.  Uses the datasets and odometry of ``fusion_data.py``.
+rms and mean per pair, step-length ratio, and NEES (each pair's error normalised by its own
+covariance: whether the covariance the fusion weighs by is right).  Uses the datasets and odometry of ``fusion_data.py``.
 
     .venv/bin/python benchmarks/odometry_by_ice.py [--data DIR] [--mission scurve-all-up] [--noise covariance]
 
@@ -26,6 +27,7 @@ from fusion_data import DATA, prepare  # noqa: E402
 
 from icenav.config import FusionConfig  # noqa: E402
 from icenav.core.geometry import matrix_to_euler_zyx, se3_inverse  # noqa: E402
+from icenav.core.types import SONAR_AXES  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry  # noqa: E402
@@ -51,6 +53,10 @@ def unwrapped_yaw(traj):
     return np.asarray(traj.stamps), np.unwrap([matrix_to_euler_zyx(P[:3, :3])[0] for P in traj.poses])
 
 
+XY_YAW_IDX = tuple(int(i) for i in np.flatnonzero(SONAR_AXES))
+XY_YAW = np.ix_(XY_YAW_IDX, XY_YAW_IDX)
+
+
 def per_pair(motions, truth, t_lab, ice):
     ts = np.asarray(truth.stamps)
 
@@ -68,6 +74,15 @@ def per_pair(motions, truth, t_lab, ice):
         S[kind]["yt"].append(matrix_to_euler_zyx(T[:3, :3])[0])
         S[kind]["se"].append(float(np.linalg.norm(m.T[:2, 3])))
         S[kind]["st"].append(float(np.linalg.norm(T[:2, 3])))
+        if m.covariance is not None and m.scale_known:
+            C = np.asarray(m.covariance, float)[XY_YAW]
+            e = np.array([m.T[0, 3] - T[0, 3], m.T[1, 3] - T[1, 3], S[kind]["ye"][-1] - S[kind]["yt"][-1]])
+            keep = np.asarray(m.axes, bool)[list(XY_YAW_IDX)]
+            if keep.any() and np.isfinite(C[np.ix_(keep, keep)]).all():
+                Ck = C[np.ix_(keep, keep)]
+                S[kind]["nees"].append(float(e[keep] @ np.linalg.solve(Ck, e[keep])) / keep.sum())
+                if keep[2]:
+                    S[kind]["nees_yaw"].append(float(e[2] ** 2 / C[2, 2]))
     return S
 
 
@@ -99,18 +114,25 @@ def main():
         errs = [np.degrees((at(k, b) - at(k, a)) - turn) for k in trajs]
         print(f"| {kind} | {a:.0f} | {b:.0f} | {np.degrees(turn):.2f} | " + " | ".join(f"{e:+.3f}" for e in errs) + " |")
     print("\nper pair, valid pairs only: yaw ratio = sum estimated / sum true; step ratio likewise\n")
-    print("| odometry | ice | valid | yaw ratio | true turn deg | yaw err rms mdeg | step ratio |")
-    print("|---|---|---|---|---|---|---|")
+    print("NEES: each valid metric pair's error against the truth normalised by its own covariance, per axis\n"
+          "(x, y, yaw; 1 when the covariance is right, mean over pairs; the fusion inflates on top)\n")
+    print("| odometry | ice | valid | yaw ratio | true turn deg | yaw err rms mdeg | yaw err mean mdeg | step ratio "
+          "| NEES x y yaw | NEES yaw | NEES p90 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for name, ms in (("sonar", son), ("camera", cam)):
         for kind, d in per_pair(ms, truth, t_lab, ice).items():
             ye, yt = np.array(d["ye"]), np.array(d["yt"])
             if not len(ye):
-                print(f"| {name} | {kind} | 0/{len(d['pairs'])} | - | - | - | - |")
+                print(f"| {name} | {kind} | 0/{len(d['pairs'])} |" + " - |" * 8)
                 continue
             ratio = f"{ye.sum() / yt.sum():.4f}" if abs(yt.sum()) > 1e-6 else "-"
             rms = 1e3 * np.degrees(np.sqrt(np.mean((ye - yt) ** 2)))
             step = f"{np.sum(d['se']) / np.sum(d['st']):.4f}" if np.sum(d["st"]) > 1e-6 else "-"
-            print(f"| {name} | {kind} | {len(ye)}/{len(d['pairs'])} | {ratio} | {np.degrees(yt.sum()):.1f} | {rms:.1f} | {step} |")
+            bias = 1e3 * np.degrees(np.mean(ye - yt))
+            nees = [f"{np.mean(d[k]):.2f}" if d[k] else "-" for k in ("nees", "nees_yaw")]
+            p90 = f"{np.percentile(d['nees'], 90):.2f}" if d["nees"] else "-"
+            print(f"| {name} | {kind} | {len(ye)}/{len(d['pairs'])} | {ratio} | {np.degrees(yt.sum()):.1f} | {rms:.1f} "
+                  f"| {bias:+.2f} | {step} | {nees[0]} | {nees[1]} | {p90} |")
 
 
 if __name__ == "__main__":
