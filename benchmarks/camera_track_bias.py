@@ -39,8 +39,13 @@ MOTIONS = {"turn": (0.25, 0.0), "surge": (0.0, 0.05), "both": (0.25, 0.05)}  # d
 ALTITUDE = 2.5
 
 
-def renderer(world, lighting: str):
+def renderer(world, lighting: str, lamp_y: float | None = None):
+    """Up camera's spec and renderer; ``lamp_y``: the lamp's sideways offset from the camera, m
+    (default the simulator's)."""
     spec = camera_spec(CameraConfig(id="up", tilt_deg=90))
+    if lamp_y is not None:
+        x, _, z = spec.optics.lamp_offset
+        spec = dataclasses.replace(spec, optics=dataclasses.replace(spec.optics, lamp_offset=(x, lamp_y, z)))
     if lighting == "uniform":  # no lamp, light through the ice only, no vignetting
         spec = dataclasses.replace(spec, optics=dataclasses.replace(spec.optics, lamp_power=0.0, ambient=1.5))
     r = CameraRenderer(world, spec, seed=3)
