@@ -712,6 +712,73 @@ def test_a_persistent_camera_bias_inflates_it_through_the_window_and_honest_nois
     assert _inflation_after(son, honest) < 1.5  # white noise as claimed stays as claimed when summed
 
 
+def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
+    """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
+    ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""
+    legs = [np.array([0.5, 0.0, 0.0]), np.array([0.3, 0.0, math.radians(4.0)])]
+
+    def pose(t):  # SE(2) of the body at t, legs composed exactly; legs change at sonar stamps, so
+        x, k = np.eye(3), 0  # the sonar's subdivision to the camera stamps is exact too
+        t = t - 0.041
+        while k == 0 or t > 1e-12:  # (the first leg also back to before its start)
+            dx, dy, dth = se2_exp(legs[k % 2] * min(t, 10.0))
+            x = x @ np.array([[math.cos(dth), -math.sin(dth), dx], [math.sin(dth), math.cos(dth), dy], [0, 0, 1]])
+            t, k = t - 10.0, k + 1
+        return x
+
+    def rel(a, b):
+        r = np.linalg.solve(pose(a), pose(b))
+        return se3(rot_z(math.atan2(r[1, 0], r[0, 0])), [r[0, 2], r[1, 2], 0.0])
+
+    son = [Motion(a, b, rel(a, b), SONAR_AXES.copy(), True, 400, None, True)
+           for a, b in zip(np.arange(0.041, duration, 0.5)[:-1], np.arange(0.041, duration, 0.5)[1:])]
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-7]))
+    cam = []
+    for a, b in zip(np.arange(0.013, duration, 0.1)[:-1], np.arange(0.013, duration, 0.1)[1:]):
+        T = rel(a, b)
+        yaw = matrix_to_euler_zyx(T[:3, :3])[0]
+        T[:3, :3] = rot_z(yaw * (1.0 + turn_scale) + per_m * float(np.hypot(T[0, 3], T[1, 3])))
+        cam.append(Motion(a, b, T, ALL_AXES.copy(), True, 300, np.diag([1e-6] * 3 + [1e-7] * 3), True, "", {"model": "x"}))
+    return son, cam
+
+
+def test_camera_heading_drift_is_learnt_against_the_sonar_and_taken_off():
+    """A camera whose heading drifts 3 mrad per metre, against an exact sonar: the estimate converges to
+    it (an over-turn of 2 % in the turns, which it does not model, leaves it alone: turning steps are
+    not fitted), and the fused heading follows the sonar instead of splitting the difference; an
+    unbiased camera gives zero and leaves the fusion as it was."""
+    from icenav.fusion.steps import StepBuilder
+
+    def run(son, cam, tau):
+        b = StepBuilder(FusionConfig(noise="covariance", camera_heading_bias=tau))
+        for m in son:
+            b.add_sonar(m)
+        for m in cam:
+            b.add_camera(m)
+        b.steps(final=True)
+        r = fuse(son, cam, FusionConfig(noise="covariance", camera_heading_bias=tau, aiding={"depth": False}))
+        yaw = np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])
+        return b.camera_heading_bias, yaw, r.trajectory.stamps
+
+    truth_son, truth_cam = _piecewise_streams()
+    _, true_yaw, t_true = run(truth_son, truth_cam, 0.0)
+    assert run(*_piecewise_streams(per_m=3e-3, turn_scale=0.02), 30.0)[0] == pytest.approx(3e-3, rel=0.02)
+    son, cam = _piecewise_streams(per_m=3e-3)
+    per_m, yaw_on, t = run(son, cam, 30.0)
+    assert per_m == pytest.approx(3e-3, rel=0.02)
+    _, yaw_off, _ = run(son, cam, 0.0)
+    late = t > 60.0
+    err_on = np.abs(yaw_on - np.interp(t, t_true, true_yaw))[late].max()
+    err_off = np.abs(yaw_off - np.interp(t, t_true, true_yaw))[late].max()
+    # the camera alone ends 0.14 rad off; uncorrected, the adaptive inflation holds the fused heading
+    # to about a tenth of that
+    assert err_off > 0.005
+    assert err_on < 0.05 * err_off
+    z, yaw_honest, _ = run(truth_son, truth_cam, 30.0)
+    assert abs(z) < 1e-9
+    np.testing.assert_allclose(yaw_honest, true_yaw, atol=1e-9)
+
+
 def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():
     """The camera's whole-frame alignment on faint ice measures x, y and yaw only (NaN covariance on
     the rest): its step part keeps those axes, the graph gets a 3-component factor plus the walk on

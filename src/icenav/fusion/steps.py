@@ -180,6 +180,9 @@ class StepBuilder:
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
+    #: camera heading drift per metre against the sonar: exponentially weighted sums of w s^2 and w s r
+    #: over straight steps (s step length, r camera yaw - sonar yaw, w 1 / the variance of r)
+    _hb: tuple = (0.0, 0.0)
 
     def __init__(self, cfg: FusionConfig | None = None):
         self.cfg = cfg or FusionConfig()
@@ -386,9 +389,54 @@ class StepBuilder:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
+        raw_yaw = None
+        if cfg.camera_heading_bias > 0 and axes[5] and source == "measured":
+            T, raw_yaw = self._heading_corrected(T)
         if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every):
             return None
+        if raw_yaw is not None and sonar.source == "measured":
+            self._heading_bias_update(T, raw_yaw, float(sonar.d[2]), dt, float(cov[5, 5] + sonar.cov[2, 2]))
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
+
+    #: prior of the heading-drift fit, 1 / (0.05 rad per metre)^2: before the first straight metres the
+    #: drift stays near zero
+    _HB_PRIOR = 400.0
+    #: rad/s: steps turning faster than this (by the sonar) do not enter the drift fit.  Its regressor
+    #: is the step length alone: a turn term regressed on the camera's (or the sonar's) own noisy yaw
+    #: learns to cancel that noise (on straight lines it converged to ~1, a zero-turn prior in disguise)
+    _HB_STRAIGHT = math.radians(1.0)
+    #: a step's yaw disagreement is clipped at this many sigmas about the current fit (Huber-like): on
+    #: faint first-year ice a few camera pairs that pass the gate are off by 0.5 deg (p99), and without
+    #: the clip one such stretch swung the estimate by 90 mdeg per metre
+    _HB_CLIP = 3.0
+
+    def _heading_corrected(self, T: np.ndarray) -> tuple[np.ndarray, float]:
+        """``T`` with the heading drift estimated from the steps before taken off its yaw, and its own yaw."""
+        yaw = matrix_to_euler_zyx(T)[0]
+        step = math.hypot(T[0, 3], T[1, 3])
+        corr = self.camera_heading_bias * step
+        if corr == 0.0:
+            return T, yaw
+        T = T.copy()
+        T[:3, :3] = euler_zyx_to_matrix(-corr, 0.0, 0.0) @ T[:3, :3]
+        return T, yaw
+
+    def _heading_bias_update(self, T: np.ndarray, yaw: float, sonar_yaw: float, dt: float, var: float) -> None:
+        if abs(sonar_yaw) > self._HB_STRAIGHT * dt or not var > 0:
+            return
+        a, b = self._hb
+        s = math.hypot(T[0, 3], T[1, 3])
+        r = (yaw - sonar_yaw + math.pi) % (2 * math.pi) - math.pi
+        pred, lim = self.camera_heading_bias * s, self._HB_CLIP * math.sqrt(var)
+        r = min(max(r, pred - lim), pred + lim)
+        lam = math.exp(-dt / self.cfg.camera_heading_bias)
+        self._hb = (lam * a + s * s / var, lam * b + s * r / var)
+
+    @property
+    def camera_heading_bias(self) -> float:
+        """The current estimate of the camera's heading drift, rad per metre."""
+        a, b = self._hb
+        return b / (a + self._HB_PRIOR)
 
     def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
                     every: bool) -> bool:
