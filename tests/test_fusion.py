@@ -762,18 +762,19 @@ def test_camera_heading_drift_is_learnt_against_the_sonar_and_taken_off():
 
     truth_son, truth_cam = _piecewise_streams()
     _, true_yaw, t_true = run(truth_son, truth_cam, 0.0)
-    assert run(*_piecewise_streams(per_m=3e-3, turn_scale=0.02), 30.0)[0] == pytest.approx(3e-3, rel=0.02)
+    # (the fit's prior, 2 mrad per metre, shrinks it by ~6 % at these variances)
+    assert run(*_piecewise_streams(per_m=3e-3, turn_scale=0.02), 30.0)[0] == pytest.approx(3e-3, rel=0.1)
     son, cam = _piecewise_streams(per_m=3e-3)
     per_m, yaw_on, t = run(son, cam, 30.0)
-    assert per_m == pytest.approx(3e-3, rel=0.02)
+    assert per_m == pytest.approx(3e-3, rel=0.1)
     _, yaw_off, _ = run(son, cam, 0.0)
     late = t > 60.0
     err_on = np.abs(yaw_on - np.interp(t, t_true, true_yaw))[late].max()
     err_off = np.abs(yaw_off - np.interp(t, t_true, true_yaw))[late].max()
     # the camera alone ends 0.14 rad off; uncorrected, the adaptive inflation holds the fused heading
-    # to about a tenth of that
-    assert err_off > 0.005
-    assert err_on < 0.05 * err_off
+    # to 0.015 rad off; corrected 0.0022 (what the prior's shrinkage leaves)
+    assert err_off > 0.01
+    assert err_on < 0.2 * err_off
     z, yaw_honest, _ = run(truth_son, truth_cam, 30.0)
     assert abs(z) < 1e-9
     np.testing.assert_allclose(yaw_honest, true_yaw, atol=1e-9)

@@ -236,8 +236,8 @@ class FusionConfig(_Model):
                                                                 "camera yaw: lamp-lit relief biases the camera's "
                                                                 "heading (benchmarks/camera_glide_bias.py).  Fused max "
                                                                 "accumulated x / y %, off -> 300 s: s-curve 0.114 / "
-                                                                "0.112 -> 0.093 / 0.120, rectangle 0.294 / 0.177 -> "
-                                                                "0.280 / 0.157, surge 0.102 / 0.423 -> 0.102 / 0.402; "
+                                                                "0.112 -> 0.099 / 0.118, rectangle 0.294 / 0.177 -> "
+                                                                "0.280 / 0.156, surge 0.102 / 0.423 -> 0.102 / 0.392; "
                                                                 "0: off")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")

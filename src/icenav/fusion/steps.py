@@ -398,9 +398,12 @@ class StepBuilder:
             self._heading_bias_update(T, raw_yaw, float(sonar.d[2]), dt, float(cov[5, 5] + sonar.cov[2, 2]))
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
-    #: prior of the heading-drift fit, 1 / (0.05 rad per metre)^2: before the first straight metres the
-    #: drift stays near zero
-    _HB_PRIOR = 400.0
+    #: prior of the heading-drift fit, 1 / (2 mrad per metre)^2, several times the drift measured on
+    #: rendered glides (0.2-0.3 mrad per metre): the first straight steps, often on faint ice before the
+    #: camera's inflation has grown, cannot make it large (s-curve: -165 mdeg per metre after its first
+    #: 25 s with 1 / (0.05 rad/m)^2; fused x / y % s-curve 0.093 / 0.120 -> 0.099 / 0.118, rectangle
+    #: 0.280 / 0.157 -> 0.280 / 0.156, surge 0.102 / 0.402 -> 0.102 / 0.392)
+    _HB_PRIOR = 2.5e5
     #: rad/s: steps turning faster than this (by the sonar) do not enter the drift fit.  Its regressor
     #: is the step length alone: a turn term regressed on the camera's (or the sonar's) own noisy yaw
     #: learns to cancel that noise (on straight lines it converged to ~1, a zero-turn prior in disguise)
