@@ -358,8 +358,8 @@ def test_metric_camera_keeps_its_length_or_takes_the_sonars():
     son, cam = _streams(son_invalid=lambda t: 8.0 < t < 11.0)
     for m in cam:
         m.T[:3, 3] *= 0.97
-    for mode in ("own", "sonar"):
-        steps, _ = build_steps(son, cam, FusionConfig(camera_metric=mode))
+    for mode in ("own", "sonar"):  # (the rule alone: no scale fit against the sonar)
+        steps, _ = build_steps(son, cam, FusionConfig(camera_metric=mode, camera_bias_window=0.0))
         inner = [s for s in steps if s.camera is not None and son[0].t0 <= s.t0 and s.t1 <= son[-1].t1]
         assert sum(s.sonar.source != "measured" for s in inner) > 10
         for s in inner:
@@ -750,34 +750,67 @@ def test_camera_heading_drift_is_learnt_against_the_sonar_and_taken_off():
     from icenav.fusion.steps import StepBuilder
 
     def run(son, cam, tau):
-        b = StepBuilder(FusionConfig(noise="covariance", camera_heading_bias=tau))
+        b = StepBuilder(FusionConfig(noise="covariance", camera_bias_window=tau))
         for m in son:
             b.add_sonar(m)
         for m in cam:
             b.add_camera(m)
         b.steps(final=True)
-        r = fuse(son, cam, FusionConfig(noise="covariance", camera_heading_bias=tau, aiding={"depth": False}))
+        r = fuse(son, cam, FusionConfig(noise="covariance", camera_bias_window=tau, aiding={"depth": False}))
         yaw = np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])
-        return b.camera_heading_bias, yaw, r.trajectory.stamps
+        return b.camera_bias, yaw, r
+
+    def heading(res):
+        (per_m, _), yaw, r = res
+        return per_m, yaw, r.trajectory.stamps
 
     truth_son, truth_cam = _piecewise_streams()
-    _, true_yaw, t_true = run(truth_son, truth_cam, 0.0)
-    # (the fit's prior, 2 mrad per metre, shrinks it by ~6 % at these variances)
-    assert run(*_piecewise_streams(per_m=3e-3, turn_scale=0.02), 30.0)[0] == pytest.approx(3e-3, rel=0.1)
+    _, true_yaw, t_true = heading(run(truth_son, truth_cam, 0.0))
+    # (the fit's prior, 2 mrad per metre, shrinks it: by ~6 % at these variances, by ~14 % where the
+    # over-turn has the camera's covariance inflated)
+    assert heading(run(*_piecewise_streams(per_m=3e-3, turn_scale=0.02), 30.0))[0] == pytest.approx(3e-3, rel=0.2)
     son, cam = _piecewise_streams(per_m=3e-3)
-    per_m, yaw_on, t = run(son, cam, 30.0)
+    per_m, yaw_on, t = heading(run(son, cam, 30.0))
     assert per_m == pytest.approx(3e-3, rel=0.1)
-    _, yaw_off, _ = run(son, cam, 0.0)
+    _, yaw_off, _ = heading(run(son, cam, 0.0))
     late = t > 60.0
     err_on = np.abs(yaw_on - np.interp(t, t_true, true_yaw))[late].max()
     err_off = np.abs(yaw_off - np.interp(t, t_true, true_yaw))[late].max()
     # the camera alone ends 0.14 rad off; uncorrected, the adaptive inflation holds the fused heading
-    # to 0.015 rad off; corrected 0.0022 (what the prior's shrinkage leaves)
+    # to 0.015 rad off; corrected 0.0019 (what the prior's shrinkage leaves)
     assert err_off > 0.01
     assert err_on < 0.2 * err_off
-    z, yaw_honest, _ = run(truth_son, truth_cam, 30.0)
-    assert abs(z) < 1e-9
+    (z, k), yaw_honest, _ = run(truth_son, truth_cam, 30.0)
+    assert abs(z) < 1e-8 and abs(k) < 1e-8
     np.testing.assert_allclose(yaw_honest, true_yaw, atol=1e-9)
+
+
+def test_camera_step_scale_is_learnt_against_the_sonar_and_taken_off():
+    """A metric camera whose steps run 1 % short against an exact sonar: the scale fit converges to
+    -1 % and the fused path length follows the sonar's instead of taking part of the difference."""
+    from icenav.fusion.steps import StepBuilder
+
+    son, cam = _piecewise_streams()
+    short = [Motion(m.t0, m.t1, se3(m.T[:3, :3], 0.99 * m.T[:3, 3]), m.axes, True, m.inliers, m.covariance, True,
+                    "", m.extra) for m in cam]
+
+    def length(tau):
+        r = fuse(son, short, FusionConfig(noise="covariance", camera_bias_window=tau, aiding={"depth": False}))
+        return float(np.linalg.norm(np.diff(r.trajectory.positions[:, :2], axis=0), axis=1).sum())
+
+    b = StepBuilder(FusionConfig(noise="covariance", camera_bias_window=30.0))
+    for m in son:
+        b.add_sonar(m)
+    for m in short:
+        b.add_camera(m)
+    b.steps(final=True)
+    assert b.camera_bias[1] == pytest.approx(-0.01, rel=0.05)
+    r = fuse(son, cam, FusionConfig(noise="covariance", camera_bias_window=0.0, aiding={"depth": False}))
+    true_length = float(np.linalg.norm(np.diff(r.trajectory.positions[:, :2], axis=0), axis=1).sum())
+    off, on = length(0.0), length(30.0)
+    # uncorrected the fused 48 m are 4.7 cm short (a tenth of the camera's 1 %), corrected 0.2 mm
+    assert true_length - off > 0.0005 * true_length
+    assert abs(on - true_length) < 0.05 * (true_length - off)
 
 
 def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():

@@ -229,16 +229,18 @@ class FusionConfig(_Model):
     consistency_window: float = Field(5.0, ge=0, description="s; adaptive: the disagreement is also judged summed "
                                                              "over this window, so a camera bias that lasts seconds "
                                                              "(faint ice) inflates it, not only per-step noise; 0: per step only")
-    camera_heading_bias: float = Field(300.0, ge=0, description="s; the camera's heading drift per metre against the "
-                                                                "sonar, fitted over about this long (exponential "
-                                                                "forgetting) on straight steps, weighted by their "
-                                                                "variance and clipped at 3 sigma, and taken off each "
-                                                                "camera yaw: lamp-lit relief biases the camera's "
-                                                                "heading (benchmarks/camera_glide_bias.py).  Fused max "
-                                                                "accumulated x / y %, off -> 300 s: s-curve 0.114 / "
-                                                                "0.112 -> 0.099 / 0.118, rectangle 0.294 / 0.177 -> "
-                                                                "0.280 / 0.156, surge 0.102 / 0.423 -> 0.102 / 0.392; "
-                                                                "0: off")
+    camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: two camera biases are fitted against the sonar "
+                                                               "over about this long (exponential forgetting), "
+                                                               "variance-weighted and clipped at 3 sigma, and taken "
+                                                               "off each camera step: its heading drift per metre "
+                                                               "(straight steps only; lamp-lit relief drifts it, "
+                                                               "benchmarks/camera_glide_bias.py) and its metric step "
+                                                               "scale (the plane scale runs 0.96-1.01 by ice type).  "
+                                                               "Fused max accumulated x / y %, off -> on: s-curve "
+                                                               "0.114 / 0.112 -> 0.099 / 0.107, with dropouts 0.104 / "
+                                                               "0.148 -> 0.094 / 0.097, rectangle 0.294 / 0.177 -> "
+                                                               "0.275 / 0.123, surge 0.102 / 0.423 -> 0.096 / 0.391; "
+                                                               "0: off")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")
     gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")

@@ -173,6 +173,31 @@ class _Stream:
             yield self.items[i]
 
 
+class BiasFit:
+    """A camera bias against the sonar, ``r = b x`` (x: the camera's step length; r: its disagreement with
+    the sonar over the step), by weighted least squares through the origin with exponential
+    forgetting and a zero-mean prior; each r is clipped at ``clip`` sigma about the current fit
+    (Huber-like: on faint first-year ice a few camera pairs that pass the gate are 0.5 deg off, p99,
+    and without the clip one such stretch swung the heading drift by 90 mdeg per metre)."""
+
+    def __init__(self, prior: float, clip: float = 3.0):
+        self.prior, self.clip = float(prior), float(clip)  # prior: 1 / sigma_b^2
+        self.a = self.b = 0.0  # forgotten sums of x^2 / var and x r / var
+
+    @property
+    def value(self) -> float:
+        return self.b / (self.a + self.prior)
+
+    def update(self, x: float, r: float, var: float, lam: float) -> None:
+        """One step: regressor ``x``, disagreement ``r`` of variance ``var``, forgetting factor ``lam``."""
+        if not var > 0:
+            return
+        pred, lim = self.value * x, self.clip * math.sqrt(var)
+        r = min(max(r, pred - lim), pred + lim)
+        self.a = lam * self.a + x * x / var
+        self.b = lam * self.b + x * r / var
+
+
 class StepBuilder:
     """Streaming Figure 100.  ``add_sonar``/``add_camera`` in any order, then ``steps()`` for the steps
     that are ready; ``steps(final=True)`` at the end of the data."""
@@ -180,9 +205,8 @@ class StepBuilder:
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
-    #: camera heading drift per metre against the sonar: exponentially weighted sums of w s^2 and w s r
-    #: over straight steps (s step length, r camera yaw - sonar yaw, w 1 / the variance of r)
-    _hb: tuple = (0.0, 0.0)
+    #: the camera's biases against the sonar (``camera_bias_window``): heading drift per metre, step scale
+    _bias: tuple[BiasFit, BiasFit] | None = None
 
     def __init__(self, cfg: FusionConfig | None = None):
         self.cfg = cfg or FusionConfig()
@@ -389,57 +413,61 @@ class StepBuilder:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
-        raw_yaw = None
-        if cfg.camera_heading_bias > 0 and axes[5] and source == "measured":
-            T, raw_yaw = self._heading_corrected(T)
         if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every):
             return None
-        if raw_yaw is not None and sonar.source == "measured":
-            self._heading_bias_update(T, raw_yaw, float(sonar.d[2]), dt, float(cov[5, 5] + sonar.cov[2, 2]))
+        if cfg.camera_bias_window > 0 and cfg.noise == "covariance" and source == "measured":
+            # the gate and the inflation judged the camera as it measured: the fits are learnt from
+            # the same sonar, and re-weighting the corrected camera against it counted that agreement
+            # twice (fresh s-curve with dropouts: fused x / y / yaw 0.121 / 0.137 / 0.125 % against
+            # 0.094 / 0.097 / 0.096 this way; rectangle 0.242 / 0.131 / 0.658 deg against 0.275 /
+            # 0.123 / 0.681)
+            T, raw = self._bias_corrected(T, axes, scale == "own")
+            if sonar.source == "measured":
+                self._bias_update(raw, cov, sonar, dt)
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
-    #: prior of the heading-drift fit, 1 / (2 mrad per metre)^2, several times the drift measured on
-    #: rendered glides (0.2-0.3 mrad per metre): the first straight steps, often on faint ice before the
-    #: camera's inflation has grown, cannot make it large (s-curve: -165 mdeg per metre after its first
-    #: 25 s with 1 / (0.05 rad/m)^2; fused x / y % s-curve 0.093 / 0.120 -> 0.099 / 0.118, rectangle
-    #: 0.280 / 0.157 -> 0.280 / 0.156, surge 0.102 / 0.402 -> 0.102 / 0.392)
-    _HB_PRIOR = 2.5e5
-    #: rad/s: steps turning faster than this (by the sonar) do not enter the drift fit.  Its regressor
-    #: is the step length alone: a turn term regressed on the camera's (or the sonar's) own noisy yaw
-    #: learns to cancel that noise (on straight lines it converged to ~1, a zero-turn prior in disguise)
-    _HB_STRAIGHT = math.radians(1.0)
-    #: a step's yaw disagreement is clipped at this many sigmas about the current fit (Huber-like): on
-    #: faint first-year ice a few camera pairs that pass the gate are off by 0.5 deg (p99), and without
-    #: the clip one such stretch swung the estimate by 90 mdeg per metre
-    _HB_CLIP = 3.0
-
-    def _heading_corrected(self, T: np.ndarray) -> tuple[np.ndarray, float]:
-        """``T`` with the heading drift estimated from the steps before taken off its yaw, and its own yaw."""
-        yaw = matrix_to_euler_zyx(T)[0]
-        step = math.hypot(T[0, 3], T[1, 3])
-        corr = self.camera_heading_bias * step
-        if corr == 0.0:
-            return T, yaw
-        T = T.copy()
-        T[:3, :3] = euler_zyx_to_matrix(-corr, 0.0, 0.0) @ T[:3, :3]
-        return T, yaw
-
-    def _heading_bias_update(self, T: np.ndarray, yaw: float, sonar_yaw: float, dt: float, var: float) -> None:
-        if abs(sonar_yaw) > self._HB_STRAIGHT * dt or not var > 0:
-            return
-        a, b = self._hb
-        s = math.hypot(T[0, 3], T[1, 3])
-        r = (yaw - sonar_yaw + math.pi) % (2 * math.pi) - math.pi
-        pred, lim = self.camera_heading_bias * s, self._HB_CLIP * math.sqrt(var)
-        r = min(max(r, pred - lim), pred + lim)
-        lam = math.exp(-dt / self.cfg.camera_heading_bias)
-        self._hb = (lam * a + s * s / var, lam * b + s * r / var)
+    #: rad/s: steps turning faster than this (by the sonar) do not enter the heading-drift fit.  Its
+    #: regressor is the step length alone: a turn term regressed on the camera's (or the sonar's) own
+    #: noisy yaw learns to cancel that noise (on straight lines it converged to ~1, a zero-turn prior
+    #: in disguise)
+    _STRAIGHT = math.radians(1.0)
 
     @property
-    def camera_heading_bias(self) -> float:
-        """The current estimate of the camera's heading drift, rad per metre."""
-        a, b = self._hb
-        return b / (a + self._HB_PRIOR)
+    def camera_bias(self) -> tuple[float, float]:
+        """The current estimates of the camera's heading drift (rad per metre travelled) and step scale
+        (its step length / the sonar's - 1) against the sonar."""
+        fits = self._bias
+        return (0.0, 0.0) if fits is None else (fits[0].value, fits[1].value)
+
+    def _bias_corrected(self, T: np.ndarray, axes: np.ndarray, metric: bool) -> tuple[np.ndarray, tuple]:
+        """``T`` with the camera biases estimated from the steps before taken off, and what the fits
+        need of the raw motion: (yaw or None, step length, unit step direction in x, y or None)."""
+        if self._bias is None:
+            # priors 1 / sigma^2: 2 mrad per metre, several times the drift measured on rendered glides
+            # (0.2-0.3 mrad/m), so the first straight steps, often on faint ice before the camera's
+            # inflation has grown, cannot make it large (with 50 mrad/m the s-curve's reached -165 mdeg/m
+            # in its first 25 s); 5 % of step length (the plane scale's bias per ice type: 0.96-1.01)
+            self._bias = (BiasFit(2.5e5), BiasFit(400.0))
+        heading, scale = self._bias
+        step = math.hypot(T[0, 3], T[1, 3])
+        yaw = matrix_to_euler_zyx(T)[0] if axes[5] else None
+        unit = T[:2, 3] / step if metric and axes[0] and axes[1] and step > 1e-9 else None
+        corr, k = heading.value * step if yaw is not None else 0.0, scale.value if unit is not None else 0.0
+        if corr != 0.0 or k != 0.0:
+            T = T.copy()
+            T[:3, :3] = euler_zyx_to_matrix(-corr, 0.0, 0.0) @ T[:3, :3]
+            T[:3, 3] /= 1.0 + k
+        return T, (yaw, step, unit)
+
+    def _bias_update(self, raw: tuple, cov: np.ndarray, sonar: SonarPart, dt: float) -> None:
+        (yaw, step, unit), lam = raw, math.exp(-dt / self.cfg.camera_bias_window)
+        sd = sonar.d.tolist()
+        if yaw is not None and abs(sd[2]) <= self._STRAIGHT * dt:
+            self._bias[0].update(step, (yaw - sd[2] + math.pi) % (2 * math.pi) - math.pi,
+                                 float(cov[5, 5] + sonar.cov[2, 2]), lam)
+        if unit is not None:
+            var = float(unit @ (cov[:2, :2] + sonar.cov[:2, :2]) @ unit)
+            self._bias[1].update(step, step - (unit[0] * sd[0] + unit[1] * sd[1]), var, lam)
 
     def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
                     every: bool) -> bool:
