@@ -59,6 +59,8 @@ def test_run_writes_the_run_folder(ran):
     assert not list(ran.rglob("*.partial")) and not (ran / "checkpoint.pkl").exists()
     summary = yaml.safe_load((ran / "run.yaml").read_text())
     assert summary["state"] == "finished" and summary["frames"] > 40
+    # the camera's biases fitted against the sonar: a short dive, so they stay near their priors' zero
+    assert abs(summary["camera_heading_drift_mdeg_per_m"]) < 100 and abs(summary["camera_step_scale"] - 1) < 0.1
     assert RunConfig(**yaml.safe_load((ran / "config.yaml").read_text())).checkpoint_every == 1.0
 
 
@@ -357,6 +359,7 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
     html = (ran / "report.html").read_text()
     for section in ("summary", "trajectories", "errors", "odometry", "maps", "anomalies", "metrics"):
         assert f'<section id="{section}">' in html, section
+    assert "camera against the sonar (fitted)" in html and "step scale" in html
     srcs = re.findall(r'src="([^"]*)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing to fetch
     assert not re.search(r'(href|src)="(https?:)?//', html)

@@ -503,7 +503,8 @@ class DiveRun:
         res = self.fusion.finish()
         self.node_table.close()
         self.fused_table.close()
-        summary = {"frames": len(self.events), "fused_nodes": len(self.poses.t), "dropped": dict(res.dropped)}
+        summary = {"frames": len(self.events), "fused_nodes": len(self.poses.t), "dropped": dict(res.dropped),
+                   **res.camera_bias_summary()}
         for kind, tab in self.tables.items():
             path = tab.close()
             sensor = self.son if kind == 0 else self.cam

@@ -9,6 +9,7 @@ or fixed-lag) solves them.  No I/O here; the pipeline reads and writes the files
 from __future__ import annotations
 
 import heapq
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -35,6 +36,15 @@ class FusionResult:
     smoother: str
     update_times: list[float] = field(default_factory=list)
     iterations: int = 0
+    #: the camera's biases against the sonar at the end (``camera_bias_window``): heading drift in rad
+    #: per metre travelled, step scale (its step length / the sonar's - 1)
+    camera_bias: tuple[float, float] = (0.0, 0.0)
+
+    def camera_bias_summary(self) -> dict:
+        """The final camera bias estimates in the units people read (summary files)."""
+        drift, scale = self.camera_bias
+        return {"camera_heading_drift_mdeg_per_m": round(1e3 * math.degrees(drift), 3),
+                "camera_step_scale": round(1.0 + scale, 5)}
 
     @property
     def nodes(self) -> int:
@@ -124,7 +134,8 @@ class FusionStream:
         sig = sigmas(np.array(poses).reshape(-1, 4, 4), np.array([nd.cov for nd in nodes]).reshape(-1, 6, 6))
         return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
                             self.builder.dropped, time.perf_counter() - self.t_start, cfg.smoother,
-                            getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0))
+                            getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0),
+                            self.builder.camera_bias)
 
 
 def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
