@@ -618,14 +618,7 @@ def test_over_confident_camera_is_inflated_and_cannot_pull_the_fusion_off():
     for m in cam:  # yaw noise 10 mrad per pair while claiming 1 mrad
         T = m.T @ se3(rot_z(rng.normal(0, 0.01)), [0, 0, 0])
         bad.append(Motion(m.t0, m.t1, T, m.axes, True, 300, np.diag([1e-6] * 3 + [1e-6] * 3), True, "", m.extra))
-    from icenav.fusion.steps import StepBuilder
-
-    b = StepBuilder(FusionConfig(noise="covariance"))
-    for m in son:
-        b.add_sonar(m)
-    for m in bad:
-        b.add_camera(m)
-    b.steps(final=True)
+    b = _builder_after(son, bad)
     assert b._inflation > 8  # NIS / 6 with one axis 100x over-confident: ~17, less what the gate clips
     yaw = lambda r: np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
     for gap_model, nodes, ratio in (("smooth", "measured", 0.7), ("hold", "all", 0.5)):
@@ -682,7 +675,8 @@ def test_robust_kernel_shrugs_off_a_gross_sonar_outlier(kernel):
     assert plain > 0.05 and rob < 0.35 * plain, (plain, rob)
 
 
-def _inflation_after(son, cam, **cfg):
+def _builder_after(son, cam, **cfg):
+    """The step builder (covariance mode) once it has taken in both streams."""
     from icenav.fusion.steps import StepBuilder
 
     b = StepBuilder(FusionConfig(noise="covariance", **cfg))
@@ -691,7 +685,11 @@ def _inflation_after(son, cam, **cfg):
     for m in cam:
         b.add_camera(m)
     b.steps(final=True)
-    return b._inflation
+    return b
+
+
+def _inflation_after(son, cam, **cfg):
+    return _builder_after(son, cam, **cfg)._inflation
 
 
 def test_a_persistent_camera_bias_inflates_it_through_the_window_and_honest_noise_does_not():
@@ -747,21 +745,14 @@ def test_camera_heading_drift_is_learnt_against_the_sonar_and_taken_off():
     it (an over-turn of 2 % in the turns, which it does not model, leaves it alone: turning steps are
     not fitted), and the fused heading follows the sonar instead of splitting the difference; an
     unbiased camera gives zero and leaves the fusion as it was."""
-    from icenav.fusion.steps import StepBuilder
-
     def run(son, cam, tau):
-        b = StepBuilder(FusionConfig(noise="covariance", camera_bias_window=tau))
-        for m in son:
-            b.add_sonar(m)
-        for m in cam:
-            b.add_camera(m)
-        b.steps(final=True)
+        b = _builder_after(son, cam, camera_bias_window=tau)
         r = fuse(son, cam, FusionConfig(noise="covariance", camera_bias_window=tau, aiding={"depth": False}))
         yaw = np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])
         return b.camera_bias, yaw, r
 
     def heading(res):
-        (per_m, _), yaw, r = res
+        (per_m, *_), yaw, r = res
         return per_m, yaw, r.trajectory.stamps
 
     truth_son, truth_cam = _piecewise_streams()
@@ -780,15 +771,14 @@ def test_camera_heading_drift_is_learnt_against_the_sonar_and_taken_off():
     # to 0.015 rad off; corrected 0.0019 (what the prior's shrinkage leaves)
     assert err_off > 0.01
     assert err_on < 0.2 * err_off
-    (z, k), yaw_honest, _ = run(truth_son, truth_cam, 30.0)
-    assert abs(z) < 1e-8 and abs(k) < 1e-8
+    (z, k, side), yaw_honest, _ = run(truth_son, truth_cam, 30.0)
+    assert abs(z) < 1e-8 and abs(k) < 1e-8 and abs(side) < 1e-6  # (0.5 um per metre: the parts of a step across two sonar pairs)
     np.testing.assert_allclose(yaw_honest, true_yaw, atol=1e-9)
 
 
 def test_camera_step_scale_is_learnt_against_the_sonar_and_taken_off():
     """A metric camera whose steps run 1 % short against an exact sonar: the scale fit converges to
     -1 % and the fused path length follows the sonar's instead of taking part of the difference."""
-    from icenav.fusion.steps import StepBuilder
 
     son, cam = _piecewise_streams()
     short = [Motion(m.t0, m.t1, se3(m.T[:3, :3], 0.99 * m.T[:3, 3]), m.axes, True, m.inliers, m.covariance, True,
@@ -798,19 +788,31 @@ def test_camera_step_scale_is_learnt_against_the_sonar_and_taken_off():
         r = fuse(son, short, FusionConfig(noise="covariance", camera_bias_window=tau, aiding={"depth": False}))
         return float(np.linalg.norm(np.diff(r.trajectory.positions[:, :2], axis=0), axis=1).sum())
 
-    b = StepBuilder(FusionConfig(noise="covariance", camera_bias_window=30.0))
-    for m in son:
-        b.add_sonar(m)
-    for m in short:
-        b.add_camera(m)
-    b.steps(final=True)
-    assert b.camera_bias[1] == pytest.approx(-0.01, rel=0.05)
+    assert _builder_after(son, short, camera_bias_window=30.0).camera_bias[1] == pytest.approx(-0.01, rel=0.05)
     r = fuse(son, cam, FusionConfig(noise="covariance", camera_bias_window=0.0, aiding={"depth": False}))
     true_length = float(np.linalg.norm(np.diff(r.trajectory.positions[:, :2], axis=0), axis=1).sum())
     off, on = length(0.0), length(30.0)
     # uncorrected the fused 48 m are 4.7 cm short (a tenth of the camera's 1 %), corrected 0.2 mm
     assert true_length - off > 0.0005 * true_length
     assert abs(on - true_length) < 0.05 * (true_length - off)
+
+
+def test_camera_sideways_slip_is_learnt_against_the_sonar_and_taken_off():
+    """A metric camera whose steps slip 2 cm sideways per metre (its mounting's yaw 1.1 deg off): the
+    slip fit converges to it and the fused path follows the sonar's sideways."""
+
+    son, cam = _piecewise_streams()
+    slip = []
+    for m in cam:
+        T = m.T.copy()
+        T[1, 3] += 0.02 * np.hypot(T[0, 3], T[1, 3])
+        slip.append(Motion(m.t0, m.t1, T, m.axes, True, m.inliers, m.covariance, True, "", m.extra))
+    assert _builder_after(son, slip, camera_bias_window=30.0).camera_bias[2] == pytest.approx(0.02, rel=0.05)
+    cfg = dict(noise="covariance", aiding={"depth": False})
+    truth = fuse(son, cam, FusionConfig(camera_bias_window=0.0, **cfg)).trajectory.positions
+    off = np.abs(fuse(son, slip, FusionConfig(camera_bias_window=0.0, **cfg)).trajectory.positions - truth).max()
+    on = np.abs(fuse(son, slip, FusionConfig(camera_bias_window=30.0, **cfg)).trajectory.positions - truth).max()
+    assert on < 0.2 * off  # 21.6 mm off uncorrected (the inflation holds it), 1.2 mm corrected
 
 
 def test_a_planar_camera_motion_is_a_three_axis_factor_gated_with_three_dof():

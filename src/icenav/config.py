@@ -229,18 +229,19 @@ class FusionConfig(_Model):
     consistency_window: float = Field(5.0, ge=0, description="s; adaptive: the disagreement is also judged summed "
                                                              "over this window, so a camera bias that lasts seconds "
                                                              "(faint ice) inflates it, not only per-step noise; 0: per step only")
-    camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: two camera biases are fitted against the sonar "
-                                                               "over about this long (exponential forgetting), "
-                                                               "variance-weighted and clipped at 3 sigma, and taken "
-                                                               "off each camera step: its heading drift per metre "
-                                                               "(straight steps only; lamp-lit relief drifts it, "
-                                                               "benchmarks/camera_glide_bias.py) and its metric step "
-                                                               "scale (the plane scale runs 0.96-1.01 by ice type).  "
-                                                               "Fused max accumulated x / y %, off -> on: s-curve "
-                                                               "0.114 / 0.112 -> 0.099 / 0.107, with dropouts 0.104 / "
-                                                               "0.148 -> 0.094 / 0.097, rectangle 0.294 / 0.177 -> "
-                                                               "0.275 / 0.123, surge 0.102 / 0.423 -> 0.096 / 0.391; "
-                                                               "0: off")
+    camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: three camera biases are fitted "
+                                                               "against the sonar over about this long (exponential "
+                                                               "forgetting), variance-weighted and clipped at 3 "
+                                                               "sigma, and taken off each camera step after the gate: "
+                                                               "its heading drift per metre (straight steps only; "
+                                                               "lamp-lit relief drifts it, benchmarks/"
+                                                               "camera_glide_bias.py), its metric step scale (the "
+                                                               "plane scale runs 0.96-1.01 by ice type) and its "
+                                                               "sideways slip per metre (the mounting's yaw).  Fused "
+                                                               "max accumulated x / y %, off -> on: s-curve 0.114 / "
+                                                               "0.112 -> 0.106 / 0.106, with dropouts 0.104 / 0.148 -> "
+                                                               "0.098 / 0.096, rectangle 0.294 / 0.177 -> 0.253 / "
+                                                               "0.081, surge 0.102 / 0.423 -> 0.096 / 0.382; 0: off")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")
     gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")

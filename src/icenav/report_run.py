@@ -64,7 +64,8 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
             cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
     if "camera_step_scale" in summary:
         cards.append(("camera against the sonar (fitted)", f"heading drift {summary['camera_heading_drift_mdeg_per_m']:+.1f} "
-                                                            f"mdeg/m, step scale {summary['camera_step_scale']:.4f}"))
+                                                            f"mdeg/m, step scale {summary['camera_step_scale']:.4f}, "
+                                                            f"sideways {summary.get('camera_sideways_mm_per_m', 0.0):+.1f} mm/m"))
     if "real_time_factor" in summary:
         cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
     mscores = (metrics or {}).get("mapping")

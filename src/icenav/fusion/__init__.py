@@ -37,14 +37,14 @@ class FusionResult:
     update_times: list[float] = field(default_factory=list)
     iterations: int = 0
     #: the camera's biases against the sonar at the end (``camera_bias_window``): heading drift in rad
-    #: per metre travelled, step scale (its step length / the sonar's - 1)
-    camera_bias: tuple[float, float] = (0.0, 0.0)
+    #: per metre travelled, step scale (its step length / the sonar's - 1), sideways slip (m per metre)
+    camera_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def camera_bias_summary(self) -> dict:
         """The final camera bias estimates in the units people read (summary files)."""
-        drift, scale = self.camera_bias
+        drift, scale, slip = self.camera_bias
         return {"camera_heading_drift_mdeg_per_m": round(1e3 * math.degrees(drift), 3),
-                "camera_step_scale": round(1.0 + scale, 5)}
+                "camera_step_scale": round(1.0 + scale, 5), "camera_sideways_mm_per_m": round(1e3 * slip, 3)}
 
     @property
     def nodes(self) -> int:

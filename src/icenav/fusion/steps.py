@@ -205,8 +205,8 @@ class StepBuilder:
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
-    #: the camera's biases against the sonar (``camera_bias_window``): heading drift per metre, step scale
-    _bias: tuple[BiasFit, BiasFit] | None = None
+    #: the camera's biases against the sonar (``camera_bias_window``): heading drift, step scale, sideways slip
+    _bias: tuple[BiasFit, BiasFit, BiasFit] | None = None
 
     def __init__(self, cfg: FusionConfig | None = None):
         self.cfg = cfg or FusionConfig()
@@ -433,11 +433,11 @@ class StepBuilder:
     _STRAIGHT = math.radians(1.0)
 
     @property
-    def camera_bias(self) -> tuple[float, float]:
-        """The current estimates of the camera's heading drift (rad per metre travelled) and step scale
-        (its step length / the sonar's - 1) against the sonar."""
+    def camera_bias(self) -> tuple[float, float, float]:
+        """The current estimates of the camera's biases against the sonar: heading drift (rad per metre
+        travelled), step scale (its step length / the sonar's - 1) and sideways slip (m per metre)."""
         fits = self._bias
-        return (0.0, 0.0) if fits is None else (fits[0].value, fits[1].value)
+        return (0.0, 0.0, 0.0) if fits is None else tuple(f.value for f in fits)
 
     def _bias_corrected(self, T: np.ndarray, axes: np.ndarray, metric: bool) -> tuple[np.ndarray, tuple]:
         """``T`` with the camera biases estimated from the steps before taken off, and what the fits
@@ -446,17 +446,20 @@ class StepBuilder:
             # priors 1 / sigma^2: 2 mrad per metre, several times the drift measured on rendered glides
             # (0.2-0.3 mrad/m), so the first straight steps, often on faint ice before the camera's
             # inflation has grown, cannot make it large (with 50 mrad/m the s-curve's reached -165 mdeg/m
-            # in its first 25 s); 5 % of step length (the plane scale's bias per ice type: 0.96-1.01)
-            self._bias = (BiasFit(2.5e5), BiasFit(400.0))
-        heading, scale = self._bias
+            # in its first 25 s); 5 % of step length (the plane scale's bias per ice type: 0.96-1.01);
+            # a sideways slip of 5 cm per metre (a 3 deg error of the camera mounting's yaw)
+            self._bias = (BiasFit(2.5e5), BiasFit(400.0), BiasFit(400.0))
+        heading, scale, slip = self._bias
         step = math.hypot(T[0, 3], T[1, 3])
         yaw = matrix_to_euler_zyx(T)[0] if axes[5] else None
         unit = T[:2, 3] / step if metric and axes[0] and axes[1] and step > 1e-9 else None
-        corr, k = heading.value * step if yaw is not None else 0.0, scale.value if unit is not None else 0.0
-        if corr != 0.0 or k != 0.0:
+        corr = heading.value * step if yaw is not None else 0.0
+        k, side = (scale.value, slip.value * step) if unit is not None else (0.0, 0.0)
+        if corr != 0.0 or k != 0.0 or side != 0.0:
             T = T.copy()
             T[:3, :3] = euler_zyx_to_matrix(-corr, 0.0, 0.0) @ T[:3, :3]
             T[:3, 3] /= 1.0 + k
+            T[1, 3] -= side
         return T, (yaw, step, unit)
 
     def _bias_update(self, raw: tuple, cov: np.ndarray, sonar: SonarPart, dt: float) -> None:
@@ -468,6 +471,7 @@ class StepBuilder:
         if unit is not None:
             var = float(unit @ (cov[:2, :2] + sonar.cov[:2, :2]) @ unit)
             self._bias[1].update(step, step - (unit[0] * sd[0] + unit[1] * sd[1]), var, lam)
+            self._bias[2].update(step, step * unit[1] - sd[1], float(cov[1, 1] + sonar.cov[1, 1]), lam)
 
     def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
                     every: bool) -> bool:
