@@ -418,9 +418,9 @@ class StepBuilder:
         if cfg.camera_bias_window > 0 and cfg.noise == "covariance" and source == "measured":
             # the gate and the inflation judged the camera as it measured: the fits are learnt from
             # the same sonar, and re-weighting the corrected camera against it counted that agreement
-            # twice (fresh s-curve with dropouts: fused x / y / yaw 0.121 / 0.137 / 0.125 % against
-            # 0.094 / 0.097 / 0.096 this way; rectangle 0.242 / 0.131 / 0.658 deg against 0.275 /
-            # 0.123 / 0.681)
+            # twice (heading and scale fits, correcting before the gate: s-curve with dropouts, fused
+            # x / y / yaw 0.121 / 0.137 / 0.125 % against 0.094 / 0.097 / 0.096 after it; rectangle
+            # 0.242 / 0.131 % / 0.658 deg against 0.275 / 0.123 / 0.681)
             T, raw = self._bias_corrected(T, axes, scale == "own")
             if sonar.source == "measured":
                 self._bias_update(raw, cov, sonar, dt)
