@@ -22,7 +22,6 @@ multi-year (benchmarks/odometry_by_ice.py), which is what keeps the fused error 
 there.
 """
 
-import argparse
 import os
 import sys
 from pathlib import Path
@@ -30,14 +29,13 @@ from pathlib import Path
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[var] = "1"
 
-import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from camera_track_bias import ALTITUDE, renderer  # noqa: E402
+from camera_track_bias import ALTITUDE, arguments, parsed, renderer  # noqa: E402
 
 from icenav.camera.odometry import CameraOdometry  # noqa: E402
-from icenav.config import RunConfig, parse_assignments  # noqa: E402
+from icenav.config import RunConfig  # noqa: E402
 from icenav.core.geometry import matrix_to_euler_zyx, se3  # noqa: E402
 from icenav.sim.world import IceWorld  # noqa: E402
 
@@ -65,15 +63,9 @@ def glide(ice: str, lamp_y: float, n: int, relief: float, params: dict) -> dict:
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--ice", nargs="*", default=["platelet"])
-    ap.add_argument("--pairs", type=int, default=2000)
+    ap = arguments(2000, 1.0, "relief scale (0: flat ice)")
     ap.add_argument("--lamp-y", type=float, nargs="*", default=[0.15, 0.0, -0.15], help="m, lamp's sideways offset")
-    ap.add_argument("--relief", type=float, default=1.0, help="relief scale (0: flat ice)")
-    ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value")
-    args = ap.parse_args()
-    params = parse_assignments(args.param)
-    cv2.setNumThreads(1)
+    args, params = parsed(ap)
     print(f"\nstraight level glide, {STEP * 100:.0f} cm per frame, {args.pairs} pairs per row, relief {args.relief:g}"
           + (f", params {params}" if params else "") + "; true yaw 0\n")
     print("| ice | lamp y m | valid | yaw err mean mdeg per pair | se | heading drift mdeg/m | step ratio | lateral mm per pair |")

@@ -103,15 +103,25 @@ def measure(ice: str, lighting: str, motion: str, n: int, relief: float, params:
     return row
 
 
-def main():
+def arguments(pairs: int, relief: float, relief_help: str) -> argparse.ArgumentParser:
+    """The options these rendered-pair benchmarks share (ice types, pairs per row, relief, parameters)."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--ice", nargs="*", default=["platelet"])
-    ap.add_argument("--pairs", type=int, default=20)
-    ap.add_argument("--relief", type=float, default=0.0, help="relief scale (0: flat ice, tracks checked against exact motion)")
+    ap.add_argument("--pairs", type=int, default=pairs)
+    ap.add_argument("--relief", type=float, default=relief, help=relief_help)
     ap.add_argument("--param", action="append", default=[], help="CameraOdometryParams override, key=value (YAML value: 1.3, plane, [1, 2])")
+    return ap
+
+
+def parsed(ap: argparse.ArgumentParser) -> tuple[argparse.Namespace, dict]:
+    """The options, their parameter overrides, and OpenCV held to one thread."""
     args = ap.parse_args()
-    params = parse_assignments(args.param)
     cv2.setNumThreads(1)
+    return args, parse_assignments(args.param)
+
+
+def main():
+    args, params = parsed(arguments(20, 0.0, "relief scale (0: flat ice, tracks checked against exact motion)"))
     print(f"\nrendered pairs, {args.pairs} per row, relief {args.relief:g}: turn 0.25 deg, surge 5 cm, both; "
           "ratios estimated / true (turn rows: step in mm; surge rows: yaw in mdeg)\n")
     print("| ice | lighting | motion | valid | ECC kept | track bias along motion px | yaw sparse | yaw ecc | step sparse | step ecc |")
