@@ -38,7 +38,7 @@ def test_fuse_cli_writes_trajectory_and_node_table(odometry_run, smoother):
     run, son, cam = odometry_run
     r = runner.invoke(app, ["fuse", str(run), "--smoother", smoother, "--lag", "1"])
     assert r.exit_code == 0, r.output
-    assert "nodes" in r.output and "against truth" in r.output
+    assert "nodes" in r.output and "against truth" in r.output and "camera against the sonar (fitted)" in r.output
     traj = read_tum(run / "trajectories" / "fused.tum")  # strict: 8 fields, single spaces
     header, rows = read_csv(run / "fusion" / "nodes.csv")
     assert header == FUSION_NODE_COLUMNS and len(rows) == len(traj) >= cam["pairs"]

@@ -43,6 +43,7 @@ def ran(dive, tmp_path_factory):
     cfgf.write_text("checkpoint_every: 1.0\n")
     r = runner.invoke(app, ["run", str(dive), "--out", str(out), "--config", str(cfgf)])
     assert r.exit_code == 0, r.output
+    assert "camera against the sonar: heading drift" in r.output
     return out
 
 

@@ -107,6 +107,15 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
     return metrics
 
 
+def camera_bias_text(summary: dict) -> str | None:
+    """One line of the camera biases fitted against the sonar, from a summary holding
+    ``FusionResult.camera_bias_summary()`` (None when it does not)."""
+    if "camera_step_scale" not in summary:
+        return None
+    return (f"heading drift {summary['camera_heading_drift_mdeg_per_m']:+.1f} mdeg/m, step scale "
+            f"{summary['camera_step_scale']:.4f}, sideways {summary.get('camera_sideways_mm_per_m', 0.0):+.1f} mm/m")
+
+
 def trajectory_line(name: str, t: dict) -> str:
     """One line of a trajectory's evaluation, for the terminal."""
     if "error" in t:
