@@ -231,17 +231,18 @@ class FusionConfig(_Model):
                                                              "(faint ice) inflates it, not only per-step noise; 0: per step only")
     camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: three camera biases are fitted "
                                                                "against the sonar over about this long (exponential "
-                                                               "forgetting), variance-weighted and clipped at 3 "
-                                                               "sigma, and taken off each camera step after the gate: "
+                                                               "forgetting) on robust pairs (t_inliers), "
+                                                               "variance-weighted and clipped at 3 sigma, and taken "
+                                                               "off each camera step after the gate: "
                                                                "its heading drift per metre (straight steps only; "
                                                                "lamp-lit relief drifts it, benchmarks/"
                                                                "camera_glide_bias.py), its metric step scale (the "
                                                                "plane scale runs 0.96-1.01 by ice type) and its "
                                                                "sideways slip per metre (the mounting's yaw).  Fused "
                                                                "max accumulated x / y %, off -> on: s-curve 0.114 / "
-                                                               "0.112 -> 0.106 / 0.106, with dropouts 0.104 / 0.148 -> "
-                                                               "0.098 / 0.096, rectangle 0.294 / 0.177 -> 0.253 / "
-                                                               "0.081, surge 0.102 / 0.423 -> 0.096 / 0.382; 0: off")
+                                                               "0.112 -> 0.104 / 0.105, with dropouts 0.104 / 0.148 -> "
+                                                               "0.097 / 0.094, rectangle 0.294 / 0.177 -> 0.249 / "
+                                                               "0.055, surge 0.102 / 0.423 -> 0.097 / 0.373; 0: off")
     max_wait: float = Field(2.0, gt=0, description="s the camera may run ahead of a silent sonar before "
                                                    "its nodes are committed without sonar")
     gap: float = Field(0.5, gt=0, description="s without camera frames after which nodes come from sonar stamps")

@@ -422,7 +422,11 @@ class StepBuilder:
             # x / y / yaw 0.121 / 0.137 / 0.125 % against 0.094 / 0.097 / 0.096 after it; rectangle
             # 0.242 / 0.131 % / 0.658 deg against 0.275 / 0.123 / 0.681)
             T, raw = self._bias_corrected(T, axes, scale == "own")
-            if sonar.source == "measured":
+            # learnt from robust pairs only (the dissertation's T_inliers): faint first-year pairs that
+            # pass the gate carry the plane scale's and the tracks' own errors (fused x / y % with all
+            # pairs against these: rectangle 0.253 / 0.081 -> 0.249 / 0.055, surge 0.096 / 0.382 ->
+            # 0.097 / 0.373, s-curve 0.106 / 0.106 -> 0.104 / 0.105)
+            if sonar.source == "measured" and inliers >= cfg.t_inliers:
                 self._bias_update(raw, cov, sonar, dt)
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
