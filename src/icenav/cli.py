@@ -521,8 +521,8 @@ def fuse_cmd(
                f"and {res['nodes_csv']}{f'; dropped {dropped}' if dropped else ''}")
     from .evaluate_run import camera_bias_text
 
-    if camera_bias_text(res):
-        typer.echo(f"camera against the sonar (fitted): {camera_bias_text(res)}")
+    if bias := camera_bias_text(res):
+        typer.echo(f"camera against the sonar (fitted): {bias}")
     _truth_summary(res["trajectory"], res["dataset"])
 
 
@@ -593,8 +593,8 @@ def run_cmd(
     parts.append(f"{res['fused_nodes']} fused nodes")
     from .evaluate_run import camera_bias_text
 
-    if camera_bias_text(res):
-        parts.append(f"camera against the sonar: {camera_bias_text(res)}")
+    if bias := camera_bias_text(res):
+        parts.append(f"camera against the sonar: {bias}")
     if "mapping" in res:
         parts.append("mapped anomalies " + ", ".join(f"{d} {n}" for d, n in res["mapping"]["mapped_anomalies"].items()))
     typer.echo("; ".join(parts) + f"; wrote {out}")

@@ -62,8 +62,8 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
         if name in summary:
             s = summary[name]
             cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
-    if camera_bias_text(summary):
-        cards.append(("camera against the sonar (fitted)", camera_bias_text(summary)))
+    if bias := camera_bias_text(summary):
+        cards.append(("camera against the sonar (fitted)", bias))
     if "real_time_factor" in summary:
         cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
     mscores = (metrics or {}).get("mapping")

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import FusionConfig
-from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, se2_exp, se2_log, se3
+from ..core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se2_exp, se2_log, se3
 from ..core.types import SONAR_AXES, Motion
 from .noise import camera_variance, sonar_variance
 
@@ -461,7 +461,7 @@ class StepBuilder:
         k, side = (scale.value, slip.value * step) if unit is not None else (0.0, 0.0)
         if corr != 0.0 or k != 0.0 or side != 0.0:
             T = T.copy()
-            T[:3, :3] = euler_zyx_to_matrix(-corr, 0.0, 0.0) @ T[:3, :3]
+            T[:3, :3] = rot_z(-corr) @ T[:3, :3]
             T[:3, 3] /= 1.0 + k
             T[1, 3] -= side
         return T, (yaw, step, unit)
