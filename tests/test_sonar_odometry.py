@@ -306,6 +306,83 @@ def test_the_relief_term_removes_the_error_of_ice_off_the_plane():
     assert yaw_relief < 0.05 * yaw_flat and t_relief < 0.1 * t_flat, (t_relief, yaw_relief)
 
 
+def test_block_jackknife_covariance_is_the_spread_of_errors_the_blocks_share():
+    """400 ice-plane points in 8 blocks, a known rigid motion, 400 draws of errors: with an error common
+    to each block (1 cm) the jackknife's covariance matches the fits' real spread on every axis (measured
+    1.02 / 1.23 / 1.40 of it for x / y / yaw: the delete-one jackknife errs high) while the least-squares
+    covariance of the residuals, which treats the points as independent, is 2-3 % of it; with
+    independent errors only both match (jackknife 0.97-1.03)."""
+    from icenav.sonar.odometry.base import rigid_fit_covariance
+    from icenav.sonar.odometry.tracks import _gauss_newton_rigid, block_jackknife_covariance, spatial_blocks
+
+    rng = np.random.default_rng(4)
+    n = 400
+    a = np.column_stack([rng.uniform(0, 255, n), rng.uniform(0, 740, n)])  # polar (col, row)
+    blocks = spatial_blocks(a, 2, 4)
+    assert np.bincount(blocks).tolist() == [50] * 8
+    q0 = np.column_stack([3 + a[:, 1] / 740 * 12, (a[:, 0] - 127.5) / 127.5 * 4])
+    th, t = 0.01, np.array([0.2, -0.05])
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    L = np.repeat(np.eye(2)[None], n, axis=0)
+    for shared in (0.01, 0.0):
+        errs, jk, ls = [], [], []
+        for _ in range(400):
+            e = rng.normal(0, 0.002, (n, 2)) + rng.normal(0, shared, (8, 2))[blocks]
+            q1 = q0 @ R.T + t + e
+            Rf, tf = _gauss_newton_rigid(q0, q1, L, R, t)
+            errs.append([tf[0] - t[0], tf[1] - t[1], np.arctan2(Rf[1, 0], Rf[0, 0]) - th])
+            jk.append(np.diag(block_jackknife_covariance(q0, q1, L, Rf, tf, blocks)))
+            res = q0 @ Rf.T + tf - q1
+            ls.append(np.diag(rigid_fit_covariance(q0, Rf, np.ones(n), float((res * res).sum() / (2 * n)))))
+        real = np.var(np.array(errs), axis=0)
+        ratio_jk, ratio_ls = np.mean(jk, axis=0) / real, np.mean(ls, axis=0) / real
+        assert np.all((ratio_jk > 0.75) & (ratio_jk < 1.6)), (shared, ratio_jk)
+        if shared:
+            assert np.all(ratio_ls < 0.25), ratio_ls
+        else:
+            assert np.all((ratio_ls > 0.8) & (ratio_ls < 1.25)), ratio_ls
+
+
+def test_the_jackknife_raises_a_pairs_covariance_only_where_its_regions_disagree():
+    """Exact tracks: the covariance is the fit's own with and without the jackknife; the same tracks with
+    a bearing error shared by each block of the fan: the yaw sd with the jackknife is several times
+    the fit's, and covers the error the blocks made."""
+    from icenav.sonar.odometry.tracks import FitParams, motion_from_tracks, spatial_blocks
+
+    g = SonarGeometry.blueview_p900_45()
+    alt = 2.35
+    motion = se3(euler_zyx_to_matrix(np.radians(0.8), 0, 0), [0.2, -0.07, 0.0])
+    Ts0, Ts1 = g.T_body_sensor, motion @ g.T_body_sensor
+    P = flat_ice_points(g, Ts0, Ts0[2, 3] - alt)[::7, ::5].reshape(-1, 3)
+    P = P[np.isfinite(P[:, 0])]
+    r0, c0 = project_to_polar(g, Ts0, P)
+    r1, c1 = project_to_polar(g, Ts1, P)
+    ok = (r0 >= 0) & (c0 >= 0) & (r1 >= 0) & (c1 >= 0)
+    a0, a1 = np.column_stack([c0, r0])[ok], np.column_stack([c1, r1])[ok]
+
+    def fitted(a1_, blocks):
+        fit = FitParams(jackknife_blocks=blocks, ransac_threshold=0.2, max_residual=1.0)
+        m = motion_from_tracks(g, a0, a1_, np.ones(len(a0)), alt, fit, np.random.default_rng(0), 0.0, 0.5)
+        assert m.valid, m.reason
+        return m
+
+    on, off = fitted(a1, (2, 4)), fitted(a1, (1, 1))
+    assert np.array_equal(on.covariance, off.covariance)
+    rng = np.random.default_rng(1)
+    yaw_sd, yaw_err = {}, []
+    for k in range(20):
+        a1e = a1.copy()
+        a1e[:, 0] += rng.normal(0, 0.3, 8)[spatial_blocks(a0, 2, 4)] + rng.normal(0, 0.05, len(a1))
+        on, off = fitted(a1e, (2, 4)), fitted(a1e, (1, 1))
+        yaw_sd.setdefault("on", []).append(np.sqrt(on.covariance[5, 5]))
+        yaw_sd.setdefault("off", []).append(np.sqrt(off.covariance[5, 5]))
+        yaw_err.append(matrix_to_euler_zyx(on.T[:3, :3])[0] - np.radians(0.8))
+    on_sd, off_sd = np.sqrt(np.mean(np.square(yaw_sd["on"]))), np.sqrt(np.mean(np.square(yaw_sd["off"])))
+    real = np.sqrt(np.mean(np.square(yaw_err)))
+    assert on_sd > 3 * off_sd, (on_sd, off_sd)
+    assert 0.6 < on_sd / real < 2.0 and off_sd < 0.5 * real, (on_sd, off_sd, real)
+
+
 def test_unknown_sonar_noise_model_is_a_clear_error():
     with pytest.raises(ConfigError, match="noise_model"):
         make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")

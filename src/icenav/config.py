@@ -389,17 +389,27 @@ class SonarOdometryConfig(_Model):
                                                                "method's, 0.15: s-curve x / y / yaw 0.169 / 0.259 / "
                                                                "0.133 -> 0.092 / 0.114 / 0.100 % of distance)")
 
+    jackknife_blocks: tuple[int, int] | None = Field(
+        None, description="(range bands, beam sectors): each pair's covariance is at least the delete-one-block "
+                          "jackknife's, as tracks in one region of the fan share errors (yaw-only multi-year yaw "
+                          "NEES 8.5 -> 2.5, fused 0.292 -> 0.227 % of rotation); fewer than 3 blocks: off; default: "
+                          "the method's, (2, 4)")
+
     @model_validator(mode="after")
     def _relief_needs_tracks(self):
-        if self.relief_sigma is not None and self.method == "phase-correlation":
-            raise ValueError("relief_sigma: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
+        for name in ("relief_sigma", "jackknife_blocks"):
+            if getattr(self, name) is not None and self.method == "phase-correlation":
+                raise ValueError(f"{name}: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
+        if self.jackknife_blocks is not None and min(self.jackknife_blocks) < 0:
+            raise ValueError("jackknife_blocks: counts of range bands and beam sectors, not negative")
         return self
 
     def params(self) -> dict:
         """The estimator parameters this config sets."""
         given = {} if self.range_profile is None else {"range_profile": self.range_profile}
-        if self.relief_sigma is not None:
-            given["relief_sigma"] = self.relief_sigma
+        for name in ("relief_sigma", "jackknife_blocks"):
+            if getattr(self, name) is not None:
+                given[name] = getattr(self, name)
         return {"range_blur_sigma": self.range_blur_sigma, **given}
 
 

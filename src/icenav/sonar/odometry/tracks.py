@@ -112,6 +112,21 @@ class FitParams:
     #: 0.3 gave s-curve 0.096 / 0.174 / 0.101 and 0.092 / 0.088 / 0.122, multi-year yaw 0.267 and 0.539.
     #: A larger range error instead (``pixel_sigma`` (2, 1)) made multi-year yaw 0.414, first-year 0.120.
     relief_sigma: float = 0.15
+    #: (range bands, beam sectors) of the delete-one-block jackknife that bounds the covariance from
+    #: below (:func:`block_jackknife_covariance`); fewer than 3 blocks: off.  Tracks in one region of the
+    #: fan share their errors (relief, shadows, one patch of speckle), which the residuals of
+    #: independent points cannot show: on the yaw-only multi-year mission the fit's yaw sd was 5.6 mdeg
+    #: per pair against a real 17.0, and the yaw of the near and far halves of the tracks differed by
+    #: 2 x 16.2 mdeg rms (random halves: 2 x 3.0).  NEES (x, y, yaw / yaw alone), off -> (2, 4):
+    #: multi-year 3.89 / 8.50 -> 1.73 / 2.50, first-year 0.32 / 0.87 -> 0.29 / 0.78, platelet 0.29 / 0.77
+    #: -> 0.27 / 0.70, frazil 0.25 / 0.64 -> 0.24 / 0.59.  Fused max accumulated error
+    #: (benchmarks/fusion_reference.py --noise covariance): yaw-only multi-year (sonar 0.321 %, camera
+    #: 0.234 %) 0.292 -> 0.227 %, platelet 0.062 -> 0.060, first-year and frazil unchanged; s-curve x / y /
+    #: yaw 0.104 / 0.105 / 0.099 -> 0.104 / 0.104 / 0.099, with dropouts 0.097 / 0.094 / 0.095 -> 0.098 /
+    #: 0.093 / 0.095; surge 0.097 / 0.373 % / 1.024 deg -> 0.097 / 0.369 / 1.017; rectangle 0.249 / 0.055 /
+    #: 0.606 -> 0.247 / 0.052 / 0.601.  The sonar's own trajectory does not change; lk-rigid 95 -> 92
+    #: pairs/s (benchmarks/bench_sonar_odometry.py).
+    jackknife_blocks: tuple[int, int] = (2, 4)
 
     def __post_init__(self):
         if self.noise_model not in ("pixel", "plane"):
@@ -198,8 +213,11 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
         return reject(t0, t1, f"inconsistent tracks: {n_in} of {len(q0)} agree", n_in)
     wi = w[inl]
     if p.noise_model == "pixel":
-        R, t = _refit_pixel_noise(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma,
-                                  a0=a0[good][inl], relief_sigma=p.relief_sigma)
+        L = _pixel_information(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma,
+                               a0=a0[good][inl], relief_sigma=p.relief_sigma)
+        R, t = _gauss_newton_rigid(q0[inl], q1[inl], L, R, t)
+    else:
+        L = wi[:, None, None] * np.eye(2)[None]
     res = q0[inl] @ R.T + t - q1[inl]
     sigma2 = float((wi * (res * res).sum(1)).sum() / wi.sum() / 2)
     rms = np.sqrt(sigma2)
@@ -208,6 +226,11 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     # full covariance of the fit (the sway-yaw correlation matters on a narrow fan), never below a
     # floor (1 mm, 0.001 deg): a zero variance would become a hard constraint downstream
     cov = p.covariance_scale * rigid_fit_covariance(q0[inl], R, wi, max(sigma2, 1e-8))
+    if np.prod(p.jackknife_blocks) >= 3:
+        cj = block_jackknife_covariance(q0[inl], q1[inl], L, R, t, spatial_blocks(a0[good][inl], *p.jackknife_blocks))
+        if cj is not None:  # each axis at least as uncertain as the fit's regions disagree
+            k = np.sqrt(np.maximum(1.0, np.diag(cj) / np.diag(cov)))
+            cov = cov * k[:, None] * k[None, :]
     cov += np.diag([1e-6, 1e-6, np.radians(1e-3) ** 2])
     m = body_motion(g, R, t, t0, t1, cov, n_in)
     m.extra = {"residual": rms, **(extra or {})}
@@ -230,14 +253,13 @@ def _altitude_gradient(g: SonarGeometry, a: np.ndarray, altitude: float) -> np.n
     return polar_to_ground(g, a[:, 1], a[:, 0], altitude, altitude_gradient=True)[2]
 
 
-def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
-                       a0: np.ndarray | None = None, relief_sigma: float = 0.0):
-    """Gauss-Newton on (theta, tx, ty) of ``q1 ~ R q0 + t`` weighting each residual by the inverse of
-    its error ellipse ``J J^T`` (J: the projection's Jacobian at the track's end, one pixel of error in
-    row and column), started from the SVD fit.  With ``relief_sigma`` (m) and the tracks' starts ``a0``,
-    the ellipse is ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1`` the residual one metre of
-    relief makes (:func:`_altitude_gradient` at both ends) and ``s^2`` the pixel noise's scale from the
-    SVD fit's residuals (at least 0.01 px: exact tracks leave none)."""
+def _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), a0: np.ndarray | None = None,
+                       relief_sigma: float = 0.0) -> np.ndarray:
+    """(n, 2, 2) weighted inverse error ellipses of the tracks on the ice plane: ``J J^T`` (J: the
+    projection's Jacobian at the track's end, one pixel of error in row and column); with
+    ``relief_sigma`` (m) and the tracks' starts ``a0``, ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1``
+    the residual one metre of relief makes (:func:`_altitude_gradient` at both ends) and ``s^2`` the
+    pixel noise's scale from the fit ``(R, t)``'s residuals (at least 0.01 px: exact tracks leave none)."""
     J = _plane_jacobians(g, a1, altitude) * np.asarray(sigma, float)[None, None, :]
     C = J @ J.transpose(0, 2, 1) + 1e-8 * np.eye(2)
     if relief_sigma > 0 and a0 is not None:
@@ -245,17 +267,27 @@ def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), itera
         s2 = float((w * np.einsum("ni,nij,nj->n", r0, np.linalg.inv(C), r0)).sum() / (2 * w.sum()))
         d = _altitude_gradient(g, a0, altitude) @ R.T - _altitude_gradient(g, a1, altitude)
         C = max(s2, 1e-4) * C + relief_sigma ** 2 * d[:, :, None] * d[:, None, :]
-    L = np.linalg.inv(C) * w[:, None, None]
+    return np.linalg.inv(C) * w[:, None, None]
+
+
+def _rigid_normal_terms(q0, q1, L, th, tt):
+    """Per-point Gauss-Newton terms of ``q1 ~ R(th) q0 + tt`` in (theta, tx, ty): (n, 3, 3) ``A^T L A`` and
+    (n, 3) ``A^T L r``."""
+    rp = q0 @ rot_z(th)[:2, :2].T
+    r = rp + tt - q1
+    A = np.zeros((len(q0), 2, 3))
+    A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
+    A[:, 0, 1] = A[:, 1, 2] = 1.0
+    LA = L @ A  # n x 2 x 3
+    return np.einsum("nji,njl->nil", A, LA), np.einsum("nji,nj->ni", LA, r)
+
+
+def _gauss_newton_rigid(q0, q1, L, R, t, iterations: int = 5):
+    """Gauss-Newton on (theta, tx, ty) of ``q1 ~ R q0 + t`` with per-point 2x2 information ``L``,
+    started from ``(R, t)``."""
     th, tt = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy()
     for _ in range(iterations):
-        rp = q0 @ rot_z(th)[:2, :2].T
-        r = rp + tt - q1
-        A = np.zeros((len(q0), 2, 3))
-        A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
-        A[:, 0, 1] = A[:, 1, 2] = 1.0
-        LA = L @ A  # n x 2 x 3
-        H = np.einsum("nji,njl->il", A, LA)
-        b = np.einsum("nji,nj->i", LA, r)
+        H, b = (v.sum(0) for v in _rigid_normal_terms(q0, q1, L, th, tt))
         try:
             d = -np.linalg.solve(H, b)
         except np.linalg.LinAlgError:
@@ -264,6 +296,55 @@ def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), itera
         if np.abs(d).max() < 1e-12:
             break
     return rot_z(th)[:2, :2], tt
+
+
+def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
+                       a0: np.ndarray | None = None, relief_sigma: float = 0.0):
+    """The rigid fit refined with each track's error ellipse (:func:`_pixel_information`), started
+    from the SVD fit ``(R, t)``."""
+    L = _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma, a0, relief_sigma)
+    return _gauss_newton_rigid(q0, q1, L, R, t, iterations)
+
+
+def block_jackknife_covariance(q0, q1, L, R, t, blocks: np.ndarray) -> np.ndarray | None:
+    """3x3 covariance of (tx, ty, theta) of the rigid fit ``(R, t)`` from the delete-one-block
+    jackknife: the fit is repeated with each block of points left out, ``C = (K - 1) / K sum_k (p_k -
+    p_bar)(p_k - p_bar)^T`` (Efron and Stein; blocks of neighbouring points carry errors the points
+    share, which the least-squares covariance of independent residuals cannot show).  Each refit is one
+    Gauss-Newton step from the full fit (the motions of a frame pair are small: the step is exact to
+    well below their noise).  None with fewer than 3 blocks."""
+    labels, idx = np.unique(blocks, return_inverse=True)
+    K = len(labels)
+    if K < 3:
+        return None
+    th = float(np.arctan2(R[1, 0], R[0, 0]))
+    Hn, bn = _rigid_normal_terms(q0, q1, L, th, np.asarray(t, float))
+    Hk = np.zeros((K, 3, 3))
+    bk = np.zeros((K, 3))
+    np.add.at(Hk, idx, Hn)
+    np.add.at(bk, idx, bn)
+    H, b = Hk.sum(0), bk.sum(0)
+    try:
+        d = -np.linalg.solve(H[None] - Hk, (b[None] - bk)[..., None])[..., 0]  # (theta, tx, ty) steps
+    except np.linalg.LinAlgError:
+        return None
+    ps = d[:, [1, 2, 0]]
+    dev = ps - ps.mean(0)
+    return (K - 1) / K * dev.T @ dev
+
+
+def spatial_blocks(a: np.ndarray, n_range: int = 2, n_beam: int = 4) -> np.ndarray:
+    """Block label of polar (col, row) points: ``n_range`` range bands, each cut into ``n_beam`` beam
+    sectors, at the points' own quantiles so that the blocks hold equal shares."""
+    def band(v, n):
+        edges = np.quantile(v, np.linspace(0, 1, max(n, 1) + 1)[1:-1]) if len(v) else []
+        return np.searchsorted(edges, v, side="right")
+    rows = band(a[:, 1], n_range)
+    labels = np.empty(len(a), int)
+    for b in np.unique(rows):
+        sel = rows == b
+        labels[sel] = b * max(n_beam, 1) + band(a[sel, 0], n_beam)
+    return labels
 
 
 class PreparedCache:
