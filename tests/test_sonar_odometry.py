@@ -383,6 +383,42 @@ def test_the_jackknife_raises_a_pairs_covariance_only_where_its_regions_disagree
     assert 0.6 < on_sd / real < 2.0 and off_sd < 0.5 * real, (on_sd, off_sd, real)
 
 
+def test_a_cross_slope_of_the_ice_is_fitted_with_the_motion_and_not_read_as_yaw():
+    """Exact tracks of ice sloping 5 % across the fan, seen before and after a 0.25 m surge: the fit on
+    the level plane reads 21 mdeg of yaw, the fit with the cross slope recovers the motion and the slope;
+    on level ice it is exact; in a turn (more than ``ice_slope_max_turn`` deg per m) no slope is fitted."""
+    from icenav.sonar.odometry.tracks import FitParams, motion_from_tracks
+
+    g = SonarGeometry.blueview_p900_45()
+    alt = 2.35
+
+    def fitted(motion, slope, sigma):
+        Ts0, Ts1 = g.T_body_sensor, motion @ g.T_body_sensor
+        P = flat_ice_points(g, Ts0, Ts0[2, 3] - alt)[::5, ::4].reshape(-1, 3)
+        P = P[np.isfinite(P[:, 0])].copy()
+        P[:, 2] += slope * P[:, 1]  # z down: ice nearer the sonar to starboard
+        r0, c0 = project_to_polar(g, Ts0, P)
+        r1, c1 = project_to_polar(g, Ts1, P)
+        ok = (r0 >= 0) & (c0 >= 0) & (r1 >= 0) & (c1 >= 0)
+        a0, a1 = np.column_stack([c0, r0])[ok], np.column_stack([c1, r1])[ok]
+        fit = FitParams(ice_slope_sigma=sigma, relief_sigma=0.0, jackknife_blocks=(1, 1), ransac_threshold=0.5,
+                        max_residual=1.0)
+        m = motion_from_tracks(g, a0, a1, np.ones(len(a0)), alt, fit, np.random.default_rng(0), 0.0, 0.5)
+        assert m.valid, m.reason
+        yaw_err = np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0] - matrix_to_euler_zyx(motion[:3, :3])[0]) * 1e3
+        return m, abs(yaw_err), np.abs(m.T[:2, 3] - motion[:2, 3]).max()
+
+    surge = se3(np.eye(3), [0.25, 0.0, 0.0])
+    m, yaw_plain, _ = fitted(surge, 0.05, 0.0)
+    assert yaw_plain > 15 and "ice_slope" not in m.extra, yaw_plain
+    m, yaw_err, t_err = fitted(surge, 0.05, 0.3)
+    assert yaw_err < 0.25 and t_err < 1e-4 and abs(m.extra["ice_slope"] - 0.05) < 1e-3, (yaw_err, t_err, m.extra)
+    m, yaw_err, t_err = fitted(surge, 0.0, 0.3)
+    assert yaw_err < 1e-4 and t_err < 1e-6 and abs(m.extra["ice_slope"]) < 1e-6
+    m, _, _ = fitted(se3(euler_zyx_to_matrix(np.radians(1.0), 0, 0), [0.25, 0.0, 0.0]), 0.05, 0.3)
+    assert "ice_slope" not in m.extra  # 1 deg over 0.25 m: a turn
+
+
 def test_unknown_sonar_noise_model_is_a_clear_error():
     with pytest.raises(ConfigError, match="noise_model"):
         make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")

@@ -394,10 +394,14 @@ class SonarOdometryConfig(_Model):
                           "jackknife's, as tracks in one region of the fan share errors (yaw-only multi-year yaw "
                           "NEES 8.5 -> 2.5, fused 0.292 -> 0.227 % of rotation); fewer than 3 blocks: off; default: "
                           "the method's, (2, 4)")
+    ice_slope_sigma: float | None = Field(
+        None, ge=0, description="prior sd of the ice's slope across the fan, fitted with each pair that turns less "
+                                "than 1 deg per m (a sloping patch read as yaw on straight legs: surge y 0.378 -> "
+                                "0.289 %, rectangle x 0.280 -> 0.262 %); 0: off; default: the method's, 0.03")
 
     @model_validator(mode="after")
     def _relief_needs_tracks(self):
-        for name in ("relief_sigma", "jackknife_blocks"):
+        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
             if getattr(self, name) is not None and self.method == "phase-correlation":
                 raise ValueError(f"{name}: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
         if self.jackknife_blocks is not None and min(self.jackknife_blocks) < 0:
@@ -407,7 +411,7 @@ class SonarOdometryConfig(_Model):
     def params(self) -> dict:
         """The estimator parameters this config sets."""
         given = {} if self.range_profile is None else {"range_profile": self.range_profile}
-        for name in ("relief_sigma", "jackknife_blocks"):
+        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
             if getattr(self, name) is not None:
                 given[name] = getattr(self, name)
         return {"range_blur_sigma": self.range_blur_sigma, **given}

@@ -127,6 +127,19 @@ class FitParams:
     #: 0.606 -> 0.247 / 0.052 / 0.601.  The sonar's own trajectory does not change; lk-rigid 95 -> 92
     #: pairs/s (benchmarks/bench_sonar_odometry.py).
     jackknife_blocks: tuple[int, int] = (2, 4)
+    #: prior sd of the ice's slope across the fan, fitted with each pair's motion ("pixel" only;
+    #: :func:`_fit_cross_slope`; 0: off), on pairs that turn less than ``ice_slope_max_turn`` deg per metre
+    #: travelled (a turn and a cross slope move the tracks alike: fitted on every pair, or with the
+    #: fan's height and along-fan slope too, the slope took the turns' yaw, yaw-only 0.04-0.3 -> 15 %
+    #: of rotation with all three, s-curve yaw 0.094 -> 0.109 % with the cross slope at 0.03).  On a
+    #: straight leg a sloping patch of ice read as yaw: sonar alone, max accumulated error
+    #: (benchmarks/sonar_reference.py), off -> 0.01 / 0.03 / 0.06: surge x / y % / final yaw deg 0.093 /
+    #: 0.378 / 1.03 -> 0.093 / 0.327 / 0.91, 0.092 / 0.289 / 0.80, 0.092 / 0.273 / 0.77; rectangle x / y %
+    #: / yaw deg 0.280 / 0.115 / 0.69 -> 0.267 / 0.101 / 0.67 (every pair), 0.262 / 0.098 / 0.69, 0.281 /
+    #: 0.119 / 0.76; the s-curve (always turning) and the yaw-only turns unchanged.  Per-pair yaw error
+    #: mean on the surge's platelet ice -1.43 -> -0.76 mdeg, first-year -0.51 -> -0.12.
+    ice_slope_sigma: float = 0.03
+    ice_slope_max_turn: float = 1.0
 
     def __post_init__(self):
         if self.noise_model not in ("pixel", "plane"):
@@ -218,16 +231,26 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
         R, t = _gauss_newton_rigid(q0[inl], q1[inl], L, R, t)
     else:
         L = wi[:, None, None] * np.eye(2)[None]
-    res = q0[inl] @ R.T + t - q1[inl]
+    q0, q1 = q0[inl], q1[inl]
+    slope_k = None
+    turn = abs(np.degrees(np.arctan2(R[1, 0], R[0, 0])))
+    if p.noise_model == "pixel" and p.ice_slope_sigma > 0 and turn < p.ice_slope_max_turn * np.linalg.norm(t):
+        R, t, slope, q0, q1, H4 = _fit_cross_slope(g, a0[good][inl], a1[good][inl], altitude, L, R, t, p.ice_slope_sigma)
+        # what not knowing the slope adds to (tx, ty, theta)
+        slope_k = np.sqrt(np.maximum(1.0, np.diag(np.linalg.inv(H4))[[1, 2, 0]] / np.diag(np.linalg.inv(H4[:3, :3]))[[1, 2, 0]]))
+        extra = {**(extra or {}), "ice_slope": slope}
+    res = q0 @ R.T + t - q1
     sigma2 = float((wi * (res * res).sum(1)).sum() / wi.sum() / 2)
     rms = np.sqrt(sigma2)
     if rms > p.max_residual:
         return reject(t0, t1, f"residual spread {rms * 100:.1f} cm above {p.max_residual * 100:.1f} cm", n_in)
     # full covariance of the fit (the sway-yaw correlation matters on a narrow fan), never below a
     # floor (1 mm, 0.001 deg): a zero variance would become a hard constraint downstream
-    cov = p.covariance_scale * rigid_fit_covariance(q0[inl], R, wi, max(sigma2, 1e-8))
+    cov = p.covariance_scale * rigid_fit_covariance(q0, R, wi, max(sigma2, 1e-8))
+    if slope_k is not None:
+        cov = cov * slope_k[:, None] * slope_k[None, :]
     if np.prod(p.jackknife_blocks) >= 3:
-        cj = block_jackknife_covariance(q0[inl], q1[inl], L, R, t, spatial_blocks(a0[good][inl], *p.jackknife_blocks))
+        cj = block_jackknife_covariance(q0, q1, L, R, t, spatial_blocks(a0[good][inl], *p.jackknife_blocks))
         if cj is not None:  # each axis at least as uncertain as the fit's regions disagree
             k = np.sqrt(np.maximum(1.0, np.diag(cj) / np.diag(cov)))
             cov = cov * k[:, None] * k[None, :]
@@ -296,6 +319,43 @@ def _gauss_newton_rigid(q0, q1, L, R, t, iterations: int = 5):
         if np.abs(d).max() < 1e-12:
             break
     return rot_z(th)[:2, :2], tt
+
+
+def _fit_cross_slope(g, a0, a1, altitude, L, R, t, sigma: float, iterations: int = 3):
+    """The rigid fit ``(R, t)`` refined together with the slope ``s`` of the ice across the fan (m of
+    height toward the sonar per m along the level sonar frame's y, about the tracks' centroid), each
+    track reprojected exactly at its own altitude ``altitude - s (y - y_bar)`` every iteration; a
+    zero-mean prior of sd ``sigma``.  The tilted fan maps ice off the assumed plane to the wrong range
+    and bearing, differently before and after the motion: exact tracks of ice sloping 5 % across the
+    fan read a 0.25 m surge as 21 mdeg of yaw, and this fit recovers the yaw to 0.12 mdeg and the
+    slope.  Returns (R, t, s, q0, q1 at the slope, 4x4 information of (theta, tx, ty, s))."""
+    q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude)
+    yc = q0[:, 1] - q0[:, 1].mean()
+    th, tt, sl = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy(), 0.0
+    prior = np.diag([0.0, 0.0, 0.0, max(sigma, 1e-9) ** -2])
+    for _ in range(iterations):
+        q0, _, g0 = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc, altitude_gradient=True)
+        q1, _, g1 = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc, altitude_gradient=True)
+        Rm = rot_z(th)[:2, :2]
+        rp = q0 @ Rm.T
+        r = rp + tt - q1
+        A = np.zeros((len(q0), 2, 4))
+        A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
+        A[:, 0, 1] = A[:, 1, 2] = 1.0
+        A[:, :, 3] = (g1 - g0 @ Rm.T) * yc[:, None]  # the residual's change with the slope
+        LA = L @ A
+        H = np.einsum("nji,njl->il", A, LA) + prior
+        b = np.einsum("nji,nj->i", LA, r) + prior[:, 3] * sl
+        try:
+            step = -np.linalg.solve(H, b)
+        except np.linalg.LinAlgError:
+            break
+        th, tt, sl = th + step[0], tt + step[1:3], sl + step[3]
+        if np.abs(step).max() < 1e-10:
+            break
+    q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc)
+    q1, _ = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc)
+    return rot_z(th)[:2, :2], tt, float(sl), q0, q1, H
 
 
 def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
