@@ -138,6 +138,7 @@ class FitParams:
     #: / yaw deg 0.280 / 0.115 / 0.69 -> 0.267 / 0.101 / 0.67 (every pair), 0.262 / 0.098 / 0.69, 0.281 /
     #: 0.119 / 0.76; the s-curve (always turning) and the yaw-only turns unchanged.  Per-pair yaw error
     #: mean on the surge's platelet ice -1.43 -> -0.76 mdeg, first-year -0.51 -> -0.12.
+    #: Two Gauss-Newton iterations give the same figures as six (84 vs 77 pairs/s).
     ice_slope_sigma: float = 0.03
     ice_slope_max_turn: float = 1.0
 
@@ -321,7 +322,7 @@ def _gauss_newton_rigid(q0, q1, L, R, t, iterations: int = 5):
     return rot_z(th)[:2, :2], tt
 
 
-def _fit_cross_slope(g, a0, a1, altitude, L, R, t, sigma: float, iterations: int = 3):
+def _fit_cross_slope(g, a0, a1, altitude, L, R, t, sigma: float, iterations: int = 2):
     """The rigid fit ``(R, t)`` refined together with the slope ``s`` of the ice across the fan (m of
     height toward the sonar per m along the level sonar frame's y, about the tracks' centroid), each
     track reprojected exactly at its own altitude ``altitude - s (y - y_bar)`` every iteration; a
