@@ -490,8 +490,12 @@ def test_run_config_and_estimator_agree_on_the_range_blur():
 
     assert RunConfig().sonar.relief_sigma is None and FitParams().relief_sigma == 0.15
     for method in ("lk-rigid", "farneback", "ecc"):
-        est = make_estimator(method, SonarGeometry.blueview_p900_45(), **SonarOdometryConfig(method=method, relief_sigma=0.05).params())
-        assert (est.p.fit if hasattr(est, "p") else est.fit).relief_sigma == 0.05
+        cfg = SonarOdometryConfig(method=method, relief_sigma=0.05, jackknife_blocks=[3, 2], ice_slope_sigma=0.0)
+        fit = (lambda e: e.p.fit if hasattr(e, "p") else e.fit)(make_estimator(method, SonarGeometry.blueview_p900_45(), **cfg.params()))
+        assert (fit.relief_sigma, tuple(fit.jackknife_blocks), fit.ice_slope_sigma) == (0.05, (3, 2), 0.0)
+    assert FitParams().jackknife_blocks == (2, 4) and FitParams().ice_slope_sigma == 0.03
+    with pytest.raises(ValueError, match="jackknife_blocks"):
+        SonarOdometryConfig(jackknife_blocks=[2, -1])
 
 
 def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny_dataset):
@@ -515,6 +519,12 @@ def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny
     r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "e"), "--relief-sigma", "0.1",
                             "--method", "phase-correlation"])
     assert r.exit_code != 0 and "relief_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "f"), "--ice-slope-sigma", "0"])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((tmp_path / "f" / "odometry" / "fls.config.yaml").read_text())["ice_slope_sigma"] == 0
+    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "g"), "--ice-slope-sigma", "0.1",
+                            "--method", "phase-correlation"])
+    assert r.exit_code != 0 and "ice_slope_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
 
 
 @pytest.mark.parametrize("sx, sy", [(0.0, 1.3), (0.5, 0.0), (0.0, 0.0)])

@@ -406,6 +406,9 @@ def odometry_sonar(
     relief_sigma: Optional[float] = typer.Option(None, help="m, spread of the ice's relief about the plane at the "
                                                             "altitude, in each track's error ellipse (0: flat ice; "
                                                             "default 0.15; not for phase-correlation)"),
+    ice_slope_sigma: Optional[float] = typer.Option(None, help="prior sd of the ice's slope across the fan, fitted "
+                                                               "with each pair that turns less than 1 deg per m (0: "
+                                                               "off; default 0.03; not for phase-correlation)"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
@@ -416,6 +419,8 @@ def odometry_sonar(
         given["range_profile"] = range_profile
     if relief_sigma is not None:
         given["relief_sigma"] = relief_sigma
+    if ice_slope_sigma is not None:
+        given["ice_slope_sigma"] = ice_slope_sigma
     cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
