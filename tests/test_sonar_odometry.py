@@ -505,26 +505,22 @@ def test_sonar_odometry_command_validates_and_records_its_options(tmp_path, tiny
     from icenav.cli import app
 
     runner = CliRunner()
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "a"), "--range-blur", "0.8"])
-    assert r.exit_code == 0, r.output
-    assert yaml.safe_load((tmp_path / "a" / "odometry" / "fls.config.yaml").read_text())["range_blur_sigma"] == 0.8
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "c"), "--no-range-profile"])
-    assert r.exit_code == 0, r.output
-    assert yaml.safe_load((tmp_path / "c" / "odometry" / "fls.config.yaml").read_text())["range_profile"] is False
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "b"), "--range-blur", "-1"])
-    assert r.exit_code != 0 and "range_blur_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "d"), "--relief-sigma", "0"])
-    assert r.exit_code == 0, r.output
-    assert yaml.safe_load((tmp_path / "d" / "odometry" / "fls.config.yaml").read_text())["relief_sigma"] == 0
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "e"), "--relief-sigma", "0.1",
-                            "--method", "phase-correlation"])
-    assert r.exit_code != 0 and "relief_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "f"), "--ice-slope-sigma", "0"])
-    assert r.exit_code == 0, r.output
-    assert yaml.safe_load((tmp_path / "f" / "odometry" / "fls.config.yaml").read_text())["ice_slope_sigma"] == 0
-    r = runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / "g"), "--ice-slope-sigma", "0.1",
-                            "--method", "phase-correlation"])
-    assert r.exit_code != 0 and "ice_slope_sigma" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+
+    def run(name, *options):
+        return runner.invoke(app, ["odometry", "sonar", str(tiny_dataset), "--out", str(tmp_path / name), *options])
+
+    for name, options, key, value in (("a", ["--range-blur", "0.8"], "range_blur_sigma", 0.8),
+                                      ("c", ["--no-range-profile"], "range_profile", False),
+                                      ("d", ["--relief-sigma", "0"], "relief_sigma", 0),
+                                      ("f", ["--ice-slope-sigma", "0"], "ice_slope_sigma", 0)):
+        r = run(name, *options)
+        assert r.exit_code == 0, r.output
+        assert yaml.safe_load((tmp_path / name / "odometry" / "fls.config.yaml").read_text())[key] == value
+    for name, options, key in (("b", ["--range-blur", "-1"], "range_blur_sigma"),
+                               ("e", ["--relief-sigma", "0.1", "--method", "phase-correlation"], "relief_sigma"),
+                               ("g", ["--ice-slope-sigma", "0.1", "--method", "phase-correlation"], "ice_slope_sigma")):
+        r = run(name, *options)
+        assert r.exit_code != 0 and key in r.output and len(r.output.strip().splitlines()) == 1, r.output
 
 
 @pytest.mark.parametrize("sx, sy", [(0.0, 1.3), (0.5, 0.0), (0.0, 0.0)])
