@@ -419,6 +419,37 @@ def test_a_cross_slope_of_the_ice_is_fitted_with_the_motion_and_not_read_as_yaw(
     assert "ice_slope" not in m.extra  # 1 deg over 0.25 m: a turn
 
 
+def test_refining_tracks_across_beams_takes_out_the_bilinear_turn_bias():
+    """Rendered first-year turns on the spot, 64 deg at 0.8 and at 0.88 deg per pair: OpenCV's bilinear LK
+    reads one short and the other long (measured 0.9980 / 1.0021 of the turn), the refinement on frames
+    upsampled twice across the beams reads both right (1.0006 / 1.0001)."""
+    from icenav.config import SimulationConfig, SonarOdometryConfig
+    from icenav.core.geometry import rot_z
+    from icenav.sim.mission import sonar_spec
+
+    world = IceWorld("first-year", 0, [], ice_draft=3.0)
+    spec = sonar_spec(SimulationConfig().sonar)
+    renderer = SonarRenderer(world, spec, seed=1)
+    alt = 2.5 + float(spec.geometry.position[2])
+    ratios = {}
+    for step, n in ((0.8, 80), (0.88, 73)):
+        frames = [renderer.render(se3(rot_z(np.radians(step * k)), [0.0, 0.0, world.ice_draft + 2.5]), k)[0]
+                  for k in range(n + 1)]
+        for factor in (1, 2):
+            est = make_estimator("lk-rigid", spec.geometry, **SonarOdometryConfig(upsample_refine=factor).params())
+            yaws = []
+            for k in range(n):
+                m = est.estimate(frames[k], frames[k + 1], 0.2 * k, 0.2 * (k + 1), alt)
+                assert m.valid, m.reason
+                yaws.append(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]))
+            ratios[step, factor] = np.mean(yaws) / step
+    assert ratios[0.88, 1] - ratios[0.8, 1] > 0.003, ratios
+    assert abs(ratios[0.88, 2] - ratios[0.8, 2]) < 0.0015 and abs(ratios[0.8, 2] - 1) < 0.0012 \
+        and abs(ratios[0.88, 2] - 1) < 0.0012, ratios
+    with pytest.raises(ValueError, match="upsample_refine"):
+        SonarOdometryConfig(method="farneback", upsample_refine=2)
+
+
 def test_unknown_sonar_noise_model_is_a_clear_error():
     with pytest.raises(ConfigError, match="noise_model"):
         make_estimator("lk-rigid", SonarGeometry.blueview_p900_45(), noise_model="pixels")

@@ -399,11 +399,19 @@ class SonarOdometryConfig(_Model):
                                 "than 1 deg per m (a sloping patch read as yaw on straight legs: surge y 0.378 -> "
                                 "0.289 %, rectangle x 0.280 -> 0.262 %); 0: off; default: the method's, 0.03")
 
+    upsample_refine: int | None = Field(
+        None, ge=1, le=8, description="lk-rigid: > 1 refines each track on frames upsampled this many times across "
+                                      "the beams (OpenCV's bilinear LK reads a turn 0.3 % short or 0.2 % long "
+                                      "depending on the turn per frame; 2 removes that: yaw-only first-year 0.107 "
+                                      "-> 0.061 %, but frazil 0.040 -> 0.073, surge y 0.289 -> 0.334); default 1")
+
     @model_validator(mode="after")
     def _relief_needs_tracks(self):
         for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
             if getattr(self, name) is not None and self.method == "phase-correlation":
                 raise ValueError(f"{name}: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
+        if self.upsample_refine is not None and self.method != "lk-rigid":
+            raise ValueError("upsample_refine: refines lk-rigid's tracks only")
         if self.jackknife_blocks is not None and min(self.jackknife_blocks) < 0:
             raise ValueError("jackknife_blocks: counts of range bands and beam sectors, not negative")
         return self
@@ -411,7 +419,7 @@ class SonarOdometryConfig(_Model):
     def params(self) -> dict:
         """The estimator parameters this config sets."""
         given = {} if self.range_profile is None else {"range_profile": self.range_profile}
-        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
+        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma", "upsample_refine"):
             if getattr(self, name) is not None:
                 given[name] = getattr(self, name)
         return {"range_blur_sigma": self.range_blur_sigma, **given}

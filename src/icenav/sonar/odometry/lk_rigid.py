@@ -32,8 +32,40 @@ class LKRigidParams:
     levels: int | None = None
     fb_max: float = 0.7  # px, forward-backward disagreement allowed
     min_features: int = 30
+    #: > 1: each track is refined by one more LK pass at full resolution on frames upsampled this many
+    #: times across the beams (bicubic), from where the pyramid put it (:func:`refine_across_beams`).
+    #: OpenCV's LK interpolates bilinearly, which reads a fractional shift with an error that depends
+    #: on the fraction: rendered first-year turns of 0.8 / 0.88 / 0.96 / 1.6 deg per pair read 0.9970 /
+    #: 1.0021 / 0.9980 / 0.9999 of the turn over the same 192 deg of ice; with 2, 0.8 / 0.88 read 0.9996 /
+    #: 1.0001 (4: 1.0005 / 0.9995).  Not the default: on the reference missions
+    #: (benchmarks/sonar_reference.py --param upsample_refine=2), max accumulated %, 1 -> 2: yaw-only
+    #: first-year 0.107 -> 0.061, platelet 0.080 -> 0.057, frazil 0.040 -> 0.073, multi-year 0.321 -> 0.322;
+    #: s-curve x / y / yaw 0.115 / 0.108 / 0.094 -> 0.111 / 0.106 / 0.100; surge 0.092 / 0.289 -> 0.089 /
+    #: 0.334; rectangle 0.262 / 0.098 -> 0.264 / 0.083 (fused: yaw-only 0.057 / 0.231 / 0.041 / 0.065,
+    #: s-curve 0.100 / 0.102 / 0.106, surge 0.093 / 0.328, rectangle 0.232 / 0.038): the other biases it
+    #: no longer offsets show.  Tracking the whole pyramid on upsampled frames instead lost the rectangle's
+    #: sways (1666 of 2399 pairs valid).  About 2 ms a pair.
+    upsample_refine: int = 1
     prep: PrepParams = field(default_factory=PrepParams)
     fit: FitParams = field(default_factory=FitParams)
+
+
+def refine_across_beams(img0, img1, pts0, pts1, win: int, factor: int, max_change: float = 0.5) -> np.ndarray:
+    """Track ends ``pts1`` ((n, 1, 2) col, row) refined by one LK pass at full resolution on the frames
+    upsampled ``factor`` times across the beams (bicubic; along range the speckle is critically sampled
+    and cubic interpolation reads sub-bin motion short), started from ``pts1``; a track whose refined
+    end fails or moves more than ``max_change`` px keeps ``pts1``."""
+    size = (img0.shape[1] * factor, img0.shape[0])
+    u0 = cv2.resize(img0, size, interpolation=cv2.INTER_CUBIC)
+    u1 = cv2.resize(img1, size, interpolation=cv2.INTER_CUBIC)
+    scale = np.array([factor, 1.0], np.float32)
+    offset = np.array([(factor - 1) / 2.0, 0.0], np.float32)  # pixel centres of the upsampled columns
+    q1, st, _ = cv2.calcOpticalFlowPyrLK(u0, u1, pts0 * scale + offset, pts1 * scale + offset, winSize=(win * factor, win),
+                                         maxLevel=0, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+                                         criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
+    refined = (q1 - offset) / scale
+    keep = (st.ravel() == 1) & (np.linalg.norm((refined - pts1).reshape(-1, 2), axis=1) < max_change)
+    return np.where(keep[:, None, None], refined, pts1).astype(np.float32)
 
 
 def _split(params: dict) -> LKRigidParams:
@@ -77,6 +109,8 @@ class LKRigid:
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
         pts1, st1, err = cv2.calcOpticalFlowPyrLK(b0, b1, pts0, None, **lk)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(b1, b0, pts1, pts0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+        if p.upsample_refine > 1:
+            pts1 = refine_across_beams(b0, b1, pts0, pts1, p.win, p.upsample_refine)
         a0, a1 = pts0.reshape(-1, 2), pts1.reshape(-1, 2)
         fb = np.linalg.norm(back.reshape(-1, 2) - a0, axis=1)
         ok = (st1.ravel() == 1) & (st2.ravel() == 1) & (fb < p.fb_max)
