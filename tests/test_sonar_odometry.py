@@ -231,7 +231,7 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
     """Ice points seen in the polar image before and after a known body motion (flat ice, lever arm
     included): both refits return that motion; the pixel-noise refit also from a start 0.5 deg and
     5 cm off."""
-    from icenav.sonar.odometry.tracks import FitParams, _refit_pixel_noise, motion_from_tracks
+    from icenav.sonar.odometry.tracks import FitParams, _gauss_newton_rigid, _pixel_information, motion_from_tracks
 
     g = SonarGeometry.blueview_p900_45()
     alt = 2.35
@@ -256,7 +256,8 @@ def test_metric_back_end_recovers_an_exact_motion_from_exact_tracks(noise_model)
         R_true, t_true = fit_rigid(q0, q1)
         th = np.arctan2(R_true[1, 0], R_true[0, 0]) + np.radians(0.5)
         R_off = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-        R, t = _refit_pixel_noise(g, q0, q1, a1, np.ones(len(q0)), alt, R_off, t_true + 0.05)
+        L = _pixel_information(g, q0, q1, a1, np.ones(len(q0)), alt, R_off, t_true + 0.05)
+        R, t = _gauss_newton_rigid(q0, q1, L, R_off, t_true + 0.05)
         assert np.abs(R - R_true).max() < 1e-9 and np.abs(t - t_true).max() < 1e-9
 
 

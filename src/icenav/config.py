@@ -406,7 +406,7 @@ class SonarOdometryConfig(_Model):
                                       "-> 0.061 %, but frazil 0.040 -> 0.073, surge y 0.289 -> 0.334); default 1")
 
     @model_validator(mode="after")
-    def _relief_needs_tracks(self):
+    def _options_fit_their_method(self):
         for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
             if getattr(self, name) is not None and self.method == "phase-correlation":
                 raise ValueError(f"{name}: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")

@@ -236,7 +236,8 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     slope_k = None
     turn = abs(np.degrees(np.arctan2(R[1, 0], R[0, 0])))
     if p.noise_model == "pixel" and p.ice_slope_sigma > 0 and turn < p.ice_slope_max_turn * np.linalg.norm(t):
-        R, t, slope, q0, q1, H4 = _fit_cross_slope(g, a0[good][inl], a1[good][inl], altitude, L, R, t, p.ice_slope_sigma)
+        R, t, slope, q0, q1, H4 = _fit_cross_slope(g, a0[good][inl], a1[good][inl], q0, altitude, L, R, t,
+                                                   p.ice_slope_sigma)
         # what not knowing the slope adds to (tx, ty, theta)
         slope_k = np.sqrt(np.maximum(1.0, np.diag(np.linalg.inv(H4))[[1, 2, 0]] / np.diag(np.linalg.inv(H4[:3, :3]))[[1, 2, 0]]))
         extra = {**(extra or {}), "ice_slope": slope}
@@ -294,14 +295,20 @@ def _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), a0: n
     return np.linalg.inv(C) * w[:, None, None]
 
 
+def _rigid_residuals(q0, q1, th, tt, n_extra: int = 0):
+    """Residuals ``R(th) q0 + tt - q1`` (n, 2) and their Jacobian (n, 2, 3 + n_extra) in (theta, tx,
+    ty), the ``n_extra`` further columns left zero for the caller's own parameters."""
+    rp = q0 @ rot_z(th)[:2, :2].T
+    A = np.zeros((len(q0), 2, 3 + n_extra))
+    A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
+    A[:, 0, 1] = A[:, 1, 2] = 1.0
+    return rp + tt - q1, A
+
+
 def _rigid_normal_terms(q0, q1, L, th, tt):
     """Per-point Gauss-Newton terms of ``q1 ~ R(th) q0 + tt`` in (theta, tx, ty): (n, 3, 3) ``A^T L A`` and
     (n, 3) ``A^T L r``."""
-    rp = q0 @ rot_z(th)[:2, :2].T
-    r = rp + tt - q1
-    A = np.zeros((len(q0), 2, 3))
-    A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
-    A[:, 0, 1] = A[:, 1, 2] = 1.0
+    r, A = _rigid_residuals(q0, q1, th, tt)
     LA = L @ A  # n x 2 x 3
     return np.einsum("nji,njl->nil", A, LA), np.einsum("nji,nj->ni", LA, r)
 
@@ -322,28 +329,23 @@ def _gauss_newton_rigid(q0, q1, L, R, t, iterations: int = 5):
     return rot_z(th)[:2, :2], tt
 
 
-def _fit_cross_slope(g, a0, a1, altitude, L, R, t, sigma: float, iterations: int = 2):
+def _fit_cross_slope(g, a0, a1, q0, altitude, L, R, t, sigma: float, iterations: int = 2):
     """The rigid fit ``(R, t)`` refined together with the slope ``s`` of the ice across the fan (m of
     height toward the sonar per m along the level sonar frame's y, about the tracks' centroid), each
-    track reprojected exactly at its own altitude ``altitude - s (y - y_bar)`` every iteration; a
-    zero-mean prior of sd ``sigma``.  The tilted fan maps ice off the assumed plane to the wrong range
-    and bearing, differently before and after the motion: exact tracks of ice sloping 5 % across the
-    fan read a 0.25 m surge as 21 mdeg of yaw, and this fit recovers the yaw to 0.12 mdeg and the
-    slope.  Returns (R, t, s, q0, q1 at the slope, 4x4 information of (theta, tx, ty, s))."""
-    q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude)
+    track (polar ``a0`` -> ``a1``, ``q0`` its start on the plane at ``altitude``) reprojected exactly at
+    its own altitude ``altitude - s (y - y_bar)`` every iteration; a zero-mean prior of sd ``sigma``.
+    The tilted fan maps ice off the assumed plane to the wrong range and bearing, differently before
+    and after the motion: exact tracks of ice sloping 5 % across the fan read a 0.25 m surge as 21 mdeg
+    of yaw, and this fit recovers the yaw to 0.12 mdeg and the slope.  Returns (R, t, s, q0, q1 at the
+    slope, 4x4 information of (theta, tx, ty, s))."""
     yc = q0[:, 1] - q0[:, 1].mean()
     th, tt, sl = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy(), 0.0
     prior = np.diag([0.0, 0.0, 0.0, max(sigma, 1e-9) ** -2])
     for _ in range(iterations):
         q0, _, g0 = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc, altitude_gradient=True)
         q1, _, g1 = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc, altitude_gradient=True)
-        Rm = rot_z(th)[:2, :2]
-        rp = q0 @ Rm.T
-        r = rp + tt - q1
-        A = np.zeros((len(q0), 2, 4))
-        A[:, 0, 0], A[:, 1, 0] = -rp[:, 1], rp[:, 0]
-        A[:, 0, 1] = A[:, 1, 2] = 1.0
-        A[:, :, 3] = (g1 - g0 @ Rm.T) * yc[:, None]  # the residual's change with the slope
+        r, A = _rigid_residuals(q0, q1, th, tt, n_extra=1)
+        A[:, :, 3] = (g1 - g0 @ rot_z(th)[:2, :2].T) * yc[:, None]  # the residual's change with the slope
         LA = L @ A
         H = np.einsum("nji,njl->il", A, LA) + prior
         b = np.einsum("nji,nj->i", LA, r) + prior[:, 3] * sl
@@ -357,14 +359,6 @@ def _fit_cross_slope(g, a0, a1, altitude, L, R, t, sigma: float, iterations: int
     q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc)
     q1, _ = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc)
     return rot_z(th)[:2, :2], tt, float(sl), q0, q1, H
-
-
-def _refit_pixel_noise(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), iterations: int = 5,
-                       a0: np.ndarray | None = None, relief_sigma: float = 0.0):
-    """The rigid fit refined with each track's error ellipse (:func:`_pixel_information`), started
-    from the SVD fit ``(R, t)``."""
-    L = _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma, a0, relief_sigma)
-    return _gauss_newton_rigid(q0, q1, L, R, t, iterations)
 
 
 def block_jackknife_covariance(q0, q1, L, R, t, blocks: np.ndarray) -> np.ndarray | None:
