@@ -2,6 +2,7 @@
 
 import csv
 
+import cv2
 import numpy as np
 import pytest
 
@@ -403,6 +404,79 @@ def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
     assert not np.array_equal(cold.T, whole[7].T)
 
 
+def test_frame_to_frame_tracks_start_from_the_previous_pairs_image_motion(up):
+    """A frame-to-frame pair's tracks start where the pair before moved the image (its tracks'
+    homography): an accelerating glide, 0.10 -> 0.34 m per frame (18 -> 62 px at 2.5 m), is followed
+    to 0.3 % with ~800 tracks a pair; started from zero flow, the tracks lose the ice from 0.22 m on
+    (the check that the prediction matters)."""
+    w, spec, r = up
+    steps = [0.10, 0.14, 0.18, 0.22, 0.26, 0.30, 0.34]
+    T = [se3(np.eye(3), [60.0, 2.0, w.ice_draft + 2.5])]
+    for s in steps:
+        T.append(T[-1] @ se3(euler_zyx_to_matrix(np.radians(0.5), 0, 0), [s, 0.0, 0.0]))
+    imgs = [r.render(P, 40 + k)[0] for k, P in enumerate(T)]
+
+    def run(predict):  # keyframes expire at once: every pair frame to frame
+        est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=10, keyframe_max_px=1e-3,
+                             predict=predict, faint="none")
+        return [est.estimate(imgs[k], imgs[k + 1], 0.1 * k, 0.1 * (k + 1), 2.5, index=k + 1) for k in range(len(steps))]
+
+    for m, s in zip(run(True), steps):
+        assert m.valid and m.inliers > 500 and "keyframe" not in m.extra, (s, m.reason)
+        assert abs(np.linalg.norm(m.T[:2, 3]) / s - 1) < 0.005, s
+        assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]) - 0.5) < 0.02
+    cold = run(False)
+    assert cold[0].valid and not any(m.valid for m in cold[3:]), [m.reason for m in cold]
+
+
+def test_the_prediction_is_the_pair_befores_homography_and_only_across_consecutive_frames(up):
+    w, spec, r = up
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5)
+    H = np.array([[1.001, -0.01, 12.0], [0.01, 0.999, -3.0], [1e-6, -2e-6, 1.0]])
+    rng = np.random.default_rng(0)
+    a0 = rng.uniform([0, 0], [640, 480], (200, 2)).astype(np.float32)
+    a1 = cv2.perspectiveTransform(a0.reshape(-1, 1, 2), H).reshape(-1, 2)
+    a1[:20] += rng.normal(0, 30, (20, 2)).astype(np.float32)  # tracks the RANSAC leaves out
+    est._step = est._image_step((a0, a1), 0.3, 2)
+    t, i, G = est._step
+    assert (t, i) == (0.3, 3) and np.allclose(G / G[2, 2], H, atol=1e-4)
+    q = np.array([[100.0, 50.0], [500.0, 400.0]], np.float32)
+    want = cv2.perspectiveTransform(q.reshape(-1, 1, 2), H).reshape(-1, 2)
+    np.testing.assert_allclose(est._predicted(q, 0.3, 3), want, atol=1e-3)
+    np.testing.assert_allclose(est._predicted(q, 0.3, None), want, atol=1e-3)  # frames not in stream order: by time
+    assert est._predicted(q, 0.4, 3) is None  # another frame
+    assert est._predicted(q, 0.3, 4) is None  # not the pair just estimated
+    est._step = (0.5, 5, H)
+    assert est._predicted(q, 0.5, 5) is None  # a multiple of keyframe_max: where a replay starts
+    assert est._image_step((a0[:10], a1[:10]), 0.3, 2) is None  # too few tracks
+    off = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0)
+    off._step = (0.3, 3, H)
+    assert off._predicted(q, 0.3, 3) is None  # frame to frame (chapter 5): every pair on its own
+
+
+def test_predicted_pairs_are_rebuilt_exactly_from_replay_from(glide):
+    """With every pair frame to frame (keyframes expired at once), a pair's tracks start from the pair
+    before's motion; a stream resumed at any frame gives the same pairs once those from
+    ``replay_from`` (the last multiple of keyframe_max) have been estimated again."""
+    spec, T, imgs = glide
+    make = lambda: CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5,  # noqa: E731
+                                  keyframe_max_px=1e-3, faint="none")
+    whole = _run(make(), imgs, 0, 10)
+    assert all(m.valid and "keyframe" not in m.extra for m in whole)
+    for start in (6, 9):
+        est = make()
+        first = est.replay_from(start)
+        assert first == 5
+        _run(est, imgs, first, start)
+        again = _run(est, imgs, start, 10)
+        for a, b in zip(whole[start:], again):
+            assert np.array_equal(a.T, b.T) and a.inliers == b.inliers
+    assert not np.array_equal(_run(make(), imgs, 7, 8)[0].T, whole[7].T)  # started cold it differs: the replay is needed
+    assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential", keyframe_max=5).replay_from(7) == 5
+    assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential", keyframe_max=5,
+                          predict=False).replay_from(7) == 7
+
+
 def test_keyframe_off_is_frame_to_frame(glide):
     spec, T, imgs = glide
     est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0, faint="none")
@@ -412,8 +486,6 @@ def test_keyframe_off_is_frame_to_frame(glide):
 
 
 def test_ecc_refinement_recovers_a_known_homography_from_a_rough_start():
-    import cv2
-
     from icenav.camera.dense import grid_tracks, refine_homography
 
     rng = np.random.default_rng(4)

@@ -75,6 +75,17 @@ class CameraOdometryParams:
     min_distance: int = 7
     win: int = 21
     levels: int = 3
+    #: a frame-to-frame pair (a keyframe's first) starts its tracks where the pair before it moved the
+    #: image (the homography of that pair's tracks: constant image velocity, as keyframe tracks do) and
+    #: iterates as tracks from a prediction (``lk_iters``, ``lk_eps``); never across a multiple of
+    #: ``keyframe_max`` (where a replay starts) nor with ``keyframe_max`` 0 (chapter 5's frame to frame).
+    #: A rendered glide accelerating 0.10 -> 0.34 m per frame is followed to 0.3 %, from zero flow the
+    #: tracks lose the ice from 0.22 m on.  The 40 m all-ice bench dive: 653 -> 204 of 800 pairs tracked
+    #: from zero flow, camera odometry alone 35.3 -> 29.6 s, ``icenav run`` CPU 11-25 % less.  Reference
+    #: missions (first-year ice, where the keyframes expire at once): valid pairs s-curve / rectangle /
+    #: surge 940 / 1931 / 829 -> 989 / 2340 / 938, yaw error rms per pair 222 / 279 / 289 -> 207 / 259 /
+    #: 282 mdeg, other ice unchanged; fused max accumulated error within 0.008 % (2026-12-24)
+    predict: bool = True
     lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most, tracks started from a prediction
     lk_iters_cold: int = 30  # ... and tracks started from zero flow (on faint ice 10 stop short: 7.0 of 9.5 px)
     #: px (of the resized frame): tracks started from a prediction iterate until the update is below
@@ -274,6 +285,7 @@ class CameraOdometry:
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
         self._kf: _Keyframe | None = None
+        self._step: tuple | None = None  # (t, index) of the newest frame and the pixel homography of the pair into it
         self._undistort: dict = {}  # per scale: the ECC frames' undistortion maps and mask, made when first needed
         self._flat = SequenceFlat(self.p.faint_frames, self.p.faint_min_frames)
         self._fkf: _FaintKeyframe | None = None
@@ -421,11 +433,11 @@ class CameraOdometry:
         come in stream order: a keyframe is then taken at every multiple of ``keyframe_max``."""
         p = self.p
         if img0 is None or img1 is None or img0.shape != img1.shape or not self.fits(img0):
-            self._kf = self._fkf = None
+            self._kf = self._fkf = self._step = None
             return rejected(t0, t1, "frame missing or of the wrong size")
         h0, h1 = self._prepared(img0, t0), self._prepared(img1, t1)
         if min(h0.spread, h1.spread) < 2.0 or min(h0.level, h1.level) < 3 or max(h0.level, h1.level) > 250:
-            self._kf = self._fkf = None
+            self._kf = self._fkf = self._step = None
             return rejected(t0, t1, "black, saturated or featureless frame")
         faint = self._faint_on()
         if faint:  # every frame of the stream goes into the light pattern's window, in order
@@ -433,6 +445,7 @@ class CameraOdometry:
             self._flat.push(h1.key, self._small(h1, img1))
         m = self._sparse(h0, h1, img0, img1, t0, t1, altitude, index)
         m.extra.pop("_tracks", None)
+        self._step = self._image_step(m.extra.pop("_step", None), t1, index) if m.valid else None
         # on faint ice the whole-frame alignment replaces a rejected sparse fit, and a weak one that ECC
         # did not refine (translating: rendered first-year pairs, the few valid sparse fits had 25-36
         # inliers and step errors of -45 % mean; refined turns are good, 0.23 % of 360 deg)
@@ -460,12 +473,33 @@ class CameraOdometry:
                 m = self._from_keyframe(kf, h1.gray, t0, t1, altitude, index, d1)
                 if m is not None:
                     return m
-            m = self._pair(h0, h1, t0, t1, altitude, d0, d1)
+            m = self._pair(h0, h1, t0, t1, altitude, d0, d1, index)
             self._kf = None
             if m.valid and m.scale_known:
                 self._new_keyframe(h0.gray, t0, m, t1, index, d0)
             return m
-        return self._pair(h0, h1, t0, t1, altitude, d0, d1)
+        return self._pair(h0, h1, t0, t1, altitude, d0, d1, index)
+
+    def _image_step(self, step, t1: float, index: int | None):
+        """(t1, index of t1, pixel homography of the pair just estimated) from its tracks (px in both
+        frames), the prediction of the next frame-to-frame pair; None when there are too few."""
+        if not self.p.predict or step is None:
+            return None
+        a0, a1 = (np.asarray(a, np.float32) for a in step)
+        ok = np.isfinite(a0).all(axis=1) & np.isfinite(a1).all(axis=1)
+        if ok.sum() < self.p.min_tracks:
+            return None
+        H, _ = cv2.findHomography(a0[ok], a1[ok], cv2.RANSAC, 2.0, maxIters=200)  # a prediction: LK refines it
+        return None if H is None else (t1, None if index is None else index + 1, H)
+
+    def _predicted(self, pts: np.ndarray, t0: float, index: int | None) -> np.ndarray | None:
+        """Where ``pts`` of the frame at t0 are expected in the next frame: the image motion of the
+        pair into t0 again (constant image velocity), when that pair was estimated just before and
+        ``index`` is not a multiple of ``keyframe_max`` (so that a replay from there is exact); else None."""
+        st, k = self._step, self.p.keyframe_max
+        if st is None or st[0] != t0 or k <= 0 or (index is not None and (st[1] != index or index % k == 0)):
+            return None
+        return cv2.perspectiveTransform(np.asarray(pts, np.float32).reshape(-1, 1, 2), st[2]).reshape(-1, 2)
 
     def _continues(self, kf, t0: float, index: int | None) -> bool:
         """Whether keyframe ``kf`` (sparse or faint) serves the pair starting at ``t0``: it was fitted up
@@ -478,18 +512,19 @@ class CameraOdometry:
         """The first frame from which the pairs up to (index, index + 1) must be estimated to give that
         pair exactly what an uninterrupted stream gives it (its keyframe is never older)."""
         p = self.p
-        r = index if p.keyframe_max <= 0 or self.method == "essential" else index - index % p.keyframe_max
+        chained = p.keyframe_max > 0 and (self.method != "essential" or p.predict)  # keyframes or predictions
+        r = index - index % p.keyframe_max if chained else index
         if self._faint_on():  # the light pattern of that keyframe's frame: the frames before it
             r = max(0, r - p.faint_frames)
         return r
 
-    def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None) -> Motion:
+    def _pair(self, h0, h1, t0, t1, altitude, d0=None, d1=None, index=None) -> Motion:
         """Frame to frame: img0's features tracked into img1 (refined with the ECC frames d0(), d1() when given)."""
         p = self.p
         f0, f0_n = self._features(h0)
         if len(f0) < p.min_tracks:
             return rejected(t0, t1, f"too few features ({len(f0)})", len(f0))
-        a0, a1, which = self.track(h0.gray, h1.gray, f0)
+        a0, a1, which = self.track(h0.gray, h1.gray, f0, self._predicted(f0, t0, index))
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
         n0, n1 = f0_n[which], self.normalised(a1)
@@ -498,6 +533,7 @@ class CameraOdometry:
             m = self._refined(m, d0, d1, n0, n1, t0, t1, altitude)
         if m.valid and self.p.keyframe_max > 0:
             m.extra["_tracks"] = (f0, f0_n, which, a1)
+        m.extra["_step"] = (a0, a1)
         return m
 
     def _new_keyframe(self, g0, t0, m: Motion, t1, index, dense=None) -> None:
@@ -545,6 +581,7 @@ class CameraOdometry:
         kf.fit_last = m_k.extra.get("_fit")
         kf.index_last = None if index is None else index + 1
         self._check_keyframe(kf)
+        extra["_step"] = (before[alive[which]], a1)
         return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=m_k.inliers,
                       covariance=cov, valid=True, extra=extra)
 
