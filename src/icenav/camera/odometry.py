@@ -84,7 +84,12 @@ class CameraOdometryParams:
     #: from zero flow, camera odometry alone 35.3 -> 29.6 s, ``icenav run`` CPU 11-25 % less.  Reference
     #: missions (first-year ice, where the keyframes expire at once): valid pairs s-curve / rectangle /
     #: surge 940 / 1931 / 829 -> 989 / 2340 / 938, yaw error rms per pair 222 / 279 / 289 -> 207 / 259 /
-    #: 282 mdeg, other ice unchanged; fused max accumulated error within 0.008 % (2026-12-24)
+    #: 282 mdeg, other ice unchanged; fused max accumulated error within 0.008 % (2026-12-24).  The
+    #: first-year pairs it adds are weaker than those valid either way (the demo dive: 63 added, yaw
+    #: error rms 449 mdeg and step 12 mm against 276 mdeg and 8 mm), so the camera alone, which
+    #: integrates them unweighted, drifts differently: s-curve 8.2 -> 6.8 % of distance, rectangle y
+    #: 7.0 -> 17.8 %, the demo dive 0.9 -> 4.6 % (a few weak pairs decide it: with predictions only
+    #: after pairs of >= 60 / 100 inliers 8.4 / 1.2 %, and then no faster)
     predict: bool = True
     lk_iters: int = 10  # Lucas-Kanade iterations per pyramid level at most, tracks started from a prediction
     lk_iters_cold: int = 30  # ... and tracks started from zero flow (on faint ice 10 stop short: 7.0 of 9.5 px)
