@@ -84,7 +84,8 @@ class CameraOdometryParams:
     #: from zero flow, camera odometry alone 35.3 -> 29.6 s, ``icenav run`` CPU 11-25 % less.  Reference
     #: missions (first-year ice, where the keyframes expire at once): valid pairs s-curve / rectangle /
     #: surge 940 / 1931 / 829 -> 989 / 2340 / 938, yaw error rms per pair 222 / 279 / 289 -> 207 / 259 /
-    #: 282 mdeg, other ice unchanged; fused max accumulated error within 0.008 % (2026-12-24).  The
+    #: 282 mdeg, other ice unchanged; fused max accumulated error at most 0.008 % worse (rectangle y
+    #: 0.052 -> 0.060), dropouts y 0.093 -> 0.059, yaw 0.095 -> 0.078 (2026-12-24).  The
     #: first-year pairs it adds are weaker than those valid either way (the demo dive: 63 added, yaw
     #: error rms 449 mdeg and step 12 mm against 276 mdeg and 8 mm), so the camera alone, which
     #: integrates them unweighted, drifts differently: s-curve 8.2 -> 6.8 % of distance, rectangle y
