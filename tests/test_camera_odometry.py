@@ -363,6 +363,17 @@ def _run(est, imgs, first, last):
     return [est.estimate(imgs[i], imgs[i + 1], 0.1 * i, 0.1 * (i + 1), 2.5, index=i) for i in range(first, last)]
 
 
+def _assert_replays_exactly(make, imgs, whole, starts, first):
+    """A fresh estimator that estimates the pairs from its ``replay_from(start)`` (== ``first``) gives
+    pairs ``start`` on bit for bit as the uninterrupted stream ``whole``."""
+    for start in starts:
+        est = make()
+        assert est.replay_from(start) == first
+        _run(est, imgs, first, start)
+        for a, b in zip(whole[start:], _run(est, imgs, start, len(whole))):
+            assert np.array_equal(a.T, b.T) and a.inliers == b.inliers
+
+
 @pytest.mark.parametrize("scale", [1.0, 0.5])
 def test_keyframe_tracks_span_frames_and_restart_at_multiples(glide, scale):
     """Each frame is fitted against the keyframe (its features tracked through the frames between); the
@@ -391,14 +402,7 @@ def test_keyframe_state_is_rebuilt_exactly_from_replay_from(glide):
     whole = _run(make(), imgs, 0, 10)
     assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=5, faint="dense",
                           faint_frames=3).replay_from(7) == 2  # and the light pattern's frames before that keyframe
-    for start in (5, 7, 9):
-        est = make()
-        first = est.replay_from(start)
-        assert first == 5
-        _run(est, imgs, first, start)
-        again = _run(est, imgs, start, 10)
-        for a, b in zip(whole[start:], again):
-            assert np.array_equal(a.T, b.T) and a.inliers == b.inliers
+    _assert_replays_exactly(make, imgs, whole, (5, 7, 9), 5)
     # and without the replay the pair differs (it is estimated frame to frame): the replay is needed
     cold = _run(make(), imgs, 7, 8)[0]
     assert not np.array_equal(cold.T, whole[7].T)
@@ -463,14 +467,7 @@ def test_predicted_pairs_are_rebuilt_exactly_from_replay_from(glide):
                                   keyframe_max_px=1e-3, faint="none")
     whole = _run(make(), imgs, 0, 10)
     assert all(m.valid and "keyframe" not in m.extra for m in whole)
-    for start in (6, 9):
-        est = make()
-        first = est.replay_from(start)
-        assert first == 5
-        _run(est, imgs, first, start)
-        again = _run(est, imgs, start, 10)
-        for a, b in zip(whole[start:], again):
-            assert np.array_equal(a.T, b.T) and a.inliers == b.inliers
+    _assert_replays_exactly(make, imgs, whole, (6, 9), 5)
     assert not np.array_equal(_run(make(), imgs, 7, 8)[0].T, whole[7].T)  # started cold it differs: the replay is needed
     assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential", keyframe_max=5).replay_from(7) == 5
     assert CameraOdometry(spec.intrinsics, spec.T_body_sensor, "essential", keyframe_max=5,
