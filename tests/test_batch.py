@@ -36,9 +36,11 @@ def test_batch_equals_runs_alone(dives, tmp_path):
     bad = tmp_path / "not-a-dive"
     bad.mkdir()
     out = tmp_path / "batch"
-    r = runner.invoke(app, ["batch", *map(str, dives), str(bad), "--out", str(out), "--workers", "2", "--chunk", "10"])
+    # fewer dives than workers: the idle worker takes chunks of the dives' odometry
+    r = runner.invoke(app, ["batch", *map(str, dives), str(bad), "--out", str(out), "--workers", "3", "--chunk", "10"])
     assert r.exit_code == 1, r.output  # one dive failed, and says so
     summary = yaml.safe_load((out / "batch.yaml").read_text())
+    assert summary["split"] is True
     assert summary["dives"]["not-a-dive"]["state"] == "failed" and "dataset.yaml" in summary["dives"]["not-a-dive"]["error"]
     for ds in dives:
         name = ds.name

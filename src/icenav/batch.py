@@ -3,7 +3,8 @@ an existing Dask scheduler when given its address.
 
 Each dive becomes one task that runs it exactly as ``icenav run`` would.  A long dive's frame-pair
 odometry (the one stage whose frames are independent of each other: RANSAC is seeded per pair) is
-first split into chunks of ``chunk`` pairs that run anywhere in the cluster; the dive's task then takes
+first split into chunks of ``chunk`` pairs that run anywhere in the cluster (when there are fewer dives
+than workers: otherwise whole dives keep every worker busy); the dive's task then takes
 those rows instead of estimating them again, and streams the fusion and the mapping (which carry state
 from frame to frame) in one pass.  The results are the files a run of each dive alone writes.  A dive
 that fails is reported in ``batch.yaml`` with its one-line reason; the others go on.
@@ -67,13 +68,26 @@ def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = 
         plans.append((name, ds))
         results[name] = {"dataset": str(ds.path), "state": "queued"}  # the summary lists dives in the order given
     cluster = None
+    split = False
     t0 = time.perf_counter()
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+        import dask
+
+        # a dive sizes its own threads (stream threads, OpenCV's); Dask's worker environment (one BLAS
+        # thread, glibc trimming freed memory from 64 kB) made each dive 1.3-1.7x slower than alone
+        # (bench_batch.py, 2026-12-24)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": {}}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
         client = Client(cluster)
     try:
+        # a long dive's odometry is split only when there are fewer dives than workers (so that idle
+        # workers share it); otherwise every worker has whole dives to do, and chunks only repeat work
+        # (their replays, reading the frames twice): bench_batch.py, 4 dives of 40 m on 2 workers, 0.88x
+        # one after another with chunks of 600 pairs, 1.30x without (2026-12-24)
+        n_workers = workers if not scheduler else max(1, len(client.scheduler_info().get("workers", {})))
+        split = len(plans) < n_workers
         futures = {}
         for name, ds in plans:
             try:
@@ -86,7 +100,7 @@ def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = 
                 if sid is None:
                     continue
                 n = len(ds.sensors[sid])
-                if n - 1 > chunk:
+                if split and n - 1 > chunk:
                     parts = [client.submit(odometry_rows, str(ds.path), cfg, kind, sid, a, b, pure=False)
                              for a, b in _chunks(n, chunk)]
                     odo[kind] = client.submit(_concat, parts, pure=False)
@@ -111,7 +125,7 @@ def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = 
         if cluster is not None:
             cluster.close()
     summary = {"dives": results, "wall_s": round(time.perf_counter() - t0, 2), "workers": workers if not scheduler else None,
-               "scheduler": scheduler or "local", "chunk_pairs": chunk}
+               "scheduler": scheduler or "local", "chunk_pairs": chunk, "split": split}
     write_yaml(out / "batch.yaml", summary)
     return summary
 

@@ -659,7 +659,7 @@ def batch_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="folder for one run folder per dive and batch.yaml"),
     scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (default: a local cluster)"),
     workers: int = typer.Option(2, min=1, help="local cluster worker processes"),
-    chunk: int = typer.Option(600, min=10, help="frame pairs per odometry chunk of a long dive"),
+    chunk: int = typer.Option(600, min=10, help="frame pairs per odometry chunk of a long dive (dives are split only when fewer than the workers)"),
     config: Optional[Path] = typer.Option(None, help="YAML run configuration for every dive"),
 ) -> None:
     """Many dives on Dask (long dives' odometry in chunks); each result equals running the dive alone."""
