@@ -442,7 +442,8 @@ def test_the_prediction_is_the_pair_befores_homography_and_only_across_consecuti
     a1 = cv2.perspectiveTransform(a0.reshape(-1, 1, 2), H).reshape(-1, 2)
     a1[:20] += rng.normal(0, 30, (20, 2)).astype(np.float32)  # tracks the RANSAC leaves out
     est._step = est._image_step((a0, a1), 0.3, 2)
-    t, i, G = est._step
+    t, i = est._step[:2]
+    G = est._step_homography(est._step)
     assert (t, i) == (0.3, 3) and np.allclose(G / G[2, 2], H, atol=1e-4)
     q = np.array([[100.0, 50.0], [500.0, 400.0]], np.float32)
     want = cv2.perspectiveTransform(q.reshape(-1, 1, 2), H).reshape(-1, 2)
@@ -450,11 +451,11 @@ def test_the_prediction_is_the_pair_befores_homography_and_only_across_consecuti
     np.testing.assert_allclose(est._predicted(q, 0.3, None), want, atol=1e-3)  # frames not in stream order: by time
     assert est._predicted(q, 0.4, 3) is None  # another frame
     assert est._predicted(q, 0.3, 4) is None  # not the pair just estimated
-    est._step = (0.5, 5, H)
+    est._step = (0.5, 5, *est._step[2:])
     assert est._predicted(q, 0.5, 5) is None  # a multiple of keyframe_max: where a replay starts
     assert est._image_step((a0[:10], a1[:10]), 0.3, 2) is None  # too few tracks
     off = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", keyframe_max=0)
-    off._step = (0.3, 3, H)
+    off._step = est._image_step((a0, a1), 0.3, 2)
     assert off._predicted(q, 0.3, 3) is None  # frame to frame (chapter 5): every pair on its own
 
 

@@ -291,7 +291,7 @@ class CameraOdometry:
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
         self._kf: _Keyframe | None = None
-        self._step: tuple | None = None  # (t, index) of the newest frame and the pixel homography of the pair into it
+        self._step: tuple | None = None  # (t, index) of the newest frame and the tracks of the pair into it (``_image_step``)
         self._undistort: dict = {}  # per scale: the ECC frames' undistortion maps and mask, made when first needed
         self._flat = SequenceFlat(self.p.faint_frames, self.p.faint_min_frames)
         self._fkf: _FaintKeyframe | None = None
@@ -487,16 +487,16 @@ class CameraOdometry:
         return self._pair(h0, h1, t0, t1, altitude, d0, d1, index)
 
     def _image_step(self, step, t1: float, index: int | None):
-        """(t1, index of t1, pixel homography of the pair just estimated) from its tracks (px in both
-        frames), the prediction of the next frame-to-frame pair; None when there are too few."""
+        """(t1, index of t1, the tracks of the pair just estimated, px in both frames): what predicts
+        the next frame-to-frame pair; None when there are too few.  Its homography is fitted only when
+        a pair asks for it (``_predicted``): most pairs after a keyframe pair are keyframe pairs too."""
         if not self.p.predict or step is None:
             return None
         a0, a1 = (np.asarray(a, np.float32) for a in step)
         ok = np.isfinite(a0).all(axis=1) & np.isfinite(a1).all(axis=1)
         if ok.sum() < self.p.min_tracks:
             return None
-        H, _ = cv2.findHomography(a0[ok], a1[ok], cv2.RANSAC, 2.0, maxIters=200)  # a prediction: LK refines it
-        return None if H is None else (t1, None if index is None else index + 1, H)
+        return t1, None if index is None else index + 1, a0[ok], a1[ok]
 
     def _predicted(self, pts: np.ndarray, t0: float, index: int | None) -> np.ndarray | None:
         """Where ``pts`` of the frame at t0 are expected in the next frame: the image motion of the
@@ -505,7 +505,15 @@ class CameraOdometry:
         st, k = self._step, self.p.keyframe_max
         if st is None or st[0] != t0 or k <= 0 or (index is not None and (st[1] != index or index % k == 0)):
             return None
-        return cv2.perspectiveTransform(np.asarray(pts, np.float32).reshape(-1, 1, 2), st[2]).reshape(-1, 2)
+        H = self._step_homography(st)
+        if H is None:
+            return None
+        return cv2.perspectiveTransform(np.asarray(pts, np.float32).reshape(-1, 1, 2), H).reshape(-1, 2)
+
+    @staticmethod
+    def _step_homography(step) -> np.ndarray | None:
+        """The pixel homography of an ``_image_step``'s tracks (a prediction: LK refines it)."""
+        return cv2.findHomography(step[2], step[3], cv2.RANSAC, 2.0, maxIters=200)[0]
 
     def _continues(self, kf, t0: float, index: int | None) -> bool:
         """Whether keyframe ``kf`` (sparse or faint) serves the pair starting at ``t0``: it was fitted up
