@@ -199,6 +199,49 @@ def project_to_polar(g: SonarGeometry, T_world_sonar: np.ndarray, P: np.ndarray)
     return g.bin_of_range(r), g.beam_of_bearing(b)
 
 
+class GroundRays:
+    """The beams through fractional polar points, ready to be cut by flat ice at any altitude: the
+    table lookups and the beam axes (which depend on the points and the attitude only) are made once,
+    and :meth:`on_ice` projects them for each altitude a fit tries."""
+
+    __slots__ = ("r", "a", "up", "aperture")
+
+    def __init__(self, r: np.ndarray, a: np.ndarray, up: np.ndarray, aperture: float):
+        # slant ranges (n,), elevation-0 beam axes (3, n) and the sonar's up (3,) in the level frame,
+        # the elevation aperture (rad)
+        self.r, self.a, self.up, self.aperture = r, a, up, aperture
+
+    def __getitem__(self, idx) -> "GroundRays":
+        """The rays of a subset of the points (a mask or indices)."""
+        return GroundRays(self.r[idx], self.a[:, idx], self.up, self.aperture)
+
+    def on_ice(self, altitude, altitude_gradient: bool = False):
+        """:func:`polar_to_ground` of these rays at ``altitude`` (a scalar or one per point)."""
+        r, a, up = self.r, self.a, self.up
+        e, ok = flat_ice_elevation(a[2], up[2], -altitude, r)
+        ok &= np.abs(e) <= self.aperture  # the pattern's side lobes still see some ice
+        ce, se = np.cos(e), np.sin(e)
+        x = r * (ce * a[0] + se * up[0])
+        y = r * (ce * a[1] + se * up[1])
+        if not altitude_gradient:
+            return np.column_stack([x, y]), ok
+        dz_de = r * (up[2] * ce - a[2] * se)
+        de = -1.0 / np.where(np.abs(dz_de) > 1e-9, dz_de, 1e-9)
+        gx = r * (up[0] * ce - a[0] * se) * de
+        gy = r * (up[1] * ce - a[1] * se) * de
+        return np.column_stack([x, y]), ok, np.column_stack([gx, gy])
+
+
+def ground_rays(g: SonarGeometry, rows, cols, roll: float = 0.0, pitch: float = 0.0) -> GroundRays:
+    """The :class:`GroundRays` of fractional polar coordinates, the sonar at ``roll`` and ``pitch``."""
+    from ..core.geometry import euler_zyx_to_matrix
+
+    r = np.interp(rows, np.arange(g.n_bins), g.ranges)
+    b = np.interp(cols, np.arange(g.n_beams), g.bearings)
+    R = euler_zyx_to_matrix(0.0, pitch, roll) @ g.R_body_sonar
+    return GroundRays(r, np.outer(R[:, 0], np.cos(b)) + np.outer(R[:, 1], np.sin(b)), -R[:, 2], g.elevation_aperture)
+
+
 def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float = 0.0, pitch: float = 0.0,
                     altitude_gradient: bool = False):
     """Ground-plane points (n, 2) seen at fractional polar coordinates, in the sonar's *level* frame
@@ -206,26 +249,9 @@ def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float =
     above the sonar: this is where foreshortening is removed.  Also returns a validity mask (the
     range reaches the ice inside the elevation aperture), and with ``altitude_gradient`` the (n, 2)
     derivative of the points with respect to the altitude (how far ice off the plane is misplaced:
-    from ``r d_z(e) = -altitude``, ``de/d altitude = -1 / (r d_z'(e))``)."""
-    from ..core.geometry import euler_zyx_to_matrix
-
-    r = np.interp(rows, np.arange(g.n_bins), g.ranges)
-    b = np.interp(cols, np.arange(g.n_beams), g.bearings)
-    R = euler_zyx_to_matrix(0.0, pitch, roll) @ g.R_body_sonar
-    up = -R[:, 2]
-    a = np.outer(R[:, 0], np.cos(b)) + np.outer(R[:, 1], np.sin(b))  # (3, n)
-    e, ok = flat_ice_elevation(a[2], up[2], -altitude, r)
-    ok &= np.abs(e) <= g.elevation_aperture  # the pattern's side lobes still see some ice
-    ce, se = np.cos(e), np.sin(e)
-    x = r * (ce * a[0] + se * up[0])
-    y = r * (ce * a[1] + se * up[1])
-    if not altitude_gradient:
-        return np.column_stack([x, y]), ok
-    dz_de = r * (up[2] * ce - a[2] * se)
-    de = -1.0 / np.where(np.abs(dz_de) > 1e-9, dz_de, 1e-9)
-    gx = r * (up[0] * ce - a[0] * se) * de
-    gy = r * (up[1] * ce - a[1] * se) * de
-    return np.column_stack([x, y]), ok, np.column_stack([gx, gy])
+    from ``r d_z(e) = -altitude``, ``de/d altitude = -1 / (r d_z'(e))``).  A fit that projects the
+    same points at several altitudes makes their :func:`ground_rays` once instead."""
+    return ground_rays(g, rows, cols, roll, pitch).on_ice(altitude, altitude_gradient)
 
 
 def horizontal_range(slant_range, altitude: float):

@@ -21,7 +21,7 @@ import numpy as np
 from ...core.errors import ConfigError
 from ...core.geometry import rot_z
 from ...core.types import SONAR_AXES, Motion
-from ..geometry import SonarGeometry, polar_to_ground
+from ..geometry import GroundRays, SonarGeometry, ground_rays
 from ..rigid import ransac_rigid
 from .base import body_motion, rigid_fit_covariance
 
@@ -213,8 +213,9 @@ def reject(t0: float, t1: float, why: str, n: int = 0) -> Motion:
 def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.ndarray, altitude: float,
                        p: FitParams, rng: np.random.Generator, t0: float, t1: float, extra: dict | None = None) -> Motion:
     """Body motion from (n, 2) polar (col, row) correspondences with weights, or a rejection."""
-    q0, v0 = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude)
-    q1, v1 = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude)
+    rays0, rays1 = ground_rays(g, a0[:, 1], a0[:, 0]), ground_rays(g, a1[:, 1], a1[:, 0])
+    q0, v0 = rays0.on_ice(altitude)
+    q1, v1 = rays1.on_ice(altitude)
     good = v0 & v1
     q0, q1, w = q0[good], q1[good], w[good]
     if len(q0) < p.min_inliers:
@@ -226,9 +227,10 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     if n_in < p.min_inlier_ratio * len(q0):
         return reject(t0, t1, f"inconsistent tracks: {n_in} of {len(q0)} agree", n_in)
     wi = w[inl]
+    rays0, rays1 = rays0[good][inl], rays1[good][inl]
     if p.noise_model == "pixel":
         L = _pixel_information(g, q0[inl], q1[inl], a1[good][inl], wi, altitude, R, t, p.pixel_sigma,
-                               a0=a0[good][inl], relief_sigma=p.relief_sigma)
+                               rays=(rays0, rays1), relief_sigma=p.relief_sigma)
         R, t = _gauss_newton_rigid(q0[inl], q1[inl], L, R, t)
     else:
         L = wi[:, None, None] * np.eye(2)[None]
@@ -236,8 +238,7 @@ def motion_from_tracks(g: SonarGeometry, a0: np.ndarray, a1: np.ndarray, w: np.n
     slope_k = None
     turn = abs(np.degrees(np.arctan2(R[1, 0], R[0, 0])))
     if p.noise_model == "pixel" and p.ice_slope_sigma > 0 and turn < p.ice_slope_max_turn * np.linalg.norm(t):
-        R, t, slope, q0, q1, H4 = _fit_cross_slope(g, a0[good][inl], a1[good][inl], q0, altitude, L, R, t,
-                                                   p.ice_slope_sigma)
+        R, t, slope, q0, q1, H4 = _fit_cross_slope(rays0, rays1, q0, altitude, L, R, t, p.ice_slope_sigma)
         # what not knowing the slope adds to (tx, ty, theta)
         slope_k = np.sqrt(np.maximum(1.0, np.diag(np.linalg.inv(H4))[[1, 2, 0]] / np.diag(np.linalg.inv(H4[:3, :3]))[[1, 2, 0]]))
         extra = {**(extra or {}), "ice_slope": slope}
@@ -267,30 +268,25 @@ def _plane_jacobians(g: SonarGeometry, a: np.ndarray, altitude: float, h: float 
     differences of ``polar_to_ground``)."""
     J = np.empty((len(a), 2, 2))
     for k, (dr, dc) in enumerate(((h, 0.0), (0.0, h))):
-        qp, _ = polar_to_ground(g, a[:, 1] + dr, a[:, 0] + dc, altitude)
-        qm, _ = polar_to_ground(g, a[:, 1] - dr, a[:, 0] - dc, altitude)
+        qp, _ = ground_rays(g, a[:, 1] + dr, a[:, 0] + dc).on_ice(altitude)
+        qm, _ = ground_rays(g, a[:, 1] - dr, a[:, 0] - dc).on_ice(altitude)
         J[:, :, k] = (qp - qm) / (2 * h)
     return J
 
 
-def _altitude_gradient(g: SonarGeometry, a: np.ndarray, altitude: float) -> np.ndarray:
-    """(n, 2) d(x, y) / d(altitude) of the ice-plane projection at polar (col, row) points."""
-    return polar_to_ground(g, a[:, 1], a[:, 0], altitude, altitude_gradient=True)[2]
-
-
-def _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0), a0: np.ndarray | None = None,
-                       relief_sigma: float = 0.0) -> np.ndarray:
+def _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0),
+                       rays: tuple[GroundRays, GroundRays] | None = None, relief_sigma: float = 0.0) -> np.ndarray:
     """(n, 2, 2) weighted inverse error ellipses of the tracks on the ice plane: ``J J^T`` (J: the
-    projection's Jacobian at the track's end, one pixel of error in row and column); with
-    ``relief_sigma`` (m) and the tracks' starts ``a0``, ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1``
-    the residual one metre of relief makes (:func:`_altitude_gradient` at both ends) and ``s^2`` the
+    projection's Jacobian at the track's end ``a1``, one pixel of error in row and column); with
+    ``relief_sigma`` (m) and the tracks' ``rays`` at both ends, ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1``
+    the residual one metre of relief makes (``g``: the projection's altitude gradient at each end) and ``s^2`` the
     pixel noise's scale from the fit ``(R, t)``'s residuals (at least 0.01 px: exact tracks leave none)."""
     J = _plane_jacobians(g, a1, altitude) * np.asarray(sigma, float)[None, None, :]
     C = J @ J.transpose(0, 2, 1) + 1e-8 * np.eye(2)
-    if relief_sigma > 0 and a0 is not None:
+    if relief_sigma > 0 and rays is not None:
         r0 = q0 @ R.T + t - q1
         s2 = float((w * np.einsum("ni,nij,nj->n", r0, np.linalg.inv(C), r0)).sum() / (2 * w.sum()))
-        d = _altitude_gradient(g, a0, altitude) @ R.T - _altitude_gradient(g, a1, altitude)
+        d = rays[0].on_ice(altitude, altitude_gradient=True)[2] @ R.T - rays[1].on_ice(altitude, altitude_gradient=True)[2]
         C = max(s2, 1e-4) * C + relief_sigma ** 2 * d[:, :, None] * d[:, None, :]
     return np.linalg.inv(C) * w[:, None, None]
 
@@ -329,10 +325,10 @@ def _gauss_newton_rigid(q0, q1, L, R, t, iterations: int = 5):
     return rot_z(th)[:2, :2], tt
 
 
-def _fit_cross_slope(g, a0, a1, q0, altitude, L, R, t, sigma: float, iterations: int = 2):
+def _fit_cross_slope(rays0: GroundRays, rays1: GroundRays, q0, altitude, L, R, t, sigma: float, iterations: int = 2):
     """The rigid fit ``(R, t)`` refined together with the slope ``s`` of the ice across the fan (m of
     height toward the sonar per m along the level sonar frame's y, about the tracks' centroid), each
-    track (polar ``a0`` -> ``a1``, ``q0`` its start on the plane at ``altitude``) reprojected exactly at
+    track (``rays0`` -> ``rays1``, ``q0`` its start on the plane at ``altitude``) reprojected exactly at
     its own altitude ``altitude - s (y - y_bar)`` every iteration; a zero-mean prior of sd ``sigma``.
     The tilted fan maps ice off the assumed plane to the wrong range and bearing, differently before
     and after the motion: exact tracks of ice sloping 5 % across the fan read a 0.25 m surge as 21 mdeg
@@ -342,8 +338,8 @@ def _fit_cross_slope(g, a0, a1, q0, altitude, L, R, t, sigma: float, iterations:
     th, tt, sl = float(np.arctan2(R[1, 0], R[0, 0])), np.asarray(t, float).copy(), 0.0
     prior = np.diag([0.0, 0.0, 0.0, max(sigma, 1e-9) ** -2])
     for _ in range(iterations):
-        q0, _, g0 = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc, altitude_gradient=True)
-        q1, _, g1 = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc, altitude_gradient=True)
+        q0, _, g0 = rays0.on_ice(altitude - sl * yc, altitude_gradient=True)
+        q1, _, g1 = rays1.on_ice(altitude - sl * yc, altitude_gradient=True)
         r, A = _rigid_residuals(q0, q1, th, tt, n_extra=1)
         A[:, :, 3] = (g1 - g0 @ rot_z(th)[:2, :2].T) * yc[:, None]  # the residual's change with the slope
         LA = L @ A
@@ -356,8 +352,8 @@ def _fit_cross_slope(g, a0, a1, q0, altitude, L, R, t, sigma: float, iterations:
         th, tt, sl = th + step[0], tt + step[1:3], sl + step[3]
         if np.abs(step).max() < 1e-10:
             break
-    q0, _ = polar_to_ground(g, a0[:, 1], a0[:, 0], altitude - sl * yc)
-    q1, _ = polar_to_ground(g, a1[:, 1], a1[:, 0], altitude - sl * yc)
+    q0, _ = rays0.on_ice(altitude - sl * yc)
+    q1, _ = rays1.on_ice(altitude - sl * yc)
     return rot_z(th)[:2, :2], tt, float(sl), q0, q1, H
 
 
