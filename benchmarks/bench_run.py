@@ -77,6 +77,14 @@ def main():
     print("|---|" + "---|" * len(rows))
     for st in sorted(stages, key=lambda k: -rows[0][1]["stage_seconds"].get(k, 0)):
         print(f"| {st} | " + " | ".join(f"{r['stage_seconds'].get(st, 0):.1f}" for _, r in rows) + " |")
+    print("\nCPU seconds per thread (the whole process: setup and the end's products included; the busiest "
+          "thread bounds the wall time from below, the sum over the 2 cores too)")
+    threads = list(dict.fromkeys(k for _, r in rows for k in r["thread_cpu_s"]))
+    print("| thread | " + " | ".join(label for label, _ in rows) + " |")
+    print("|---|" + "---|" * len(rows))
+    for th in [*threads, "all"]:
+        vals = [sum(r["thread_cpu_s"].values()) if th == "all" else r["thread_cpu_s"].get(th) for _, r in rows]
+        print(f"| {th} | " + " | ".join("-" if v is None else f"{v:.1f}" for v in vals) + " |")
 
 
 if __name__ == "__main__":

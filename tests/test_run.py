@@ -62,6 +62,10 @@ def test_run_writes_the_run_folder(ran):
     assert summary["state"] == "finished" and summary["frames"] > 40
     # the camera's biases fitted against the sonar: a short dive, so they stay near their priors' zero
     assert abs(summary["camera_heading_drift_mdeg_per_m"]) < 100 and abs(summary["camera_step_scale"] - 1) < 0.1
+    # CPU time per thread: each stream's work on its own thread (parallel by default), the rest OpenCV's and BLAS's pools
+    cpu = summary["thread_cpu_s"]
+    assert {"main", "sonar", "camera", "camera read", "OpenCV / BLAS threads"} <= set(cpu), cpu
+    assert cpu["sonar"] > 0 and cpu["camera"] > 0 and min(cpu.values()) > -0.05, cpu
     assert RunConfig(**yaml.safe_load((ran / "config.yaml").read_text())).checkpoint_every == 1.0
 
 

@@ -103,15 +103,23 @@ class _Failed:
 class StreamWorker:
     """One sensor stream's per-frame work, done in order on its own thread, up to ``depth`` frames
     ahead of the main loop (OpenCV releases the GIL, so the two streams and the main loop share both
-    cores).  Results come out in order; an exception in the worker is raised by ``get``."""
+    cores).  Results come out in order; an exception in the worker is raised by ``get``.  ``cpu_s``:
+    the thread's CPU time once it has ended (its own work; OpenCV's worker threads count apart)."""
 
-    def __init__(self, indices: list[int], fn, depth: int = 8):
+    def __init__(self, indices: list[int], fn, depth: int = 8, name: str = "stream"):
         self.q: queue.Queue = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(indices, fn), daemon=True)
+        self.cpu_s = 0.0
+        self._thread = threading.Thread(target=self._run, args=(indices, fn), daemon=True, name=f"icenav-{name}")
         self._thread.start()
 
     def _run(self, indices, fn) -> None:
+        try:
+            self._work(indices, fn)
+        finally:
+            self.cpu_s = time.thread_time()
+
+    def _work(self, indices, fn) -> None:
         for i in indices:
             if self._stop.is_set():
                 return
@@ -332,8 +340,9 @@ class DiveRun:
                 todo = [i for _, k, i in self.events[self.k:] if k == kind]
                 if kind == 1 and todo:
                     clahe = self.cam_est.new_clahe() if 1 not in self._precomputed else None
-                    self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read(1, i, c))
-                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i))
+                    self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read(1, i, c), name="camera-read")
+                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i),
+                                                  name="sonar" if kind == 0 else "camera")
 
     def _on_node(self, node, sources) -> None:
         self.node_table.writerow(fusion_node_row(node, sources))
@@ -493,11 +502,25 @@ class DiveRun:
             seen[kind] = True
 
     # --- the end --------------------------------------------------------------------------------
+    def _thread_cpu(self) -> dict:
+        """CPU seconds of this process so far, per thread of the run (the streams' threads once they have
+        ended), and of the threads OpenCV and BLAS run their work on, as the rest."""
+        cpu = {"main": time.thread_time()}
+        for kind, w in self.workers.items():
+            cpu["sonar" if kind == 0 else "camera"] = w.cpu_s
+        if self.prefetch is not None:
+            cpu["camera read"] = self.prefetch.cpu_s
+        if self.feature_pool is not None:
+            cpu["mapping features"] = self.feature_pool.submit(time.thread_time).result()
+        cpu["OpenCV / BLAS threads"] = time.process_time() - sum(cpu.values())
+        return {k: round(v, 2) for k, v in cpu.items()}
+
     def finish(self) -> dict:
         from .io.odometry import read_camera_odometry, read_sonar_odometry
 
         for w in [*self.workers.values(), *([self.prefetch] if self.prefetch is not None else [])]:
             w.stop()
+        cpu = self._thread_cpu()
         if self.feature_pool is not None:
             self.feature_pool.shutdown()
         res = self.fusion.finish()
@@ -523,6 +546,7 @@ class DiveRun:
                                   "mapped_anomalies": mp["mapped_anomalies"]}
         summary["wall_s"] = round(self.wall, 2)
         summary["stage_seconds"] = {k: round(v, 2) for k, v in sorted(self.stage_s.items(), key=lambda kv: -kv[1])}
+        summary["thread_cpu_s"] = cpu
         mission = self.events[-1][0] - self.events[0][0] if self.events else 0.0
         summary["mission_s"] = round(mission, 3)
         summary["real_time_factor"] = round(mission / max(self.wall, 1e-9), 2)
