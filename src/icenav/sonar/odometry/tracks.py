@@ -279,7 +279,7 @@ def _pixel_information(g, q0, q1, a1, w, altitude, R, t, sigma=(1.0, 1.0),
     """(n, 2, 2) weighted inverse error ellipses of the tracks on the ice plane: ``J J^T`` (J: the
     projection's Jacobian at the track's end ``a1``, one pixel of error in row and column); with
     ``relief_sigma`` (m) and the tracks' ``rays`` at both ends, ``s^2 J J^T + relief_sigma^2 d d^T``, ``d = R g0 - g1``
-    the residual one metre of relief makes (``g``: the projection's altitude gradient at each end) and ``s^2`` the
+    the residual one metre of relief makes (``g0``, ``g1``: the projection's altitude gradients at the ends) and ``s^2`` the
     pixel noise's scale from the fit ``(R, t)``'s residuals (at least 0.01 px: exact tracks leave none)."""
     J = _plane_jacobians(g, a1, altitude) * np.asarray(sigma, float)[None, None, :]
     C = J @ J.transpose(0, 2, 1) + 1e-8 * np.eye(2)
