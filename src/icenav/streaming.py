@@ -45,6 +45,7 @@ from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
+KIND_NAME = {k: name for name, k in ORDER.items()}  # each stream kind's name
 _COLUMNS = {0: SONAR_COLUMNS, 1: CAMERA_COLUMNS}  # each kind's odometry table
 
 
@@ -341,8 +342,7 @@ class DiveRun:
                 if kind == 1 and todo:
                     clahe = self.cam_est.new_clahe() if 1 not in self._precomputed else None
                     self.prefetch = StreamWorker(todo, lambda i, c=clahe: self._read(1, i, c), name="camera-read")
-                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i),
-                                                  name="sonar" if kind == 0 else "camera")
+                self.workers[kind] = StreamWorker(todo, lambda i, kind=kind: self._frame_work(kind, i), name=KIND_NAME[kind])
 
     def _on_node(self, node, sources) -> None:
         self.node_table.writerow(fusion_node_row(node, sources))
@@ -389,7 +389,7 @@ class DiveRun:
             pre = self._precomputed.get(kind)
             # pair (i-1, i) is row i-1 of the stream's table; the motion is the row as it reads back
             w.row = pre[i - 1] if pre is not None else self.pairs[kind].row(self.pairs[kind].motion(prev, w))
-            w.motion = as_written("sonar" if kind == 0 else "camera", w.row)
+            w.motion = as_written(KIND_NAME[kind], w.row)
             w.seconds["sonar odometry" if kind == 0 else "camera odometry"] = time.perf_counter() - t1
         self.last_work[kind] = FrameWork(w.index, w.t, w.image, w.why)  # what the next pair needs
         if not mapped:
@@ -433,7 +433,7 @@ class DiveRun:
             m, row = w.motion, w.row
             self.tables[kind].writerow(row)
             self.rows[kind] += 1
-            name = "sonar" if kind == 0 else "camera"
+            name = KIND_NAME[kind]
             if not m.valid:
                 self.reasons[name][reason_kind(m.reason)] += 1
             self.fusion.push(name, m)
@@ -497,7 +497,7 @@ class DiveRun:
         seen = {0: False, 1: False}
         for t, kind, i in self.events[:self.k]:
             if seen[kind]:
-                name = "sonar" if kind == 0 else "camera"
+                name = KIND_NAME[kind]
                 self.fusion.push(name, as_written(name, next(tables[kind])[:len(_COLUMNS[kind])]))
             seen[kind] = True
 
@@ -507,7 +507,7 @@ class DiveRun:
         ended), and of the threads OpenCV and BLAS run their work on, as the rest."""
         cpu = {"main": time.thread_time()}
         for kind, w in self.workers.items():
-            cpu["sonar" if kind == 0 else "camera"] = w.cpu_s
+            cpu[KIND_NAME[kind]] = w.cpu_s
         if self.prefetch is not None:
             cpu["camera read"] = self.prefetch.cpu_s
         if self.feature_pool is not None:
@@ -533,7 +533,7 @@ class DiveRun:
             sensor = self.son if kind == 0 else self.cam
             motions = (read_sonar_odometry if kind == 0 else read_camera_odometry)(path)
             _, tum, scale_known = odometry_trajectory(self.out, sensor.id, motions, float(sensor.stamps[0]))
-            name = "sonar" if kind == 0 else "camera"
+            name = KIND_NAME[kind]
             summary[name] = {"sensor": sensor.id, "method": getattr(self.cfg, name).method, "pairs": len(motions),
                              "valid": sum(m.valid for m in motions), "table": str(path.relative_to(self.out)),
                              "trajectory": str(tum.relative_to(self.out)), "scale_known": scale_known,
