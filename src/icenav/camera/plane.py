@@ -8,8 +8,9 @@ pitch and the ice's slope: rotation, metric translation and a small tilt of the 
 tilt held to the level normal by a prior of ``tilt_sigma``) are fitted to the tracked points by
 Levenberg-Marquardt on the transfer error, started from every decomposition branch and from the pure
 rotation, and the best fit is kept.  Its covariance follows from the Jacobian and the residual spread.
-The per-point sums (residuals and the normal equations) are compiled loops (numba): in numpy the
-fit cost ~8 ms a frame, most of it call overhead on N x 2 x 8 arrays.
+The whole Levenberg-Marquardt loop is compiled (numba, releasing the GIL so the run's other streams
+go on meanwhile): in numpy the per-point sums cost ~8 ms a frame, most of it call overhead on N x 2 x 8
+arrays, and the loop around compiled sums still held the GIL for ~3 s of the bench dive.
 """
 
 from __future__ import annotations
@@ -20,33 +21,40 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, nogil=True)
 def _hat(w):
-    return np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
+    K[1, 0], K[2, 0], K[2, 1] = w[2], -w[1], w[0]
+    return K
 
 
+@njit(cache=True, nogil=True)
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
+    th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     K = _hat(w)
     if th < 1e-9:
         return np.eye(3) + K
-    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * K @ K
+    return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
 
 
+@njit(cache=True, nogil=True)
 def log_so3(R: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix."""
-    c = float(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    c = min(max((R[0, 0] + R[1, 1] + R[2, 2] - 1) / 2, -1.0), 1.0)
     th = np.arccos(c)
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     return 0.5 * v if th < 1e-6 else th / (2 * np.sin(th)) * v
 
 
+@njit(cache=True, nogil=True)
 def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """d log(exp(phi) exp(d)) / d d at d = 0 (the inverse right Jacobian of SO(3))."""
-    th = float(np.linalg.norm(phi))
+    th = np.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     K = _hat(phi)
     if th < 1e-6:
-        return np.eye(3) + 0.5 * K + K @ K / 12.0
-    return np.eye(3) + 0.5 * K + (1.0 / th ** 2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * K @ K
+        return np.eye(3) + 0.5 * K + (K @ K) / 12.0
+    return np.eye(3) + 0.5 * K + (1.0 / th ** 2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * (K @ K)
 
 
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
@@ -128,6 +136,82 @@ def _normal_equations(X0, x1, R, t, m, dm, d):
     return A, g
 
 
+@njit(cache=True, nogil=True)
+def _unit_normal(n, e1, e2, tilt):
+    """The normal tilted by ``tilt`` (2,) along e1, e2, and its derivative with respect to the tilts (3 x 2)."""
+    v = n + tilt[0] * e1 + tilt[1] * e2
+    nv = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    m = v / nv
+    E = np.empty((3, 2))
+    E[:, 0], E[:, 1] = e1, e2
+    dm = (np.eye(3) - np.outer(m, m)) @ E / nv
+    return m, dm
+
+
+@njit(cache=True, nogil=True)
+def _residual(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt):
+    """Transfer residuals (2N), the tilt prior (2) and the level prior (rows of ``L``)."""
+    m, _ = _unit_normal(n, e1, e2, tilt)
+    rt = _transfer(X0, x1, R + np.outer(t, m) / d)
+    k = 2 * X0.shape[0]
+    r = np.empty(k + 2 + L.shape[0])
+    r[:k] = rt
+    r[k], r[k + 1] = w * tilt[0], w * tilt[1]
+    if L.shape[0]:
+        r[k + 2:] = wl * (L @ log_so3(R))
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _equations(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt):
+    """J^T J and J^T r of all residuals (transfer and priors) at (R, t, tilt); J is the derivative with
+    respect to (rotation vector right-multiplied on R, t, tilt)."""
+    m, dm = _unit_normal(n, e1, e2, tilt)
+    A, g = _normal_equations(X0, x1, R, t, m, dm, d)
+    for k in range(2):
+        A[6 + k, 6 + k] += w * w
+        g[6 + k] += w * w * tilt[k]
+    if L.shape[0]:
+        phi = log_so3(R)
+        J = (wl * L) @ right_jacobian_inv(phi)
+        A[:3, :3] += J.T @ J
+        g[:3] += J.T @ (wl * (L @ phi))
+    return A, g
+
+
+@njit(cache=True, nogil=True)
+def _refine(X0, x1, n, e1, e2, d, w, L, wl, R, t, iterations):
+    """Levenberg-Marquardt from (R, t) and no tilt; returns (R, t, tilt, cost, J^T J, iterations)."""
+    tilt = np.zeros(2)
+    r = _residual(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt)
+    cost = np.sum(r * r)
+    lam = 1e-6
+    A = np.zeros((8, 8))
+    it = 0
+    for it in range(1, iterations + 1):
+        A, g = _equations(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt)
+        damp = np.diag(np.diag(A) + 1e-12)
+        while True:
+            try:
+                step = -np.linalg.solve(A + lam * damp, g)
+            except Exception:  # singular or not finite
+                return R, t, tilt, cost, A, it
+            R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
+            r2 = _residual(X0, x1, n, e1, e2, d, w, L, wl, R2, t2, tilt2)
+            c2 = np.sum(r2 * r2)
+            if c2 <= cost:
+                break
+            lam *= 10
+            if lam > 1e6:
+                return R, t, tilt, cost, A, it
+        done = cost - c2 < 1e-12 * max(cost, 1e-30) or np.abs(step).max() < 1e-10
+        R, t, tilt, cost = R2, t2, tilt2, c2
+        lam = max(lam / 10, 1e-9)
+        if done:
+            break
+    return R, t, tilt, cost, A, it
+
+
 class _Model:
     """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
 
@@ -136,68 +220,29 @@ class _Model:
         self.e1, self.e2 = _basis(n)
         self.w = prior_unit / tilt_sigma
         # optional prior on the rotation about the vehicle's roll and pitch axes (camera frame)
-        self.level_axes = None if level_axes is None or not level_sigma else np.asarray(level_axes, float)
-        self.wl = prior_unit / level_sigma if self.level_axes is not None else 0.0
+        level = level_axes is not None and bool(level_sigma)
+        self.level_axes = np.ascontiguousarray(level_axes, float) if level else np.zeros((0, 3))
+        self.wl = prior_unit / level_sigma if level else 0.0
+
+    @property
+    def args(self):
+        return self.X0, self.x1, self.n, self.e1, self.e2, float(self.d), float(self.w), self.level_axes, float(self.wl)
 
     def normal(self, tilt):
-        m = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
-        return m / np.linalg.norm(m)
+        return _unit_normal(self.n, self.e1, self.e2, np.asarray(tilt, float))[0]
 
     def normal_equations(self, R, t, tilt):
-        """J^T J and J^T r of all residuals (transfer and priors) at (R, t, tilt); J is the derivative
-        with respect to (rotation vector right-multiplied on R, t, tilt)."""
-        m = self.normal(tilt)
-        v = self.n + tilt[0] * self.e1 + tilt[1] * self.e2
-        dm = (np.eye(3) - np.outer(m, m)) @ np.column_stack([self.e1, self.e2]) / np.linalg.norm(v)  # 3 x 2
-        A, g = _normal_equations(self.X0, self.x1, np.ascontiguousarray(R, float), np.asarray(t, float), m, dm, self.d)
-        A[6:, 6:] += self.w ** 2 * np.eye(2)
-        g[6:] += self.w ** 2 * np.asarray(tilt)
-        if self.level_axes is not None:
-            phi = log_so3(R)
-            L = self.wl * self.level_axes @ right_jacobian_inv(phi)
-            A[:3, :3] += L.T @ L
-            g[:3] += L.T @ (self.wl * (self.level_axes @ phi))
-        return A, g
+        return _equations(*self.args, np.ascontiguousarray(R, float), np.asarray(t, float), np.asarray(tilt, float))
 
     def transfer(self, R, t, tilt):
         """The transfer residuals (2N,) alone."""
         return _transfer(self.X0, self.x1, R + np.outer(t, self.normal(tilt)) / self.d)
 
     def residual(self, R, t, tilt):
-        out = [self.transfer(R, t, tilt), self.w * np.asarray(tilt)]
-        if self.level_axes is not None:
-            out.append(self.wl * (self.level_axes @ log_so3(R)))
-        return np.concatenate(out)
+        return _residual(*self.args, np.ascontiguousarray(R, float), np.asarray(t, float), np.asarray(tilt, float))
 
-
-def _refine(R, t, model: _Model, iterations=20):
-    tilt = np.zeros(2)
-    r = model.residual(R, t, tilt)
-    cost = r @ r
-    lam = 1e-6
-    it = 0
-    A = None
-    for it in range(1, iterations + 1):
-        A, g = model.normal_equations(R, t, tilt)
-        while True:
-            try:
-                step = -np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), g)
-            except np.linalg.LinAlgError:
-                return R, t, tilt, cost, A, it
-            R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
-            r2 = model.residual(R2, t2, tilt2)
-            c2 = r2 @ r2
-            if c2 <= cost:
-                break
-            lam *= 10
-            if lam > 1e6:
-                return R, t, tilt, cost, A, it
-        done = cost - c2 < 1e-12 * max(cost, 1e-30) or np.abs(step).max() < 1e-10
-        R, t, tilt, r, cost = R2, t2, tilt2, r2, c2
-        lam = max(lam / 10, 1e-9)
-        if done:
-            break
-    return R, t, tilt, cost, A, it
+    def refine(self, R, t, iterations=20):
+        return _refine(*self.args, np.ascontiguousarray(R, float), np.ascontiguousarray(t, float), iterations)
 
 
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
@@ -215,7 +260,7 @@ def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, st
     best = None
     tried = list(starts) + ([(starts[0][0] if starts else np.eye(3), np.zeros(3))] if pure_rotation or not starts else [])
     for R0, t0 in tried:
-        out = _refine(nearest_rotation(R0), np.asarray(t0, float).ravel(), model)
+        out = model.refine(nearest_rotation(R0), np.asarray(t0, float).ravel())
         if best is None or out[3] < best[3]:
             best = out
     R, t, tilt, cost, A, it = best

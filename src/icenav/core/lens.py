@@ -1,4 +1,4 @@
-"""Camera intrinsics and lens distortion, numpy only.
+"""Camera intrinsics and lens distortion (numpy, the per-point loops compiled by numba).
 
 Two models, as OpenCV defines them (dissertation eq. 5-8 for the first):
 
@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 MODELS = ("radtan", "fisheye")
 
@@ -47,34 +48,22 @@ class CameraIntrinsics:
 
     # --- distortion of normalised coordinates ---------------------------------------------------
     def distort(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.model == "radtan":
-            k1, k2, p1, p2, k3 = self.dist
-            r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-            return xd, yd
-        k1, k2, k3, k4 = self.dist
-        r = np.hypot(x, y)
-        th = np.arctan(r)
-        t2 = th * th
-        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
-        s = np.where(r > 1e-12, thd / np.maximum(r, 1e-12), 1.0)
-        return x * s, y * s
+        x, y = np.broadcast_arrays(np.asarray(x, float), np.asarray(y, float))
+        xd, yd = _distort(np.ascontiguousarray(x).ravel(), np.ascontiguousarray(y).ravel(), self._coefficients, self.model == "fisheye")
+        return xd.reshape(x.shape), yd.reshape(y.shape)
 
     def undistort(self, xd: np.ndarray, yd: np.ndarray, iterations: int = 30, tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Inverse of :meth:`distort` by fixed-point iteration (Newton-free, as OpenCV does), stopped
         early once no point moves by more than ``tol`` (> 0; normalised units) in an iteration.  Each
         iteration gains a factor ~5 on the simulator's lens; 1e-15 stops after ~20."""
-        x, y = np.array(xd, dtype=float), np.array(yd, dtype=float)
-        for _ in range(iterations):
-            dx, dy = self.distort(x, y)
-            ux, uy = xd - dx, yd - dy
-            x = x + ux
-            y = y + uy
-            if tol > 0 and x.size and max(float(np.abs(ux).max()), float(np.abs(uy).max())) <= tol:
-                break
-        return x, y
+        xd, yd = np.broadcast_arrays(np.asarray(xd, float), np.asarray(yd, float))
+        x, y = _undistort(np.ascontiguousarray(xd).ravel(), np.ascontiguousarray(yd).ravel(), self._coefficients,
+                          self.model == "fisheye", int(iterations), float(tol))
+        return x.reshape(xd.shape), y.reshape(yd.shape)
+
+    @property
+    def _coefficients(self) -> np.ndarray:
+        return np.array(self.dist, float)
 
     # --- pixels ---------------------------------------------------------------------------------
     def project(self, P: np.ndarray) -> np.ndarray:
@@ -109,3 +98,44 @@ class CameraIntrinsics:
         K = np.asarray(d["K"], dtype=float).reshape(3, 3)
         return cls(int(d["width"]), int(d["height"]), K[0, 0], K[1, 1], K[0, 2], K[1, 2],
                    d.get("distortion_model", "radtan"), tuple(d.get("distortion", ())))
+
+
+# --- compiled kernels (numba: one formula per model, a loop over the points, no temporaries) -------
+@njit(cache=True, nogil=True)
+def _distort_point(x, y, c, fisheye):
+    if not fisheye:
+        k1, k2, p1, p2, k3 = c[0], c[1], c[2], c[3], c[4]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        return x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    k1, k2, k3, k4 = c[0], c[1], c[2], c[3]
+    r = np.hypot(x, y)
+    th = np.arctan(r)
+    t2 = th * th
+    thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    s = thd / max(r, 1e-12) if r > 1e-12 else 1.0
+    return x * s, y * s
+
+
+@njit(cache=True, nogil=True)
+def _distort(x, y, c, fisheye):
+    xd, yd = np.empty_like(x), np.empty_like(y)
+    for i in range(x.size):
+        xd[i], yd[i] = _distort_point(x[i], y[i], c, fisheye)
+    return xd, yd
+
+
+@njit(cache=True, nogil=True)
+def _undistort(xd, yd, c, fisheye, iterations, tol):
+    x, y = xd.copy(), yd.copy()
+    for _ in range(iterations):
+        worst = 0.0
+        for i in range(x.size):
+            dx, dy = _distort_point(x[i], y[i], c, fisheye)
+            ux, uy = xd[i] - dx, yd[i] - dy
+            x[i] += ux
+            y[i] += uy
+            worst = max(worst, abs(ux), abs(uy))
+        if tol > 0 and x.size and worst <= tol:
+            break
+    return x, y
