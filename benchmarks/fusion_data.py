@@ -5,7 +5,9 @@ method and parameters ``icenav run`` uses by default.
     .venv/bin/python benchmarks/fusion_data.py [--data DIR] [--only NAME ...] [--distance-scale F]
 
 Scenario names are the simulator's (``icenav simulate --list``); ``+dropouts`` adds a 20 s camera
-dropout at 25 % of the mission and 20 s of sonar without returns at 60 %.
+dropout at 25 % of the mission and 20 s of sonar without returns at 60 %; ``@N`` simulates it with
+seed N instead of the scenario's (another draw of the ice, anomalies and noise: ``yaw-firstyear-up@1``),
+so a figure can be told from its draw.
 """
 
 import argparse
@@ -31,8 +33,14 @@ DATA = Path("/tmp/icenav-fusion-reference")
 
 
 def config_of(name: str, distance_scale: float = 1.0):
+    name, _, seed = name.partition("@")
     base, _, extra = name.partition("+")
     cfg = scenario(base)
+    if seed:
+        try:
+            cfg.seed = int(seed)
+        except ValueError:
+            raise SystemExit(f"{name}@{seed}: the seed after @ must be an integer") from None
     cfg.trajectory.distance *= distance_scale
     cfg.trajectory.angle_deg *= distance_scale
     if extra == "dropouts":
