@@ -592,3 +592,64 @@ def test_range_profile_division_removes_a_sensor_fixed_range_envelope():
     np.testing.assert_allclose(out[lit] / means[lit, None], img[lit] / img[lit][:, cols].mean(axis=1)[:, None], rtol=1e-5)
     np.testing.assert_allclose(out[~lit], img[~lit] / 0.05, rtol=1e-5)  # water: divided by the floor only
     assert make_estimator("lk-rigid", g, range_profile=True).p.prep.range_profile  # reachable by name
+
+
+def test_the_near_edge_shows_the_height_of_the_ice_the_fan_sees():
+    """Rendered level first-year ice at 2.0 and 2.6 m above the sonar: the near edge's height follows the
+    0.6 m change to 2 cm (measured 0.588) and sits the documented ~0.08 m short (0.077 / 0.090); a keel
+    0.4 m deep right above the vehicle (what the altimeter reads) is outside the fan and does not move it;
+    a black frame and a narrow fan give None."""
+    from icenav.sim.anomalies import Anomaly, _circle
+    from icenav.sonar.geometry import near_edge_height
+
+    spec = SonarSpec()
+    g = spec.geometry
+    heights = {}
+    for name, anomalies in (("level", []), ("keel above", None)):
+        world = IceWorld("first-year", 2, [])
+        if anomalies is None:
+            keel = Anomaly(1, "ice-deformation", (0.0, 0.0), [_circle(0.0, 0.0, 1.2)], None, 0.4, "dome", 3.0)
+            world = IceWorld("first-year", 2, [keel])
+            assert world.relief_at(np.array([0.0]), np.array([0.0]))[0] > 0.2  # what an altimeter at the origin reads
+        r = SonarRenderer(world, spec, seed=4)
+        for h in (2.0, 2.6):
+            z = world.ice_draft + h - float(g.T_body_sensor[2, 3])  # the sonar h below the ice
+            heights[name, h] = np.mean([near_edge_height(r.render(se3(euler_zyx_to_matrix(0.3 * k, 0, 0), [0.0, 0.0, z]), k)[0], g)
+                                        for k in range(3)])
+    for name in ("level", "keel above"):
+        assert abs(heights[name, 2.6] - heights[name, 2.0] - 0.6) < 0.02, heights
+        for h in (2.0, 2.6):
+            assert 0.04 < h - heights[name, h] < 0.12, heights
+    assert abs(heights["keel above", 2.0] - heights["level", 2.0]) < 0.02, heights
+    assert near_edge_height(np.zeros((g.n_bins, g.n_beams), np.uint8), g) is None
+    narrow = SonarGeometry.blueview_p900_45(n_beams=40)
+    assert near_edge_height(np.full((narrow.n_bins, narrow.n_beams), 50, np.uint8), narrow) is None
+
+
+def test_a_turn_on_the_spot_under_a_keel_is_fitted_at_the_height_the_fan_sees():
+    """Turns on the spot (1 deg per pair) over level first-year ice, the altitude given 0.25 m short (an
+    altimeter under a keel): at that altitude the turns read 0.5 % short; with the near-edge refit
+    (edge_min_turn, default on) they read right, and the pair says which height it used."""
+    from icenav.config import SonarOdometryConfig
+    from icenav.core.geometry import rot_z
+
+    world = IceWorld("first-year", 0, [])
+    spec = SonarSpec()
+    g = spec.geometry
+    r = SonarRenderer(world, spec, seed=1)
+    frames = [r.render(se3(rot_z(np.radians(k)), [0.0, 0.0, world.ice_draft + 2.5]), k)[0] for k in range(13)]
+    wrong = 2.5 + float(g.T_body_sensor[2, 3]) - 0.25
+    ratio = {}
+    for name, turn in (("off", 0.0), ("on", None)):
+        est = make_estimator("lk-rigid", g, **SonarOdometryConfig(edge_min_turn=turn).params())
+        yaws = []
+        for k in range(12):
+            m = est.estimate(frames[k], frames[k + 1], 0.2 * k, 0.2 * (k + 1), wrong)
+            assert m.valid, m.reason
+            assert ("edge_altitude" in m.extra) == (name == "on")
+            yaws.append(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]))
+        ratio[name] = np.mean(yaws)
+    assert ratio["off"] < 0.996, ratio  # measured 0.9948
+    assert abs(ratio["on"] - 1.0) < 0.003, ratio  # measured 1.0013
+    with pytest.raises(ValueError, match="edge_min_turn"):
+        SonarOdometryConfig(method="farneback", edge_min_turn=20)

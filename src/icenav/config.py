@@ -405,13 +405,19 @@ class SonarOdometryConfig(_Model):
                                       "depending on the turn per frame; 2 removes that: yaw-only first-year 0.107 "
                                       "-> 0.061 %, but frazil 0.040 -> 0.073, surge y 0.289 -> 0.334); default 1")
 
+    edge_min_turn: float | None = Field(
+        None, ge=0, description="lk-rigid: pairs turning more than this many deg per m travelled are fitted at the ice "
+                                "height the fan's near edge shows, not the altimeter's spot above (an anomaly "
+                                "there made turns on the spot read 0.25-2 % short); 0: never; default 20")
+
     @model_validator(mode="after")
     def _options_fit_their_method(self):
         for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma"):
             if getattr(self, name) is not None and self.method == "phase-correlation":
                 raise ValueError(f"{name}: phase-correlation fits no tracks (lk-rigid, farneback and ecc do)")
-        if self.upsample_refine is not None and self.method != "lk-rigid":
-            raise ValueError("upsample_refine: refines lk-rigid's tracks only")
+        for name in ("upsample_refine", "edge_min_turn"):
+            if getattr(self, name) is not None and self.method != "lk-rigid":
+                raise ValueError(f"{name}: an option of lk-rigid only")
         if self.jackknife_blocks is not None and min(self.jackknife_blocks) < 0:
             raise ValueError("jackknife_blocks: counts of range bands and beam sectors, not negative")
         return self
@@ -419,7 +425,7 @@ class SonarOdometryConfig(_Model):
     def params(self) -> dict:
         """The estimator parameters this config sets."""
         given = {} if self.range_profile is None else {"range_profile": self.range_profile}
-        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma", "upsample_refine"):
+        for name in ("relief_sigma", "jackknife_blocks", "ice_slope_sigma", "upsample_refine", "edge_min_turn"):
             if getattr(self, name) is not None:
                 given[name] = getattr(self, name)
         return {"range_blur_sigma": self.range_blur_sigma, **given}

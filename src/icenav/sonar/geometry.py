@@ -254,6 +254,36 @@ def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float =
     return ground_rays(g, rows, cols, roll, pitch).on_ice(altitude, altitude_gradient)
 
 
+def near_edge_height(img: np.ndarray, g: SonarGeometry, start_range: float = 2.5, edge_beams: int = 20,
+                     min_beams: int = 16) -> float | None:
+    """Height of the ice above the sonar (m) from where its returns begin, or None when too few beams
+    show an edge.  Nearer than the upper edge of the vertical beam meets the ice there is water; each
+    beam's profile (blurred, 3 px along range, 1 across) first reaches half its maximum beyond
+    ``start_range`` (past the near-field ringing) at slant range ``r``, and the ice is ``r d_z`` above,
+    ``d_z`` the upward component of that beam's direction at elevation +aperture / 2 (the -3 dB edge
+    of a two-way pattern of that aperture); the median over the beams.  It sees the ice a few metres
+    out, not the spot straight above that an altimeter reads.  On the simulator's level ice it reads
+    ~0.08 m short (the half-maximum lies inside the pattern's edge; per frame sd 0.011 m)."""
+    lo = int(np.searchsorted(g.ranges, start_range))
+    cols = np.arange(edge_beams, g.n_beams - edge_beams)
+    if img is None or img.ndim != 2 or lo >= g.n_bins - 2 or len(cols) < min_beams:
+        return None
+    prof = cv2.GaussianBlur(np.ascontiguousarray(img, np.float32), (0, 0), sigmaX=1.0, sigmaY=3.0)[lo:, cols]
+    peak = prof.max(axis=0)
+    k = np.argmax(prof > 0.5 * peak, axis=0)
+    ok = (peak > 0) & (k > 0)
+    if ok.sum() < min_beams:
+        return None
+    c = np.flatnonzero(ok)
+    k = k[c]
+    p1, p0 = prof[k, c], prof[k - 1, c]
+    frac = np.clip((0.5 * peak[c] - p0) / np.maximum(p1 - p0, 1e-6), 0.0, 1.0)
+    rays = ground_rays(g, lo + k - 1 + frac, cols[c])
+    e = g.elevation_aperture / 2
+    up = -(np.cos(e) * rays.a[2] + np.sin(e) * rays.up[2])  # body z is down
+    return float(np.median(rays.r * up))
+
+
 def horizontal_range(slant_range, altitude: float):
     """Horizontal distance on the ice plane of a return at ``slant_range``, for a sonar ``altitude``
     metres below flat ice (the elevation of the return is fixed by the geometry, not by the tilt)."""

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ...core.types import Motion
-from ..geometry import SonarGeometry
+from ..geometry import SonarGeometry, near_edge_height
 from .base import register
 from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, prepare, reject, static_mask
 
@@ -46,6 +46,25 @@ class LKRigidParams:
     #: no longer offsets show.  Tracking the whole pyramid on upsampled frames instead lost the rectangle's
     #: sways (1666 of 2399 pairs valid).  About 2 ms a pair.
     upsample_refine: int = 1
+    #: turning on the spot, refit a pair at the ice height the fan's near edge shows
+    #: (:func:`near_edge_height`, mean of the pair's two frames, plus ``edge_bias``) instead of the given
+    #: altitude: the altimeter reads the spot straight above, which may be a keel or an anomaly the fan
+    #: does not see, and the tilted fan maps bearing to azimuth through the elevation, so every turn
+    #: reads off (yaw-only seeds 1 and 2 of the reference missions put an anomaly 0.18-0.52 m down right
+    #: above the spin point: turns read 0.25-2 % short).  Only pairs that turn more than this many deg per
+    #: metre the body moves: there the altitude sets the turn and no scale (used on every pair, the
+    #: edge's per-frame height made the rectangle's x 0.262 -> 0.447 %).  0: never.  Max accumulated yaw
+    #: error % (benchmarks/fusion_reference.py --only NAME@SEED), sonar, 0 -> 20, seeds 0 / 1 / 2:
+    #:
+    #:   yaw-only first-year   0.107 / 0.793 / 0.789 -> 0.077 / 0.247 / 0.140
+    #:   multi-year            0.321 / 1.964 / 1.356 -> 0.376 / 0.927 / 0.930
+    #:   platelet              0.080 / 0.604 / 0.669 -> 0.104 / 0.169 / 0.143
+    #:   frazil                0.040 / 0.252 / 0.358 -> 0.033 / 0.042 / 0.026
+    #:
+    #: s-curve, surge, rectangle and the s-curve with dropouts unchanged (none of their pairs turns 20
+    #: deg per m).
+    edge_min_turn: float = 20.0
+    edge_bias: float = 0.08  # m the near edge reads short on level ice (the simulator's; calibrate a real sonar)
     prep: PrepParams = field(default_factory=PrepParams)
     fit: FitParams = field(default_factory=FitParams)
 
@@ -88,6 +107,7 @@ class LKRigid:
             self.p.levels = 2 if wide else 3
         self.static_mask = static_mask(geometry, self.p.prep)
         self._cache = PreparedCache()
+        self._edges = PreparedCache()
 
     def _prep(self, img: np.ndarray):
         flat, mask = prepare(img, self.p.prep, self.static_mask)
@@ -95,6 +115,9 @@ class LKRigid:
                                       mask=mask, blockSize=self.p.block_size)
         pts = np.empty((0, 1, 2), np.float32) if pts is None else pts.astype(np.float32)
         return flat, mask, pts
+
+    def _edge(self, img: np.ndarray) -> float | None:
+        return near_edge_height(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), self.g)
 
     def estimate(self, img0, img1, t0: float, t1: float, altitude: float) -> Motion:
         p, g = self.p, self.g
@@ -122,4 +145,12 @@ class LKRigid:
         if n_tracked < p.min_features:
             return reject(t0, t1, f"too few tracks ({n_tracked} of {len(a0)})", n_tracked)
         w = 1.0 / (1.0 + (fb[ok] / 0.3) ** 2) / (1.0 + (err.ravel()[ok] / 12.0) ** 2)
-        return motion_from_tracks(g, a0[ok], a1[ok], w, altitude, p.fit, pair_rng(t0, t1), t0, t1, {"tracked": n_tracked})
+        m = motion_from_tracks(g, a0[ok], a1[ok], w, altitude, p.fit, pair_rng(t0, t1), t0, t1, {"tracked": n_tracked})
+        turn = abs(np.degrees(np.arctan2(m.T[1, 0], m.T[0, 0])))
+        if m.valid and p.edge_min_turn > 0 and turn > p.edge_min_turn * np.linalg.norm(m.T[:2, 3]):
+            e0, e1 = self._edges.get(img0, t0, self._edge), self._edges.get(img1, t1, self._edge)  # frames' near-edge heights, once each
+            if e0 is not None and e1 is not None:
+                edge = 0.5 * (e0 + e1) + p.edge_bias
+                m = motion_from_tracks(g, a0[ok], a1[ok], w, edge, p.fit, pair_rng(t0, t1), t0, t1,
+                                       {"tracked": n_tracked, "edge_altitude": edge})
+        return m
