@@ -263,7 +263,10 @@ def near_edge_height(img: np.ndarray, g: SonarGeometry, start_range: float = 2.5
     ``d_z`` the upward component of that beam's direction at elevation +aperture / 2 (the -3 dB edge
     of a two-way pattern of that aperture); the median over the beams.  It sees the ice a few metres
     out, not the spot straight above that an altimeter reads.  On the simulator's level ice it reads
-    ~0.08 m short (the half-maximum lies inside the pattern's edge; per frame sd 0.011 m)."""
+    ~0.08 m short (the half-maximum lies inside the pattern's edge; per frame sd 0.011 m).
+    ``edge_beams`` at each border of the fan are left out (the sonar's side lobes and the fan's edge);
+    ``start_range`` must lie past the near-field ringing (the simulator's ends at 1.6 m) and before
+    the edge (a sonar nearer the ice than ~1.6 m gets None, and the caller keeps its altitude)."""
     lo = int(np.searchsorted(g.ranges, start_range))
     cols = np.arange(edge_beams, g.n_beams - edge_beams)
     if img is None or img.ndim != 2 or lo >= g.n_bins - 2 or len(cols) < min_beams:
