@@ -604,12 +604,11 @@ def test_the_near_edge_shows_the_height_of_the_ice_the_fan_sees():
 
     spec = SonarSpec()
     g = spec.geometry
+    keel = Anomaly(1, "ice-deformation", (0.0, 0.0), [_circle(0.0, 0.0, 1.2)], None, 0.4, "dome", 3.0)
     heights = {}
-    for name, anomalies in (("level", []), ("keel above", None)):
-        world = IceWorld("first-year", 2, [])
-        if anomalies is None:
-            keel = Anomaly(1, "ice-deformation", (0.0, 0.0), [_circle(0.0, 0.0, 1.2)], None, 0.4, "dome", 3.0)
-            world = IceWorld("first-year", 2, [keel])
+    for name, anomalies in (("level", []), ("keel above", [keel])):
+        world = IceWorld("first-year", 2, anomalies)
+        if anomalies:
             assert world.relief_at(np.array([0.0]), np.array([0.0]))[0] > 0.2  # what an altimeter at the origin reads
         r = SonarRenderer(world, spec, seed=4)
         for h in (2.0, 2.6):
