@@ -710,6 +710,46 @@ def test_a_persistent_camera_bias_inflates_it_through_the_window_and_honest_nois
     assert _inflation_after(son, honest) < 1.5  # white noise as claimed stays as claimed when summed
 
 
+def _spin_streams(duration=40.0, rate=math.radians(20.0), sonar_noise=5e-3, seed=7):
+    """A turn on the spot at ``rate`` rad/s: the sonar (2 Hz) with yaw noise ``sonar_noise`` rad per pair
+    and errors that persist (each pair's is half the one before's plus new noise) while it claims 1
+    mrad; the camera (10 Hz) exact to the 0.5 mrad it claims."""
+    rng = np.random.default_rng(seed)
+    spin = lambda a, b: se3(rot_z(rate * (b - a)), [0.0, 0.0, 0.0])  # noqa: E731
+    ss, cs = np.arange(0.041, duration, 0.5), np.arange(0.013, duration, 0.1)
+    son, err = [], 0.0
+    for a, b in zip(ss[:-1], ss[1:]):
+        err = 0.5 * err + rng.normal(0, sonar_noise * math.sqrt(0.75))
+        son.append(Motion(a, b, spin(a, b) @ se3(rot_z(err), [0, 0, 0]), SONAR_AXES.copy(), True, 400, None, True))
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-6]))
+    cam = [Motion(a, b, spin(a, b) @ se3(rot_z(rng.normal(0, 5e-4)), [0, 0, 0]), ALL_AXES.copy(), True, 300,
+                  np.diag([1e-6] * 3 + [2.5e-7] * 3), True, "", {"model": "x"}) for a, b in zip(cs[:-1], cs[1:])]
+    return son, cam, rate
+
+
+def test_turning_on_the_spot_the_camera_judges_the_sonar_yaw():
+    son, cam, rate = _spin_streams()
+    on, off = _builder_after(son, cam), _builder_after(son, cam, spin_turn=0.0)
+    # the sonar's yaw 25 x its claimed variance per pair is 5 x per camera step (a fifth of the pair's
+    # error, a fifth of its variance); the running mean of the last ~50 steps ends at 2.8 here
+    assert on.sonar_yaw_inflation > 2 and on._inflation == 1.0
+    assert off.sonar_yaw_inflation == 1.0 and off._inflation > 3  # the sonar as the reference: the camera pays
+    yaw_err = lambda r: np.abs(np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
+                               - rate * (r.trajectory.stamps - r.trajectory.stamps[0])).max()
+    res = {k: fuse(son, cam, FusionConfig(noise="covariance", aiding={"depth": False}, **kw))
+           for k, kw in (("on", {}), ("off", {"spin_turn": 0.0}), ("none", {"adaptive": False}))}
+    e = {k: yaw_err(r) for k, r in res.items()}
+    summary = res["on"].adaptation_summary()  # what run.yaml and fusion/summary.yaml show
+    assert summary["sonar_spin_yaw_inflation"] == round(on.sonar_yaw_inflation, 3) and summary["camera_covariance_inflation"] == 1.0
+    # max yaw error 0.046 rad against 0.113 with the sonar as the reference and 0.085 with no adaptation
+    # (draws 8 and 9: 0.026 / 0.076 / 0.055, 0.022 / 0.064 / 0.039)
+    assert e["on"] < 0.5 * e["off"] and e["on"] < 0.7 * e["none"], e
+    # moving at 4 deg per m (below spin_turn) nothing changes: the sonar judges the camera
+    s2, c2 = _streams(duration=10.0)
+    s2, c2 = _sonar_cov(s2, np.diag([1e-6, 1e-6, 1e-7])), _with_cov(c2, np.diag([1e-6] * 3 + [1e-7] * 3))
+    assert _builder_after(s2, c2).sonar_yaw_inflation == 1.0
+
+
 def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
     """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
     ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""

@@ -229,6 +229,13 @@ class FusionConfig(_Model):
     consistency_window: float = Field(5.0, ge=0, description="s; adaptive: the disagreement is also judged summed "
                                                              "over this window, so a camera bias that lasts seconds "
                                                              "(faint ice) inflates it, not only per-step noise; 0: per step only")
+    spin_turn: float = Field(20.0, ge=0, description="deg per m; adaptive: a step the sonar says turns more than this "
+                                                     "per metre travelled is a turn on the spot, and there the roles "
+                                                     "swap: the camera's yaw (a rotation needs no height) judges the "
+                                                     "sonar's, which carries the relief under its tilted fan, and the "
+                                                     "sonar's yaw variance is inflated by the running mean of its "
+                                                     "normalised disagreement (the camera's inflation is not learnt "
+                                                     "there); 0: the sonar judges on every step")
     camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: three camera biases are fitted "
                                                                "against the sonar over about this long (exponential "
                                                                "forgetting) on robust pairs (t_inliers), "

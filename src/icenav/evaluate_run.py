@@ -108,12 +108,16 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
 
 
 def camera_bias_text(summary: dict) -> str | None:
-    """One line of the camera biases fitted against the sonar, from a summary holding
-    ``FusionResult.camera_bias_summary()`` (None when it does not)."""
+    """One line of the camera biases fitted against the sonar and the inflation of each sensor's
+    covariance, from a summary holding ``FusionResult.adaptation_summary()`` (None when it does not)."""
     if "camera_step_scale" not in summary:
         return None
-    return (f"heading drift {summary['camera_heading_drift_mdeg_per_m']:+.1f} mdeg/m, step scale "
+    text = (f"heading drift {summary['camera_heading_drift_mdeg_per_m']:+.1f} mdeg/m, step scale "
             f"{summary['camera_step_scale']:.4f}, sideways {summary.get('camera_sideways_mm_per_m', 0.0):+.1f} mm/m")
+    if "camera_covariance_inflation" in summary:  # runs written before 2026-12-24 lack these
+        text += (f"; camera covariance x{summary['camera_covariance_inflation']:.2f}, sonar yaw on turns on the spot "
+                 f"x{summary['sonar_spin_yaw_inflation']:.2f}")
+    return text
 
 
 def trajectory_line(name: str, t: dict) -> str:

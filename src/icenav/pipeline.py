@@ -288,6 +288,6 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
     traj = read_tum(tum_final) if cfg.smoother == "fixed-lag" else res.trajectory
     summary = {"nodes": count[0], "seconds": round(res.seconds, 3), "nodes_per_s": round(count[0] / max(res.seconds, 1e-9), 1),
                "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations,
-               **res.camera_bias_summary()}
+               **res.adaptation_summary()}
     write_yaml(run / "fusion" / "summary.yaml", summary)
     return {**summary, "tum": tum_final, "nodes_csv": nodes_final, "trajectory": traj, "dataset": ds}

@@ -527,7 +527,7 @@ class DiveRun:
         self.node_table.close()
         self.fused_table.close()
         summary = {"frames": len(self.events), "fused_nodes": len(self.poses.t), "dropped": dict(res.dropped),
-                   **res.camera_bias_summary()}
+                   **res.adaptation_summary()}
         for kind, tab in self.tables.items():
             path = tab.close()
             sensor = self.son if kind == 0 else self.cam

@@ -204,6 +204,7 @@ class StepBuilder:
 
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
+    _sonar_yaw_mean = 1.0
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
     #: the camera's biases against the sonar (``camera_bias_window``): heading drift, step scale, sideways slip
     _bias: tuple[BiasFit, BiasFit, BiasFit] | None = None
@@ -225,6 +226,7 @@ class StepBuilder:
         self._win_sums: list = []  # their sums over the window (innovation, camera, sonar, measured count)
         self._win_appends = 0
         self._clock = 0.0  # s of camera steps compared with the sonar
+        self._sonar_yaw_mean = 1.0  # running mean of the sonar's normalised yaw disagreement on turns on the spot
 
     # -- input ---------------------------------------------------------------------------------------
     def add_sonar(self, m: Motion) -> None:
@@ -305,11 +307,33 @@ class StepBuilder:
     # -- one step ------------------------------------------------------------------------------------
     def _make_step(self, a: float, b: float) -> Step:
         sonar = self._sonar_part(a, b)
+        spin = self._spinning(sonar)
+        k = self.sonar_yaw_inflation  # learnt from the turns on the spot before this step
         cam = None
         cams = self.cam
         if cams and abs(cams.first().t0 - a) <= EPS and abs(cams.first().t1 - b) <= EPS:
-            cam = self._camera_part(cams.pop(), sonar)
+            cam = self._camera_part(cams.pop(), sonar, spin)
+        if spin and k > 1.0:
+            sonar.cov = _yaw_scaled(sonar.cov, k)
         return Step(a, b, sonar, cam)
+
+    def _spinning(self, sonar: SonarPart) -> bool:
+        """Whether the step is a turn on the spot (``spin_turn``), by the sonar's measured motion."""
+        cfg = self.cfg
+        if not (cfg.noise == "covariance" and cfg.adaptive and cfg.spin_turn > 0 and sonar.source == "measured"):
+            return False
+        d = sonar.d.tolist()
+        return math.degrees(abs(d[2])) > cfg.spin_turn * math.hypot(d[0], d[1])
+
+    @property
+    def camera_inflation(self) -> float:
+        """The factor on the camera's covariance (``adaptive``), at least 1."""
+        return self._inflation
+
+    @property
+    def sonar_yaw_inflation(self) -> float:
+        """The factor on the sonar's yaw variance on turns on the spot (``spin_turn``), at least 1."""
+        return max(1.0, self._sonar_yaw_mean)
 
     def _sonar_rate(self, m: Motion) -> tuple[np.ndarray, np.ndarray | None]:
         """A sonar pair's constant body twist per second (its parts compose back to its motion) and its
@@ -376,7 +400,7 @@ class StepBuilder:
         source = "measured" if gap <= EPS else ("held" if covered <= EPS else "mixed")
         return SonarPart(se2_exp(d), cov, source, int(n_min or 0), *(rate or (None, None, 0.0)))
 
-    def _camera_part(self, m: Motion, sonar: SonarPart) -> CameraPart | None:
+    def _camera_part(self, m: Motion, sonar: SonarPart, spin: bool = False) -> CameraPart | None:
         cfg = self.cfg
         dt = m.t1 - m.t0
         source = "measured"
@@ -413,7 +437,7 @@ class StepBuilder:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
-        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every):
+        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every, spin):
             return None
         if cfg.camera_bias_window > 0 and cfg.noise == "covariance" and source == "measured":
             # the gate and the inflation judged the camera as it measured: the fits are learnt from
@@ -478,13 +502,14 @@ class StepBuilder:
             self._bias[2].update(step, step * unit[1] - sd[1], float(cov[1, 1] + sonar.cov[1, 1]), lam)
 
     def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
-                    every: bool) -> bool:
+                    every: bool, spin: bool = False) -> bool:
         """Gate the camera's motion against what else is known of the step: its x, y, yaw against the
         sonar's, its z, roll and pitch against the vehicle's motion model (``heave_walk``,
         ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof (with
         as many as the camera measured axes, ``camera_gate`` taken at the same tail probability).
         In covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation)
-        inflates the camera covariances that follow when the camera proves over-confident.
+        inflates the camera covariances that follow when the camera proves over-confident; on a turn
+        on the spot (``spin``) the camera's yaw judges the sonar's instead (``spin_turn``).
         ``every``: the camera measured all six axes."""
         cfg = self.cfg
         if sonar.source != "measured":
@@ -513,7 +538,14 @@ class StepBuilder:
         nis = _nis(S, e, idx)
         if nis is None:
             return True
-        if cfg.noise == "covariance" and cfg.adaptive:
+        if spin and ax[5]:
+            # turning on the spot, the camera's rotation needs no height and the sonar's yaw carries the
+            # relief its tilted fan sees: the same moment estimate with the roles swapped, on yaw
+            f = max(0.0, e[5] ** 2 - cam_d[2]) / max(sc[2][2], 1e-30)
+            self._sonar_yaw_mean = _running_mean(self._sonar_yaw_mean, f, _ADAPT_RATE)
+            self._window.clear()  # the sums over the window restart after the turn
+            self._win_sums = []
+        elif cfg.noise == "covariance" and cfg.adaptive and not spin:
             # moment estimate of the camera's variance scale on the axes the sonar shares:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
             # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
@@ -523,7 +555,7 @@ class StepBuilder:
             son_kk = [sc[i][i] if m else 0.0 for i, m in enumerate(m3)]
             f = [max(0.0, e3[i] ** 2 - son_kk[i]) / max(cam_kk[i], 1e-30) for i in range(3) if m3[i]]
             if f:
-                self._nis_mean += 0.02 * (min(sum(f) / len(f), 1e4) - self._nis_mean)
+                self._nis_mean = _running_mean(self._nis_mean, sum(f) / len(f), _ADAPT_RATE)
             if cfg.consistency_window > 0:
                 self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
@@ -568,10 +600,28 @@ class StepBuilder:
             return
         # consecutive windows overlap: average over about ten windows' worth of independent sums
         rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
-        self._win_mean += rate * (min(sum(f) / len(f), 1e4) - self._win_mean)
+        self._win_mean = _running_mean(self._win_mean, sum(f) / len(f), rate)
 
 
 _SIX = [0, 1, 2, 3, 4, 5]
+
+
+#: per step: the running means of the adaptive inflation (``adaptive``) forget over ~50 steps
+_ADAPT_RATE = 0.02
+
+
+def _running_mean(mean: float, f: float, rate: float) -> float:
+    """An exponential running mean moved toward ``f`` (capped at 1e4: one wild step cannot blow it up)."""
+    return mean + rate * (min(f, 1e4) - mean)
+
+
+def _yaw_scaled(cov: np.ndarray, k: float) -> np.ndarray:
+    """An x, y, yaw covariance with the yaw variance ``k`` times larger (its correlations kept)."""
+    c = np.array(cov, float)
+    r = math.sqrt(k)
+    c[2, :] *= r
+    c[:, 2] *= r
+    return c
 
 
 def _nis(S: list, e: list, idx: list) -> float | None:
