@@ -524,9 +524,9 @@ def fuse_cmd(
     dropped = ", ".join(f"{v} {k}" for k, v in res["dropped"].items())
     typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s); wrote {res['tum']} "
                f"and {res['nodes_csv']}{f'; dropped {dropped}' if dropped else ''}")
-    from .evaluate_run import camera_bias_text
+    from .evaluate_run import adaptation_text
 
-    if bias := camera_bias_text(res):
+    if bias := adaptation_text(res):
         typer.echo(f"camera against the sonar (fitted): {bias}")
     _truth_summary(res["trajectory"], res["dataset"])
 
@@ -596,9 +596,9 @@ def run_cmd(
             r = res[name]
             parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid")
     parts.append(f"{res['fused_nodes']} fused nodes")
-    from .evaluate_run import camera_bias_text
+    from .evaluate_run import adaptation_text
 
-    if bias := camera_bias_text(res):
+    if bias := adaptation_text(res):
         parts.append(f"camera against the sonar: {bias}")
     if "mapping" in res:
         parts.append("mapped anomalies " + ", ".join(f"{d} {n}" for d, n in res["mapping"]["mapped_anomalies"].items()))

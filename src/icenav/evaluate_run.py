@@ -107,7 +107,7 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
     return metrics
 
 
-def camera_bias_text(summary: dict) -> str | None:
+def adaptation_text(summary: dict) -> str | None:
     """One line of the camera biases fitted against the sonar and the inflation of each sensor's
     covariance, from a summary holding ``FusionResult.adaptation_summary()`` (None when it does not)."""
     if "camera_step_scale" not in summary:

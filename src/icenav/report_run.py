@@ -29,7 +29,7 @@ def _cards(items: list[tuple[str, str]]) -> str:
 
 
 def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnails: int = 60) -> Path:
-    from .evaluate_run import _dataset_of, camera_bias_text, evaluate_run
+    from .evaluate_run import _dataset_of, adaptation_text, evaluate_run
     from .evaluation.figures import error_figure, odometry_figure, trajectory_figure
     from .io.dataset import Dataset
     from .io.odometry import read_camera_odometry, read_sonar_odometry
@@ -62,7 +62,7 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
         if name in summary:
             s = summary[name]
             cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
-    if bias := camera_bias_text(summary):
+    if bias := adaptation_text(summary):
         cards.append(("camera against the sonar (fitted)", bias))
     if "real_time_factor" in summary:
         cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
