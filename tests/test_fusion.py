@@ -741,6 +741,8 @@ def test_turning_on_the_spot_the_camera_judges_the_sonar_yaw():
     e = {k: yaw_err(r) for k, r in res.items()}
     summary = res["on"].adaptation_summary()  # what run.yaml and fusion/summary.yaml show
     assert summary["sonar_spin_yaw_inflation"] == round(on.sonar_yaw_inflation, 3) and summary["camera_covariance_inflation"] == 1.0
+    assert summary["sonar_spin_yaw_inflation_max"] >= summary["sonar_spin_yaw_inflation"] and summary["camera_covariance_inflation_max"] == 1.0
+    assert res["off"].adaptation_summary()["camera_covariance_inflation_max"] >= off._inflation > 3
     # max yaw error 0.046 rad against 0.113 with the sonar as the reference and 0.085 with no adaptation
     # (draws 8 and 9: 0.026 / 0.076 / 0.055, 0.022 / 0.064 / 0.039)
     assert e["on"] < 0.5 * e["off"] and e["on"] < 0.7 * e["none"], e

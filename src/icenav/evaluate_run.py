@@ -115,8 +115,9 @@ def adaptation_text(summary: dict) -> str | None:
     text = (f"heading drift {summary['camera_heading_drift_mdeg_per_m']:+.1f} mdeg/m, step scale "
             f"{summary['camera_step_scale']:.4f}, sideways {summary.get('camera_sideways_mm_per_m', 0.0):+.1f} mm/m")
     if "camera_covariance_inflation" in summary:  # runs written before 2026-12-24 lack these
-        text += (f"; camera covariance x{summary['camera_covariance_inflation']:.2f}, sonar yaw on turns on the spot "
-                 f"x{summary['sonar_spin_yaw_inflation']:.2f}")
+        peak = lambda k: f" (at most x{summary[k + '_max']:.2f})" if k + "_max" in summary else ""  # noqa: E731
+        text += (f"; camera covariance x{summary['camera_covariance_inflation']:.2f}{peak('camera_covariance_inflation')}, "
+                 f"sonar yaw on turns on the spot x{summary['sonar_spin_yaw_inflation']:.2f}{peak('sonar_spin_yaw_inflation')}")
     return text
 
 

@@ -40,8 +40,10 @@ class FusionResult:
     #: per metre travelled, step scale (its step length / the sonar's - 1), sideways slip (m per metre)
     camera_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: the adaptive inflation at the end (``adaptive``): the factor on the camera's covariance, and on the
-    #: sonar's yaw variance where the vehicle turns on the spot (``spin_turn``)
+    #: sonar's yaw variance where the vehicle turns on the spot (``spin_turn``); and the largest of each
+    #: over the run (the end says little after the last bad stretch or turn)
     inflation: tuple[float, float] = (1.0, 1.0)
+    inflation_max: tuple[float, float] = (1.0, 1.0)
 
     def adaptation_summary(self) -> dict:
         """The final camera bias estimates and inflation factors in the units people read (summary files)."""
@@ -49,7 +51,9 @@ class FusionResult:
         return {"camera_heading_drift_mdeg_per_m": round(1e3 * math.degrees(drift), 3),
                 "camera_step_scale": round(1.0 + scale, 5), "camera_sideways_mm_per_m": round(1e3 * slip, 3),
                 "camera_covariance_inflation": round(self.inflation[0], 3),
-                "sonar_spin_yaw_inflation": round(self.inflation[1], 3)}
+                "sonar_spin_yaw_inflation": round(self.inflation[1], 3),
+                "camera_covariance_inflation_max": round(self.inflation_max[0], 3),
+                "sonar_spin_yaw_inflation_max": round(self.inflation_max[1], 3)}
 
     @property
     def nodes(self) -> int:
@@ -140,7 +144,8 @@ class FusionStream:
         return FusionResult(Trajectory(stamps, poses) if nodes else Trajectory([0.0], [np.eye(4)]), sig, sources_of,
                             self.builder.dropped, time.perf_counter() - self.t_start, cfg.smoother,
                             getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0),
-                            self.builder.camera_bias, (self.builder.camera_inflation, self.builder.sonar_yaw_inflation))
+                            self.builder.camera_bias, (self.builder.camera_inflation, self.builder.sonar_yaw_inflation),
+                            self.builder.inflation_peaks)
 
 
 def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
