@@ -205,7 +205,8 @@ class StepBuilder:
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
     _sonar_yaw_mean = 1.0
-    _peaks = (1.0, 1.0)  # the largest camera and sonar-yaw inflation so far
+    _camera_peak = 1.0  # the largest camera inflation so far
+    _sonar_yaw_peak = 1.0  # ... and sonar yaw inflation
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
     #: the camera's biases against the sonar (``camera_bias_window``): heading drift, step scale, sideways slip
     _bias: tuple[BiasFit, BiasFit, BiasFit] | None = None
@@ -329,7 +330,7 @@ class StepBuilder:
     @property
     def inflation_peaks(self) -> tuple[float, float]:
         """The largest camera and sonar-yaw inflation factors reached so far."""
-        return self._peaks
+        return self._camera_peak, self._sonar_yaw_peak
 
     @property
     def camera_inflation(self) -> float:
@@ -549,7 +550,7 @@ class StepBuilder:
             # relief its tilted fan sees: the same moment estimate with the roles swapped, on yaw
             f = max(0.0, e[5] ** 2 - cam_d[2]) / max(sc[2][2], 1e-30)
             self._sonar_yaw_mean = _running_mean(self._sonar_yaw_mean, f, _ADAPT_RATE)
-            self._peaks = (self._peaks[0], max(self._peaks[1], self._sonar_yaw_mean))
+            self._sonar_yaw_peak = max(self._sonar_yaw_peak, self._sonar_yaw_mean)
             self._window.clear()  # the sums over the window restart after the turn
             self._win_sums = []
         elif cfg.noise == "covariance" and cfg.adaptive and not spin:
@@ -566,7 +567,7 @@ class StepBuilder:
             if cfg.consistency_window > 0:
                 self._windowed(e3, cam_kk, son_kk, dt, m3)
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
-            self._peaks = (max(self._peaks[0], self._inflation), self._peaks[1])
+            self._camera_peak = max(self._camera_peak, self._inflation)
         if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(idx)):
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
             return False
