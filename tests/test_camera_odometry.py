@@ -621,3 +621,71 @@ def test_integrate_holds_roll_and_pitch_to_the_measured_tilt():
     assert abs(yaw - 100.0) < 0.01 and abs(pitch) < 0.5 and abs(roll) < 0.5
     bad = [Motion(0.0, 0.1, steps(0.0)[0].T, extra={"ice_up": tilt_to_up(0.3, 0.3)}, valid=False, reason="x")]
     assert np.allclose(integrate(bad, 0.0, tilt_gain=1.0).poses[-1][:3, :3], np.eye(3))
+
+
+@pytest.fixture(scope="module")
+def fwd():
+    w = IceWorld("frazil", 5, [])
+    spec = camera_spec(CameraConfig(id="fwd", tilt_deg=0))
+    return w, spec, CameraRenderer(w, spec, seed=1)
+
+
+def test_a_forward_camera_sees_the_ice_in_its_upper_half_only():
+    """Features go only where a level forward camera's rays rise toward the ice (the lower half sees
+    water); an up camera loses no pixel."""
+    from icenav.camera.odometry import with_ice_view
+
+    K = camera_spec(CameraConfig(id="c")).intrinsics
+    m = with_ice_view(None, K, rotation_body_camera(0.0), np.radians(5.0))
+    # down the central column (radial distortion leaves it straight) 5 deg above the horizon is
+    # f tan(5 deg) rows above the principal point
+    row, col = K.cy - K.fx * np.tan(np.radians(5.0)), int(round(K.cx))
+    assert m[: int(row) - 1, col].max() == 0 and m[int(row) + 2:, col].min() == 255
+    assert m[:40].max() == 0 and m[-40:].min() == 255  # the top rows see ice, the bottom ones water
+    assert with_ice_view(None, K, rotation_body_camera(np.pi / 2), np.radians(5.0)) is None
+    static = np.zeros((K.height, K.width), np.uint8)
+    static[:10, :10] = 255
+    assert with_ice_view(static, K, rotation_body_camera(np.pi / 2), np.radians(5.0)) is static
+
+
+def test_forward_camera_turns_over_the_ice_plane(fwd):
+    """The ice is above a forward camera's optical axis, not in front of it: the plane model still
+    applies to the rays that meet it (before 2026-12-24 every forward pair was rejected as "the ice
+    plane is not in front of the camera").  Rendered frazil ice, relief on, a 1 deg turn: 1.017 deg
+    (0.949 without relief).  A 0.1 m surge moves the far, grazing ice by a few px at most and comes
+    out 7-31 % long with 0.3-0.4 deg of false yaw (benchmarks/camera_reference.py has the missions)."""
+    w, spec, r = fwd
+    a, b = _pair(w, r, (0.0, 0.0, np.radians(1.0)), 0)
+    for method in ("homography", "auto"):
+        m = CameraOdometry(spec.intrinsics, spec.T_body_sensor, method).estimate(a, b, 0.0, 0.1, 2.5)
+        assert m.valid and m.scale_known and m.extra["model"] == "homography", m.reason
+        assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]) - 1.0) < 0.05
+        assert np.linalg.norm(m.T[:3, 3]) < 0.02
+
+
+def test_true_step_length_keeps_direction_and_rotation_and_takes_the_truths_length():
+    """The dissertation's convention for a camera without scale (Table 11): unit-length steps with the
+    right direction and rotation, given the true lengths, integrate to the truth; rejected pairs and a
+    step without translation are left alone."""
+    from icenav.core.types import Trajectory
+    from icenav.evaluation.metrics import dissertation_errors, with_true_step_length
+
+    t = np.arange(0.0, 21.0)
+    yaw = np.radians(3.0) * t
+    pos = np.cumsum([[0.3 * np.cos(a), 0.3 * np.sin(a), 0.0] for a in yaw], axis=0)
+    truth = Trajectory(t, [se3(euler_zyx_to_matrix(a, 0, 0), p) for a, p in zip(yaw, pos)])
+    motions = []
+    for k in range(20):
+        T = truth.relative(k, k + 1)
+        T[:3, 3] /= np.linalg.norm(T[:3, 3])  # direction only, as the essential matrix gives it
+        motions.append(Motion(t0=t[k], t1=t[k + 1], T=T, scale_known=False))
+    motions[5] = Motion.rejected(t[5], t[6], "too few tracks")
+    motions[6] = Motion(t0=t[6], t1=t[7], T=se3(euler_zyx_to_matrix(0.1, 0, 0), [0.0, 0.0, 0.0]))
+    fixed = with_true_step_length(motions, truth)
+    assert fixed[5] is motions[5] and fixed[6] is motions[6] and not motions[0].scale_known
+    for k in (0, 4, 7, 19):
+        assert fixed[k].scale_known and np.allclose(fixed[k].T, truth.relative(k, k + 1))
+    ok = [m if k not in (5, 6) else Motion(t0=t[k], t1=t[k + 1], T=truth.relative(k, k + 1))
+          for k, m in enumerate(fixed)]
+    e = dissertation_errors(integrate(ok, 0.0, tilt_gain=0.0), truth)
+    assert e.max_accumulated["x"].metres_or_deg < 1e-9 and e.max_accumulated["y"].metres_or_deg < 1e-9

@@ -122,6 +122,11 @@ class CameraOdometryParams:
     gric_sigma_px: float = 1.0  # image noise assumed by the model-selection score
     plane_rms_px: float = 1.5  # transfer error above which the plane model is rejected
     plane_tilt_deg: float = 5.0  # prior on how far the ice normal leans from the level vehicle's up (roll, pitch, slope)
+    #: deg: pixels whose ray, the vehicle level, rises less than this above the horizontal get no
+    #: features: they see water, or ice too far off to track (a forward camera's lower half and horizon;
+    #: at 2.5 m below the ice, 5 deg is ice 29 m away).  An up camera has none such.
+    ice_min_elevation_deg: float = 5.0
+    blur_sigma: float = 0.0  # px: Gaussian blur of each frame before CLAHE (0: none)
     #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
@@ -267,6 +272,21 @@ class _FaintKeyframe:
     frames: int = 0
 
 
+def with_ice_view(mask: np.ndarray | None, K: CameraIntrinsics, R_body_camera: np.ndarray,
+                  min_elevation: float) -> np.ndarray | None:
+    """``mask`` (non-zero: no features; None: none) with every pixel whose ray, for a level body, rises
+    less than ``min_elevation`` rad above the horizontal also masked; None when nothing is masked."""
+    v, u = np.mgrid[0:K.height, 0:K.width].astype(float)
+    x, y = K.undistort((u.ravel() - K.cx) / K.fx, (v.ravel() - K.cy) / K.fy, tol=1e-12)
+    rays = R_body_camera @ np.vstack([x, y, np.ones_like(x)])  # body frame, z down
+    low = (-rays[2] < np.sin(min_elevation) * np.linalg.norm(rays, axis=0)).reshape(K.height, K.width)
+    if not low.any():
+        return mask
+    out = np.zeros((K.height, K.width), np.uint8) if mask is None else mask.copy()
+    out[low] = 255
+    return out
+
+
 def rejected(t0, t1, why, n=0, model=""):
     return Motion.rejected(t0, t1, why, axes=ALL_AXES.copy(), inliers=n, scale_known=False, extra={"model": model})
 
@@ -283,6 +303,7 @@ class CameraOdometry:
         self.K, self.T_bc, self.method = intrinsics, np.asarray(T_body_camera, float), method
         self.p = CameraOdometryParams(**params)
         self.clahe = self.new_clahe()
+        static_mask = with_ice_view(static_mask, intrinsics, self.T_bc[:3, :3], np.radians(self.p.ice_min_elevation_deg))
         if static_mask is not None and self.p.image_scale != 1.0:
             static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
@@ -309,6 +330,8 @@ class CameraOdometry:
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
             g = cv2.convertScaleAbs(f / (wide_blur(f, self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
+        if self.p.blur_sigma > 0:
+            g = cv2.GaussianBlur(g, (0, 0), self.p.blur_sigma * sc)
         g = (clahe or self.clahe).apply(g)
         self.seconds["preprocess"] += time.perf_counter() - c
         return g
@@ -866,8 +889,12 @@ class CameraOdometry:
         if altitude is None or not np.isfinite(altitude) or altitude <= 0:
             return rejected(t0, t1, "no altitude to the ice for the plane model", 0, "homography")
         n_c, d = self._plane_in_camera(altitude)
-        if d <= 0 or n_c[2] <= 0.05:
-            return rejected(t0, t1, "the ice plane is not in front of the camera", 0, "homography")
+        # a ray meets the plane in front where it points toward it (a forward camera: the upper half)
+        on_plane = (n0 @ n_c[:2] + n_c[2] > 0.02) & (n1 @ n_c[:2] + n_c[2] > 0.02)
+        if d <= 0 or on_plane.sum() < p.min_inliers:
+            return rejected(t0, t1, "the ice plane is not in front of the camera", int(on_plane.sum()), "homography")
+        if not on_plane.all():
+            n0, n1 = n0[on_plane], n1[on_plane]
         f = self.K.fx
         H, inl = cv2.findHomography(n0, n1, cv2.USAC_FAST, p.ransac_px / f)  # its inliers only: the fit is our own
         if H is None:

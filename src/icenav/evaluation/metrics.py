@@ -12,12 +12,12 @@ the origin), and the estimate is sampled at the truth's timestamps.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
-from ..core.types import Trajectory
+from ..core.types import Motion, Trajectory
 
 
 #: Dissertation Table 22: sonar odometry's maximum accumulated error (% of distance; yaw % of rotation),
@@ -94,3 +94,22 @@ def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> Dissertation
            "y": AxisError(float(e[:, 1].mean()), pct(e[:, 1].mean(), mean_step[1])),
            "yaw": AxisError(float(np.degrees(e[:, 2].mean())), pct(e[:, 2].mean(), mean_step[2]))}
     return DissertationErrors(dist, float(np.degrees(rot)), max_acc, f2f)
+
+
+def with_true_step_length(motions: list[Motion], truth: Trajectory) -> list[Motion]:
+    """The dissertation's convention for camera odometry without scale (chapter 5.5, Table 11): each
+    valid motion keeps its rotation and the direction of its translation, and takes the length of the
+    true step between its stamps.  Rejected motions, and motions outside the truth, are left as they are
+    (a motion with no translation keeps none).  Returns new motions; the input is not changed."""
+    out = []
+    for m in motions:
+        P0, P1 = (truth.at(m.t0), truth.at(m.t1)) if m.valid else (None, None)
+        t = m.T[:3, 3]
+        n = float(np.linalg.norm(t))
+        if P0 is None or P1 is None or n < 1e-12:
+            out.append(m)
+            continue
+        T = m.T.copy()
+        T[:3, 3] = t * (float(np.linalg.norm((se3_inverse(P0) @ P1)[:3, 3])) / n)
+        out.append(replace(m, T=T, scale_known=True))
+    return out
