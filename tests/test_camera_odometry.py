@@ -129,7 +129,7 @@ def test_auto_skips_the_essential_matrix_only_when_it_could_not_win(up):
         full = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "auto")
         full._gric_e_least = lambda n: -np.inf  # never skip
         mf, mb = fast.estimate(a, b, 0.0, 0.1, 2.5), full.estimate(a, b, 0.0, 0.1, 2.5)
-        assert mf.valid and mf.extra["model"] == mb.extra["model"] == "homography"
+        assert mf.valid and mf.extra["model"] == mb.extra["model"] == ("rotation" if k == 1 else "homography")
         assert "gric_e_least" in mf.extra and fast.seconds["essential"] == 0.0 < full.seconds["essential"]
         np.testing.assert_array_equal(mf.T, mb.T)
         assert mf.extra["gric_h"] <= mf.extra["gric_e_least"]
@@ -651,14 +651,14 @@ def test_a_forward_camera_sees_the_ice_in_its_upper_half_only():
 def test_forward_camera_turns_over_the_ice_plane(fwd):
     """The ice is above a forward camera's optical axis, not in front of it: the plane model still
     applies to the rays that meet it (before 2026-12-24 every forward pair was rejected as "the ice
-    plane is not in front of the camera").  Rendered frazil ice, relief on, a 1 deg turn: 1.017 deg
-    (0.949 without relief).  A 0.1 m surge moves the far, grazing ice by a few px at most and comes
+    plane is not in front of the camera").  Rendered frazil ice, relief on, a 1 deg turn: 0.997 deg
+    as a turn (1.017 with the plane's translation free, 0.949 so without relief).  A 0.1 m surge moves the far, grazing ice by a few px at most and comes
     out 7-31 % long with 0.3-0.4 deg of false yaw (benchmarks/camera_reference.py has the missions)."""
     w, spec, r = fwd
     a, b = _pair(w, r, (0.0, 0.0, np.radians(1.0)), 0)
     for method in ("homography", "auto"):
         m = CameraOdometry(spec.intrinsics, spec.T_body_sensor, method).estimate(a, b, 0.0, 0.1, 2.5)
-        assert m.valid and m.scale_known and m.extra["model"] == "homography", m.reason
+        assert m.valid and m.scale_known and m.extra["model"] == "rotation", m.reason
         assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0]) - 1.0) < 0.05
         assert np.linalg.norm(m.T[:3, 3]) < 0.02
 
@@ -689,3 +689,36 @@ def test_true_step_length_keeps_direction_and_rotation_and_takes_the_truths_leng
           for k, m in enumerate(fixed)]
     e = dissertation_errors(integrate(ok, 0.0, tilt_gain=0.0), truth)
     assert e.max_accumulated["x"].metres_or_deg < 1e-9 and e.max_accumulated["y"].metres_or_deg < 1e-9
+
+
+def test_fit_turn_recovers_a_turn_about_the_body_origin_from_noiseless_points():
+    """A camera 0.4 m ahead of the body origin moves when the body turns on the spot: the turn's map
+    over the plane includes that motion, and fit_turn inverts it exactly."""
+    from icenav.camera.plane import fit_turn, turn_homography
+
+    T_bc = se3(rotation_body_camera(np.pi / 2), [0.4, 0.0, -0.1])
+    n, d = np.array([0.0, 0.0, 1.0]), 2.4
+    R_b = euler_zyx_to_matrix(np.radians(2.0), np.radians(0.3), np.radians(-0.2))
+    rng = np.random.default_rng(3)
+    x0 = rng.uniform(-0.6, 0.6, (60, 2))
+    q = np.column_stack([x0, np.ones(60)]) @ turn_homography(R_b, T_bc, n, d).T
+    x1 = q[:, :2] / q[:, 2:3]
+    R, rms, cov = fit_turn(x0, x1, n, d, T_bc)
+    assert np.allclose(R, R_b, atol=1e-9) and rms < 1e-10
+    # the lever arm matters: the same turn about the camera's own centre maps the points elsewhere
+    q_c = np.column_stack([x0, np.ones(60)]) @ (T_bc[:3, :3].T @ R_b @ T_bc[:3, :3]).T
+    assert np.abs(q_c[:, :2] / q_c[:, 2:3] - x1).max() > 1e-3
+
+
+@pytest.mark.parametrize("mot,model", [((0.0, 0.0, np.radians(0.5)), "rotation"), ((0.05, 0.0, 0.0), "homography")])
+def test_a_pair_that_only_turned_is_fitted_as_a_turn(up, mot, model):
+    """GRIC picks the 3-parameter turn when the tracks show no translation, the plane when they do."""
+    w, spec, r = up
+    a, b = _pair(w, r, mot, 3)
+    m = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography").estimate(a, b, 0.0, 0.1, 2.5)
+    assert m.valid and m.extra["model"] == model
+    assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0] - mot[2])) < 0.01
+    if model == "rotation":
+        assert np.allclose(m.T[:3, 3], 0.0)
+    else:
+        assert np.linalg.norm(m.T[:2, 3] - mot[:2]) < 0.003

@@ -52,7 +52,7 @@ from ..core.types import ALL_AXES, Motion
 from . import faint
 from .dense import dense_image, grid_tracks, refine_homography, scaled_homography
 from .faint import SequenceFlat
-from .plane import exp_so3, fit_plane_motion
+from .plane import exp_so3, fit_plane_motion, fit_turn, turn_homography
 
 
 @dataclass
@@ -126,7 +126,9 @@ class CameraOdometryParams:
     #: features: they see water, or ice too far off to track (a forward camera's lower half and horizon;
     #: at 2.5 m below the ice, 5 deg is ice 29 m away).  An up camera has none such.
     ice_min_elevation_deg: float = 5.0
-    blur_sigma: float = 0.0  # px: Gaussian blur of each frame before CLAHE (0: none)
+    #: a pair whose tracks a pure rotation explains as well as the plane (Torr's GRIC, 3 against 8
+    #: parameters) is taken as a pure rotation
+    rotation_model: bool = True
     #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
@@ -330,8 +332,6 @@ class CameraOdometry:
         if self.p.flatten_sigma > 0:
             f = g.astype(np.float32)
             g = cv2.convertScaleAbs(f / (wide_blur(f, self.p.flatten_sigma * sc) + 1.0), alpha=128.0)
-        if self.p.blur_sigma > 0:
-            g = cv2.GaussianBlur(g, (0, 0), self.p.blur_sigma * sc)
         g = (clahe or self.clahe).apply(g)
         self.seconds["preprocess"] += time.perf_counter() - c
         return g
@@ -650,13 +650,15 @@ class CameraOdometry:
         if H is not None:
             g0, g1 = grid_tracks(H, K.width, K.height, p.ecc_grid_px, p.ecc_grid_px)
             parallax = float(np.median(np.linalg.norm(g1 - g0, axis=1)))
-            mr = self._fit_normalised((g0 - cc) / f, (g1 - cc) / f, parallax, t0, t1, altitude, start)
+            # the grid samples ECC's homography without noise: the model is the one the tracks chose
+            mr = self._fit_normalised((g0 - cc) / f, (g1 - cc) / f, parallax, t0, t1, altitude, start,
+                                      turn=m.extra.get("model") == "rotation")
         self.seconds["dense"] += time.perf_counter() - c
         if mr is None or not mr.valid or not mr.scale_known:
             m.extra["refine"] = "ecc failed" if mr is None else f"ecc refit rejected: {mr.reason}"
             return m
         mr.covariance, mr.inliers = m.covariance, m.inliers
-        mr.extra = {**m.extra, "_fit": mr.extra.get("_fit"), "refine": "ecc", "ecc_rho": rho}
+        mr.extra = {**m.extra, "model": mr.extra.get("model"), "_fit": mr.extra.get("_fit"), "refine": "ecc", "ecc_rho": rho}
         return mr
 
     # --- faint ice: whole-frame alignment against the learnt light pattern (``camera.faint``) ----
@@ -781,14 +783,14 @@ class CameraOdometry:
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
         return self._fit_normalised(n0, n1, parallax, t0, t1, altitude, start)
 
-    def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None) -> Motion:
+    def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None, turn: bool | None = None) -> Motion:
         """``_fit`` on undistorted normalised points; ``parallax``: the tracks' median length, px.
         ``auto`` skips the essential matrix when the plane's GRIC is already below the least the
         epipolar model's can be (its penalties alone, every residual zero): the plane would be
         chosen whatever the essential fit gave."""
         want_h = self.method in ("homography", "auto")
         c = time.perf_counter()
-        mh = self._homography(n0, n1, t0, t1, altitude, start) if want_h else None
+        mh = self._homography(n0, n1, t0, t1, altitude, start, turn) if want_h else None
         c2 = time.perf_counter()
         self.seconds["homography"] += c2 - c
         if self.method == "homography":
@@ -830,11 +832,15 @@ class CameraOdometry:
         return self._gric_penalty(n, 3, 5)
 
     def _gric_h(self, n0, n1, mh: Motion) -> float:
+        return self._gric_transfer(n0, n1, mh.extra["_H"], 3 if mh.extra["model"] == "rotation" else 8)
+
+    def _gric_transfer(self, n0, n1, H: np.ndarray, params: int) -> float:
+        """GRIC of a point-to-point map ``n1 ~ H n0`` (a plane: 8 parameters; a rotation: 3)."""
         s2 = (self.p.gric_sigma_px / self.K.fx) ** 2
         X0 = np.column_stack([n0, np.ones(len(n0))])
-        p = X0 @ mh.extra["_H"].T
+        p = X0 @ H.T
         e_h = ((p[:, :2] / p[:, 2:3] - n1) ** 2).sum(1)
-        return float(np.minimum(e_h / s2, 2 * (self._GRIC_R - 2)).sum()) + self._gric_penalty(len(n0), 2, 8)
+        return float(np.minimum(e_h / s2, 2 * (self._GRIC_R - 2)).sum()) + self._gric_penalty(len(n0), 2, params)
 
     def _gric_e(self, n0, n1, me: Motion) -> float:
         n = len(n0)
@@ -884,7 +890,10 @@ class CameraOdometry:
         d = altitude + p_bc[2]  # body z is down: a camera above the body origin is nearer the ice
         return n_c, d
 
-    def _homography(self, n0, n1, t0, t1, altitude, start=None) -> Motion:
+    def _homography(self, n0, n1, t0, t1, altitude, start=None, turn: bool | None = None) -> Motion:
+        """The plane model's fit; or the turn on the spot's (``rotation_model``) where GRIC prefers it,
+        or where ``turn`` says so (True: the turn, False: the plane; a refit of a pair whose tracks
+        already chose)."""
         p = self.p
         if altitude is None or not np.isfinite(altitude) or altitude <= 0:
             return rejected(t0, t1, "no altitude to the ice for the plane model", 0, "homography")
@@ -917,13 +926,46 @@ class CameraOdometry:
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")
-        T = self._to_body(fit.R, fit.t)
         cov = self._body_covariance(fit) * p.covariance_scale ** 2
-        return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
-                      covariance=cov, valid=True,
-                      extra={"model": "homography", "rms_px": rms_px, "_H": fit.R + np.outer(fit.t, fit.normal) / d,
-                             "_fit": (fit.R, fit.t),
+        H_plane = fit.R + np.outer(fit.t, fit.normal) / d
+        if turn if turn is not None else (p.rotation_model and self._could_be_a_turn(fit)):
+            # the camera only turned (no translation the tracks can tell): the plane's translation and
+            # tilt are then noise that trades against the rotation (a forward camera's far ice)
+            x0, x1 = n0[inl], n1[inl]
+            R_b, _, cov_turn = fit_turn(x0, x1, n_c, d, self.T_bc)
+            H_turn = turn_homography(R_b, self.T_bc, n_c, d)
+            g_rot, g_plane = self._gric_transfer(x0, x1, H_turn, 3), self._gric_transfer(x0, x1, H_plane, 8)
+            if turn or (turn is None and g_rot < g_plane):
+                T = se3(R_b, np.zeros(3))
+                T_c = se3_inverse(self.T_bc) @ se3_inverse(T) @ self.T_bc  # camera 1 -> camera 0 point map
+                # the turn's own rotation covariance; the translation it says is none, as uncertain as
+                # the plane fit's, and independent of the turn (the plane's yaw-sway trade is not this fit's)
+                cov_r = np.zeros((6, 6))
+                cov_r[:3, :3] = cov[:3, :3]
+                cov_r[3:, 3:] = cov_turn * p.covariance_scale ** 2
+                return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
+                              covariance=cov_r, valid=True,
+                              extra={"model": "rotation", "rms_px": rms_px, "_H": H_turn,
+                                     "_fit": (T_c[:3, :3], T_c[:3, 3]), "gric_rotation": g_rot, "gric_plane": g_plane})
+        return Motion(t0=t0, t1=t1, T=self._to_body(fit.R, fit.t), axes=ALL_AXES.copy(), scale_known=True,
+                      inliers=int(inl.sum()), covariance=cov, valid=True,
+                      extra={"model": "homography", "rms_px": rms_px, "_H": H_plane, "_fit": (fit.R, fit.t),
                              "_up": self.T_bc[:3, :3] @ (fit.R @ fit.normal)})
+
+    #: chi-square of the plane fit's translation, beyond what turning on the spot moves the camera, by
+    #: the fit's covariance times ``covariance_scale`` squared (as the motion's), above which the turn
+    #: is not fitted: GRIC prefers the turn only below ~5 log(4n) (~33)
+    _TURN_CHI2 = 100.0
+
+    def _could_be_a_turn(self, fit) -> bool:
+        """Whether the plane fit's translation is small enough for a turn on the spot to explain it."""
+        T_b = self._to_body(fit.R, fit.t)
+        T_c = se3_inverse(self.T_bc) @ se3_inverse(se3(T_b[:3, :3], np.zeros(3))) @ self.T_bc
+        dt = fit.t - T_c[:3, 3]
+        try:
+            return float(dt @ np.linalg.solve(fit.cov[3:, 3:], dt)) < self._TURN_CHI2 * self.p.covariance_scale ** 2
+        except np.linalg.LinAlgError:
+            return True
 
     def _body_covariance(self, fit) -> np.ndarray:
         """Covariance of the body motion (x, y, z, roll, pitch, yaw) from the plane fit's."""

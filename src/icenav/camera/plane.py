@@ -57,6 +57,63 @@ def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     return np.eye(3) + 0.5 * K + (1.0 / th ** 2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * (K @ K)
 
 
+def rotation_between(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
+    """The rotation R taking the rays of normalised points ``x0`` to those of ``x1`` (N x 2) best in
+    least squares over the unit rays (Kabsch): a camera that only turned, ``x1 ~ R x0``."""
+    b0 = np.column_stack([x0, np.ones(len(x0))])
+    b1 = np.column_stack([x1, np.ones(len(x1))])
+    b0 /= np.linalg.norm(b0, axis=1, keepdims=True)
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    return nearest_rotation(b1.T @ b0)
+
+
+def turn_homography(R_body: np.ndarray, T_body_camera: np.ndarray, n: np.ndarray, d: float) -> np.ndarray:
+    """``x1 ~ H x0`` over the plane ``n . X = d`` (camera 0) when the body only turns by ``R_body``
+    about its own origin: the camera, away from that origin, also moves."""
+    R_bc, p_bc = T_body_camera[:3, :3], T_body_camera[:3, 3]
+    R_c = R_bc.T @ R_body @ R_bc  # camera 0 -> camera 1 orientation
+    t_c = R_bc.T @ (R_body @ p_bc - p_bc)  # camera 1's position in camera 0
+    R_21 = R_c.T
+    return R_21 + np.outer(-R_21 @ t_c, n) / d
+
+
+def fit_turn(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, T_body_camera: np.ndarray,
+             iterations: int = 8) -> tuple[np.ndarray, float, np.ndarray]:
+    """The body rotation (about the body origin, no translation) that best maps normalised points
+    ``x0 -> x1`` (N x 2) over the plane ``n . X = d``: Gauss-Newton on the transfer error from the
+    rays' rotation (Kabsch).  Returns (R_body, rms transfer error in normalised units, 3 x 3
+    covariance of the body's rotation vector, right-multiplied, from the Jacobian and the residuals)."""
+    R_bc = T_body_camera[:3, :3]
+    R = R_bc @ rotation_between(x0, x1).T @ R_bc.T
+    X0 = np.column_stack([x0, np.ones(len(x0))])
+
+    def resid(Rb):
+        q = X0 @ turn_homography(Rb, T_body_camera, n, d).T
+        return (q[:, :2] / q[:, 2:3] - x1).ravel()
+
+    def jacobian(R, r):
+        J = np.empty((len(r), 3))
+        for k in range(3):
+            dw = np.zeros(3)
+            dw[k] = 1e-7
+            J[:, k] = (resid(R @ exp_so3(dw)) - r) / 1e-7
+        return J
+
+    r = resid(R)
+    for _ in range(iterations):
+        step = np.linalg.lstsq(jacobian(R, r), -r, rcond=None)[0]
+        R = nearest_rotation(R @ exp_so3(step))
+        r = resid(R)
+        if np.linalg.norm(step) < 1e-10:
+            break
+    J = jacobian(R, r)
+    try:
+        cov = (r @ r) / max(1, len(r) - 3) * np.linalg.inv(J.T @ J)
+    except np.linalg.LinAlgError:
+        cov = np.full((3, 3), np.inf)
+    return R, float(np.sqrt((r @ r) / max(1, len(x0)))), cov
+
+
 def nearest_rotation(M: np.ndarray) -> np.ndarray:
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
