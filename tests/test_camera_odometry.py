@@ -129,7 +129,7 @@ def test_auto_skips_the_essential_matrix_only_when_it_could_not_win(up):
         full = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "auto")
         full._gric_e_least = lambda n: -np.inf  # never skip
         mf, mb = fast.estimate(a, b, 0.0, 0.1, 2.5), full.estimate(a, b, 0.0, 0.1, 2.5)
-        assert mf.valid and mf.extra["model"] == mb.extra["model"] == ("rotation" if k == 1 else "homography")
+        assert mf.valid and mf.extra["model"] == mb.extra["model"] == "homography"
         assert "gric_e_least" in mf.extra and fast.seconds["essential"] == 0.0 < full.seconds["essential"]
         np.testing.assert_array_equal(mf.T, mb.T)
         assert mf.extra["gric_h"] <= mf.extra["gric_e_least"]
@@ -715,10 +715,26 @@ def test_a_pair_that_only_turned_is_fitted_as_a_turn(up, mot, model):
     """GRIC picks the 3-parameter turn when the tracks show no translation, the plane when they do."""
     w, spec, r = up
     a, b = _pair(w, r, mot, 3)
-    m = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography").estimate(a, b, 0.0, 0.1, 2.5)
+    m = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", rotation_model="on").estimate(a, b, 0.0, 0.1, 2.5)
     assert m.valid and m.extra["model"] == model
+    # an up camera's default (auto) leaves turns to the plane, which holds them too
+    m_auto = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography").estimate(a, b, 0.0, 0.1, 2.5)
+    assert m_auto.valid and m_auto.extra["model"] == "homography"
+    assert abs(np.degrees(matrix_to_euler_zyx(m_auto.T[:3, :3])[0] - mot[2])) < 0.01
     assert abs(np.degrees(matrix_to_euler_zyx(m.T[:3, :3])[0] - mot[2])) < 0.01
     if model == "rotation":
         assert np.allclose(m.T[:3, 3], 0.0)
     else:
         assert np.linalg.norm(m.T[:2, 3] - mot[:2]) < 0.003
+
+
+def test_rotation_model_auto_is_on_for_cameras_looking_less_than_45_deg_up():
+    from icenav.camera.odometry import _rotation_model_on
+
+    assert _rotation_model_on("auto", rotation_body_camera(0.0))
+    assert _rotation_model_on("auto", rotation_body_camera(np.radians(30.0)))
+    assert not _rotation_model_on("auto", rotation_body_camera(np.radians(60.0)))
+    assert not _rotation_model_on("auto", rotation_body_camera(np.pi / 2))
+    assert _rotation_model_on("on", rotation_body_camera(np.pi / 2)) and not _rotation_model_on("off", np.eye(3))
+    with pytest.raises(ConfigError, match="rotation_model 'sometimes'"):
+        _rotation_model_on("sometimes", np.eye(3))

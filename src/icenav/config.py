@@ -460,11 +460,15 @@ class CameraOdometryConfig(_Model):
                                                                 "unchanged there but the demo's fused drift 0.08 -> 0.16 %)")
     faint_model: Literal["euclidean", "translation"] = Field("euclidean", description="faint-ice alignment: x, y and "
                                                                                       "yaw, or x and y only")
+    rotation_model: Literal["auto", "on", "off"] = Field(
+        "auto", description="fit a pair as a turn on the spot where its tracks show no translation (GRIC, 3 against "
+                            "8 parameters).  auto: for a camera looking less than 45 deg up (a forward camera: its far "
+                            "ice lets the plane trade yaw for sway), not for an up camera")
 
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
         return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine,
-                "faint": self.faint, "faint_model": self.faint_model}
+                "faint": self.faint, "faint_model": self.faint_model, "rotation_model": self.rotation_model}
 
 
 def _streaming_fusion() -> "FusionConfig":

@@ -126,9 +126,11 @@ class CameraOdometryParams:
     #: features: they see water, or ice too far off to track (a forward camera's lower half and horizon;
     #: at 2.5 m below the ice, 5 deg is ice 29 m away).  An up camera has none such.
     ice_min_elevation_deg: float = 5.0
-    #: a pair whose tracks a pure rotation explains as well as the plane (Torr's GRIC, 3 against 8
-    #: parameters) is taken as a pure rotation
-    rotation_model: bool = True
+    #: a pair whose tracks a turn on the spot explains as well as the plane (Torr's GRIC, 3 against 8
+    #: parameters) is taken as a turn.  "auto": for a camera looking less than ``ROTATION_MODEL_ELEVATION_DEG``
+    #: up (a forward camera, whose far, grazing ice lets the plane trade yaw for sway), not for an up
+    #: camera (its plane fit is well posed, and the fusion was worse with the turns: ``_rotation_model_on``)
+    rotation_model: str = "auto"
     #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
@@ -293,6 +295,30 @@ def rejected(t0, t1, why, n=0, model=""):
     return Motion.rejected(t0, t1, why, axes=ALL_AXES.copy(), inliers=n, scale_known=False, extra={"model": model})
 
 
+#: ``rotation_model: auto`` fits turns for a camera whose optical axis rises less than this above level
+ROTATION_MODEL_ELEVATION_DEG = 45.0
+
+
+def _rotation_model_on(setting, R_body_camera: np.ndarray) -> bool:
+    """Whether pairs may be fitted as turns on the spot: ``on`` / ``off`` (or True / False), or ``auto``:
+    for a camera looking less than ``ROTATION_MODEL_ELEVATION_DEG`` up.  Measured 2026-12-24, 360 deg
+    yaw-only, max accumulated yaw % of rotation (benchmarks/camera_reference.py, fusion_reference.py):
+    forward camera alone, ice first-year / multi-year / platelet / frazil, off -> on: 20.48 / 0.668 /
+    0.745 / 0.629 -> 20.48 / 0.141 / 0.636 / 0.188; up camera fused with the sonar (4 ice x seeds 0-2):
+    at or below the better sensor on 10 of 12 off, 4 of 12 on (frazil seed 0 fused 0.029 -> 0.101
+    against the sonar's 0.033), though the up camera alone was as good either way (on - off, % of
+    rotation: first-year +0.11 / +0.02 / -0.17, multi-year -0.11 / +0.06 / +0.04, platelet -0.02 /
+    +0.03 / -0.03, frazil -0.03 / -0.03 / -0.06)."""
+    if isinstance(setting, bool):
+        return setting
+    if setting in ("on", "off"):
+        return setting == "on"
+    if setting != "auto":
+        raise ConfigError(f"camera rotation_model {setting!r}: expected auto, on or off")
+    axis = R_body_camera @ np.array([0.0, 0.0, 1.0])  # optical axis in the body (z down)
+    return float(np.degrees(np.arcsin(np.clip(-axis[2], -1.0, 1.0)))) < ROTATION_MODEL_ELEVATION_DEG
+
+
 class CameraOdometry:
     """``estimate(img0, img1, t0, t1, altitude)`` -> Motion of the body (in the body at t0)."""
 
@@ -309,6 +335,7 @@ class CameraOdometry:
         if static_mask is not None and self.p.image_scale != 1.0:
             static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
+        self._turns = _rotation_model_on(self.p.rotation_model, self.T_bc[:3, :3])
         sc = self.p.image_scale
         self._win = max(5, int(round(self.p.win * sc)) | 1)  # in the resized frame
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
@@ -574,12 +601,14 @@ class CameraOdometry:
         return m
 
     def _new_keyframe(self, g0, t0, m: Motion, t1, index, dense=None) -> None:
-        """img0 becomes the keyframe; the pair just fitted is its first tracked frame."""
+        """img0 becomes the keyframe; the pair just fitted is its first tracked frame.  It keeps only the
+        features that pair tracked: its share left (``keyframe_min_ratio``) counts those the ice lets
+        be tracked, not those detected on noise (a forward camera's far ice lost 40 % of its features
+        at the first frame, and every keyframe expired at its second)."""
         f0, f0_n, which, a1 = m.extra.pop("_tracks")
-        last = np.full(f0.shape, np.nan, np.float32)
-        last[which] = a1
-        self._kf = _Keyframe(t0, g0, f0, f0_n, last, f0.copy(), t1, None if index is None else index + 1, m.T.copy(), 1,
-                             fit_last=m.extra.get("_fit"), dense=dense)
+        f0, f0_n = f0[which], f0_n[which]
+        self._kf = _Keyframe(t0, g0, f0, f0_n, np.asarray(a1, np.float32), f0.copy(), t1,
+                             None if index is None else index + 1, m.T.copy(), 1, fit_last=m.extra.get("_fit"), dense=dense)
         self._check_keyframe(self._kf)
 
     def _check_keyframe(self, kf: _Keyframe) -> None:
@@ -928,13 +957,15 @@ class CameraOdometry:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")
         cov = self._body_covariance(fit) * p.covariance_scale ** 2
         H_plane = fit.R + np.outer(fit.t, fit.normal) / d
-        if turn if turn is not None else (p.rotation_model and self._could_be_a_turn(fit)):
+        tried = {}
+        if turn if turn is not None else (self._turns and self._could_be_a_turn(fit)):
             # the camera only turned (no translation the tracks can tell): the plane's translation and
             # tilt are then noise that trades against the rotation (a forward camera's far ice)
             x0, x1 = n0[inl], n1[inl]
             R_b, _, cov_turn = fit_turn(x0, x1, n_c, d, self.T_bc)
             H_turn = turn_homography(R_b, self.T_bc, n_c, d)
             g_rot, g_plane = self._gric_transfer(x0, x1, H_turn, 3), self._gric_transfer(x0, x1, H_plane, 8)
+            tried = {"gric_rotation": g_rot, "gric_plane": g_plane}
             if turn or (turn is None and g_rot < g_plane):
                 T = se3(R_b, np.zeros(3))
                 T_c = se3_inverse(self.T_bc) @ se3_inverse(T) @ self.T_bc  # camera 1 -> camera 0 point map
@@ -946,11 +977,11 @@ class CameraOdometry:
                 return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
                               covariance=cov_r, valid=True,
                               extra={"model": "rotation", "rms_px": rms_px, "_H": H_turn,
-                                     "_fit": (T_c[:3, :3], T_c[:3, 3]), "gric_rotation": g_rot, "gric_plane": g_plane})
+                                     "_fit": (T_c[:3, :3], T_c[:3, 3]), **tried})
         return Motion(t0=t0, t1=t1, T=self._to_body(fit.R, fit.t), axes=ALL_AXES.copy(), scale_known=True,
                       inliers=int(inl.sum()), covariance=cov, valid=True,
                       extra={"model": "homography", "rms_px": rms_px, "_H": H_plane, "_fit": (fit.R, fit.t),
-                             "_up": self.T_bc[:3, :3] @ (fit.R @ fit.normal)})
+                             "_up": self.T_bc[:3, :3] @ (fit.R @ fit.normal), **tried})
 
     #: chi-square of the plane fit's translation, beyond what turning on the spot moves the camera, by
     #: the fit's covariance times ``covariance_scale`` squared (as the motion's), above which the turn
