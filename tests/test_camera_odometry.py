@@ -738,3 +738,21 @@ def test_rotation_model_auto_is_on_for_cameras_looking_less_than_45_deg_up():
     assert _rotation_model_on("on", rotation_body_camera(np.pi / 2)) and not _rotation_model_on("off", np.eye(3))
     with pytest.raises(ConfigError, match="rotation_model 'sometimes'"):
         _rotation_model_on("sometimes", np.eye(3))
+
+
+def test_a_keyframe_keeps_only_the_features_its_first_pair_tracked(fwd):
+    """Features detected on ice too faint to track are lost at the first frame: a keyframe that kept
+    them measured its share left against them, and a forward camera's keyframes all expired at their
+    second frame (278 tracked of 480 detected, then 175)."""
+    w, spec, r = fwd
+    T0 = se3(np.eye(3), [10.0, 0.0, w.ice_draft + 2.5])
+    frames = [r.render(T0 @ se3(euler_zyx_to_matrix(np.radians(0.5 * k), 0, 0), [0.0, 0.0, 0.0]), k)[0] for k in range(3)]
+    est = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography")
+    m = est.estimate(frames[0], frames[1], 0.0, 0.1, 2.5, index=1)
+    assert m.valid, m.reason
+    kf = est._kf
+    assert kf is not None and kf.frames == 1 and len(kf.pts) == len(kf.pts_n) == len(kf.last)
+    assert np.isfinite(kf.last).all()  # every feature it holds was tracked
+    m2 = est.estimate(frames[1], frames[2], 0.1, 0.2, 2.5, index=2)
+    assert m2.valid and m2.extra.get("keyframe_frames") == 2, (m2.reason, m2.extra)
+    assert abs(np.degrees(matrix_to_euler_zyx(m2.T[:3, :3])[0]) - 0.5) < 0.1
