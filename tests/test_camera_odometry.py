@@ -756,3 +756,17 @@ def test_a_keyframe_keeps_only_the_features_its_first_pair_tracked(fwd):
     m2 = est.estimate(frames[1], frames[2], 0.1, 0.2, 2.5, index=2)
     assert m2.valid and m2.extra.get("keyframe_frames") == 2, (m2.reason, m2.extra)
     assert abs(np.degrees(matrix_to_euler_zyx(m2.T[:3, :3])[0]) - 0.5) < 0.1
+
+
+def test_a_turns_camera_motion_is_the_body_turn_seen_from_the_camera():
+    """turn_camera_motion is the camera's point map of a body turn, inv(T_bc) inv(T) T_bc, in the
+    plane fit's (R, t) convention."""
+    from icenav.camera.plane import turn_camera_motion
+    from icenav.core.geometry import se3_inverse
+
+    T_bc = se3(rotation_body_camera(0.3), [0.4, 0.05, -0.1])
+    R_b = euler_zyx_to_matrix(0.03, 0.01, -0.02)
+    T_c = se3_inverse(T_bc) @ se3_inverse(se3(R_b, np.zeros(3))) @ T_bc
+    R, t = turn_camera_motion(R_b, T_bc)
+    np.testing.assert_allclose(R, T_c[:3, :3], atol=1e-12)
+    np.testing.assert_allclose(t, T_c[:3, 3], atol=1e-12)

@@ -52,7 +52,7 @@ from ..core.types import ALL_AXES, Motion
 from . import faint
 from .dense import dense_image, grid_tracks, refine_homography, scaled_homography
 from .faint import SequenceFlat
-from .plane import exp_so3, fit_plane_motion, fit_turn, turn_homography
+from .plane import exp_so3, fit_plane_motion, fit_turn, turn_camera_motion, turn_homography
 
 
 @dataclass
@@ -967,17 +967,15 @@ class CameraOdometry:
             g_rot, g_plane = self._gric_transfer(x0, x1, H_turn, 3), self._gric_transfer(x0, x1, H_plane, 8)
             tried = {"gric_rotation": g_rot, "gric_plane": g_plane}
             if turn or (turn is None and g_rot < g_plane):
-                T = se3(R_b, np.zeros(3))
-                T_c = se3_inverse(self.T_bc) @ se3_inverse(T) @ self.T_bc  # camera 1 -> camera 0 point map
                 # the turn's own rotation covariance; the translation it says is none, as uncertain as
                 # the plane fit's, and independent of the turn (the plane's yaw-sway trade is not this fit's)
                 cov_r = np.zeros((6, 6))
                 cov_r[:3, :3] = cov[:3, :3]
                 cov_r[3:, 3:] = cov_turn * p.covariance_scale ** 2
-                return Motion(t0=t0, t1=t1, T=T, axes=ALL_AXES.copy(), scale_known=True, inliers=int(inl.sum()),
-                              covariance=cov_r, valid=True,
+                return Motion(t0=t0, t1=t1, T=se3(R_b, np.zeros(3)), axes=ALL_AXES.copy(), scale_known=True,
+                              inliers=int(inl.sum()), covariance=cov_r, valid=True,
                               extra={"model": "rotation", "rms_px": rms_px, "_H": H_turn,
-                                     "_fit": (T_c[:3, :3], T_c[:3, 3]), **tried})
+                                     "_fit": turn_camera_motion(R_b, self.T_bc), **tried})
         return Motion(t0=t0, t1=t1, T=self._to_body(fit.R, fit.t), axes=ALL_AXES.copy(), scale_known=True,
                       inliers=int(inl.sum()), covariance=cov, valid=True,
                       extra={"model": "homography", "rms_px": rms_px, "_H": H_plane, "_fit": (fit.R, fit.t),
@@ -990,9 +988,7 @@ class CameraOdometry:
 
     def _could_be_a_turn(self, fit) -> bool:
         """Whether the plane fit's translation is small enough for a turn on the spot to explain it."""
-        T_b = self._to_body(fit.R, fit.t)
-        T_c = se3_inverse(self.T_bc) @ se3_inverse(se3(T_b[:3, :3], np.zeros(3))) @ self.T_bc
-        dt = fit.t - T_c[:3, 3]
+        dt = fit.t - turn_camera_motion(self._to_body(fit.R, fit.t)[:3, :3], self.T_bc)[1]
         try:
             return float(dt @ np.linalg.solve(fit.cov[3:, 3:], dt)) < self._TURN_CHI2 * self.p.covariance_scale ** 2
         except np.linalg.LinAlgError:

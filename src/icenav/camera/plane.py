@@ -67,14 +67,20 @@ def rotation_between(x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     return nearest_rotation(b1.T @ b0)
 
 
+def turn_camera_motion(R_body: np.ndarray, T_body_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The camera's motion (R, t) as the plane fit gives it (``X1 = R X0 + t``, ``H = R + t n^T / d``)
+    when the body only turns by ``R_body`` about its own origin: the camera, away from that origin,
+    also moves."""
+    R_bc, p_bc = T_body_camera[:3, :3], T_body_camera[:3, 3]
+    R = R_bc.T @ R_body.T @ R_bc
+    return R, -R @ (R_bc.T @ (R_body @ p_bc - p_bc))  # camera 1's position in camera 0, mapped
+
+
 def turn_homography(R_body: np.ndarray, T_body_camera: np.ndarray, n: np.ndarray, d: float) -> np.ndarray:
     """``x1 ~ H x0`` over the plane ``n . X = d`` (camera 0) when the body only turns by ``R_body``
-    about its own origin: the camera, away from that origin, also moves."""
-    R_bc, p_bc = T_body_camera[:3, :3], T_body_camera[:3, 3]
-    R_c = R_bc.T @ R_body @ R_bc  # camera 0 -> camera 1 orientation
-    t_c = R_bc.T @ (R_body @ p_bc - p_bc)  # camera 1's position in camera 0
-    R_21 = R_c.T
-    return R_21 + np.outer(-R_21 @ t_c, n) / d
+    about its own origin."""
+    R, t = turn_camera_motion(R_body, T_body_camera)
+    return R + np.outer(t, n) / d
 
 
 def fit_turn(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, T_body_camera: np.ndarray,
