@@ -623,6 +623,26 @@ def test_integrate_holds_roll_and_pitch_to_the_measured_tilt():
     assert np.allclose(integrate(bad, 0.0, tilt_gain=1.0).poses[-1][:3, :3], np.eye(3))
 
 
+def test_a_level_vehicle_spinning_under_sloping_ice_keeps_its_heading():
+    """Turning on the spot, exactly, under ice sloping 8 deg: the measured tilt against the ice turns
+    with the vehicle (the slope seen from the body).  The filter pulls roll and pitch to it; the
+    heading must still be the sum of the turns, not the turns about the slope's normal."""
+    slope, step = np.radians(8.0), np.radians(0.5)
+    motions = []
+    for k in range(720):  # 360 deg
+        heading = step * (k + 1)
+        # the ice's normal (toward the ice, up = -z in the body) tilted by the slope toward north, in the body
+        up_world = np.array([np.sin(slope), 0.0, -np.cos(slope)])
+        up_body = euler_zyx_to_matrix(heading, 0.0, 0.0).T @ up_world
+        motions.append(Motion(0.1 * k, 0.1 * (k + 1), se3(euler_zyx_to_matrix(step, 0.0, 0.0), [0, 0, 0]),
+                              extra={"ice_up": up_body}))
+    traj = integrate(motions, 0.0, tilt_gain=0.1)
+    yaws = np.unwrap([matrix_to_euler_zyx(P[:3, :3])[0] for P in traj.poses])
+    assert np.abs(yaws - step * np.arange(721)).max() < 1e-9
+    tilt = np.degrees(np.abs([matrix_to_euler_zyx(P[:3, :3])[1:] for P in traj.poses[100:]]))
+    assert tilt.max() > 6.0  # the filter did follow the ice (its job: roll and pitch against the ice)
+
+
 @pytest.fixture(scope="module")
 def fwd():
     w = IceWorld("frazil", 5, [])

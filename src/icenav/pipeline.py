@@ -32,10 +32,15 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True,
     Where a motion measured the body's tilt against the ice plane (``extra["ice_up"]``: the plane's
     normal, toward the ice, in the body at t1), the pose's roll and pitch move ``tilt_gain`` of the way
     toward it (the heading stays): the relative rotations' errors no longer add up in roll and pitch,
-    where a camera over rough ice drifts by degrees a minute."""
+    where a camera over rough ice drifts by degrees a minute.  With ``tilt_gain`` > 0 the heading
+    advances by each motion's own yaw, as for a level vehicle: the tilt the filter holds is against the
+    ice, and under sloping ice a level vehicle turning about its own vertical would otherwise be turned
+    about the slope's normal (the yaw-only missions' up camera, multi-year ice: 0.570 -> 0.342 % of the
+    rotation with the filter off, the roll and pitch then drifting)."""
     poses = [np.eye(4)]
     stamps = [t_first]
     last_v = None  # (T, dt) of the last valid motion
+    heading = 0.0
     for m in motions:
         dt = m.t1 - m.t0
         if m.valid:
@@ -48,11 +53,14 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True,
         else:
             T = np.eye(4)
         P = poses[-1] @ T
-        up = m.extra.get("ice_up") if m.valid and tilt_gain > 0 else None
-        if up is not None:
-            yaw, pitch, roll = matrix_to_euler_zyx(P)
-            r_m, p_m = up_to_tilt(up)
-            P[:3, :3] = euler_zyx_to_matrix(yaw, pitch + tilt_gain * (p_m - pitch), roll + tilt_gain * float(wrap_angle(r_m - roll)))
+        if tilt_gain > 0:
+            _, pitch, roll = matrix_to_euler_zyx(P)
+            heading += float(matrix_to_euler_zyx(T[:3, :3])[0])
+            up = m.extra.get("ice_up") if m.valid else None
+            if up is not None:
+                r_m, p_m = up_to_tilt(up)
+                pitch, roll = pitch + tilt_gain * (p_m - pitch), roll + tilt_gain * float(wrap_angle(r_m - roll))
+            P[:3, :3] = euler_zyx_to_matrix(heading, pitch, roll)
         poses.append(P)
         stamps.append(m.t1)
     return Trajectory(stamps, poses)

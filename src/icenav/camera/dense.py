@@ -69,3 +69,45 @@ def grid_tracks(H: np.ndarray, width: int, height: int, step: int, border: int) 
     a0 = np.column_stack([xs.ravel(), ys.ravel()]).astype(np.float64)
     a1 = cv2.perspectiveTransform(a0.reshape(-1, 1, 2), H).reshape(-1, 2)
     return a0, a1
+
+
+def residual_tracks(d0: np.ndarray, d1: np.ndarray, H: np.ndarray, scale: float, mask: np.ndarray, step: int,
+                    win: int, fb_max: float = 0.3, max_shift: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Where a grid of ``d0``'s pixels (``step`` px apart, in the dense frames) is in ``d1``: the
+    homography ``H`` (full-frame px, as ``refine_homography`` gives it) plus the residual flow that
+    Lucas-Kanade (one level, ``win`` px, forward-backward within ``fb_max`` px) finds between ``d0`` and
+    ``d1`` warped by ``H``.  Over relief that flow is the parallax the homography cannot hold (at most
+    ``max_shift`` px is believed).  Returns (a0, a1), full-frame px, of the grid points tracked."""
+    W = scaled_homography(np.asarray(H, float), scale)
+    W /= W[2, 2]
+    h, w = d0.shape
+    flags = cv2.WARP_INVERSE_MAP
+    warped = cv2.warpPerspective(d1, W, (w, h), flags=cv2.INTER_LINEAR + flags)
+    seen = cv2.warpPerspective(mask, W, (w, h), flags=cv2.INTER_NEAREST + flags)
+    inside = (mask > 0) & (seen > 0)
+    if not inside.any():
+        return np.empty((0, 2)), np.empty((0, 2))
+    lo, hi = np.percentile(d0[inside], [0.5, 99.5])
+    span = max(float(hi - lo), 1e-6)
+
+    def to8(a):
+        return np.clip((a - lo) * (255.0 / span), 0, 255).astype(np.uint8)
+
+    g0, g1 = to8(d0), to8(warped)
+    ys, xs = np.mgrid[win:h - win:step, win:w - win:step]
+    p = np.column_stack([xs.ravel(), ys.ravel()])
+    p = p[inside[p[:, 1], p[:, 0]]].astype(np.float32).reshape(-1, 1, 2)
+    if len(p) == 0:
+        return np.empty((0, 2)), np.empty((0, 2))
+    lk = dict(winSize=(win, win), maxLevel=0, criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.005))
+    q, s1, _ = cv2.calcOpticalFlowPyrLK(g0, g1, p, None, **lk)
+    back, s2, _ = cv2.calcOpticalFlowPyrLK(g1, g0, q, p.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
+    p, q, back = p.reshape(-1, 2), q.reshape(-1, 2), back.reshape(-1, 2)
+    ok = (s1.ravel() == 1) & (s2.ravel() == 1) & (np.linalg.norm(back - p, axis=1) < fb_max)
+    ok &= np.linalg.norm(q - p, axis=1) < max_shift
+    q1 = cv2.perspectiveTransform(q[ok].reshape(-1, 1, 2).astype(np.float64), W).reshape(-1, 2)
+
+    def full(a):
+        return (np.asarray(a, float) + 0.5) / scale - 0.5
+
+    return full(p[ok]), full(q1)

@@ -50,9 +50,10 @@ from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
 from ..core.types import ALL_AXES, Motion
 from . import faint
-from .dense import dense_image, grid_tracks, refine_homography, scaled_homography
+from .dense import dense_image, grid_tracks, refine_homography, residual_tracks, scaled_homography
+from .epipolar import refine_epipolar, sampson_errors
 from .faint import SequenceFlat
-from .plane import exp_so3, fit_plane_motion, fit_turn, turn_camera_motion, turn_homography
+from .plane import exp_so3, fit_plane_motion, log_so3, fit_turn, turn_camera_motion, turn_homography
 
 
 @dataclass
@@ -173,6 +174,21 @@ class CameraOdometryParams:
     #: worse than the sparse tracks on first-year ice (the 30 m all-first-year demo dive, camera alone:
     #: final drift 13.7 % sparse, 17.4 % refined at correlation >= 0.85)
     ecc_rotation_share: float = 0.5
+    #: after ECC, the rotation and the translation's direction are refitted to the epipolar constraint
+    #: (``camera.epipolar``) on the residual flow between the frames aligned by ECC's homography
+    #: (``dense.residual_tracks``: a grid ``parallax_step`` px of the ECC frame apart, LK of
+    #: ``parallax_win`` px); the plane's metric translation length stays.  A camera on a lever arm
+    #: translates as the vehicle turns, so a turn over relief has parallax, which the homography
+    #: takes partly into the rotation: rendered 5 deg turns on the spot next to the yaw-only
+    #: missions' 0.45 m ice deformation read +0.140 % (no anomalies -0.007 %)
+    parallax_refit: bool = True
+    parallax_step: int = 12
+    parallax_win: int = 15
+    parallax_min_tracks: int = 50  # residual tracks below which the refit is not tried
+    parallax_max_change_deg: float = 0.3  # a refit that turns the rotation further than this is not used
+    #: ... nor one whose yaw is less certain than this (its covariance from the Sampson residuals): on
+    #: faint first-year ice the residual flow is noise and the refit's yaw sd 12-40 mdeg
+    parallax_max_yaw_sd_deg: float = 0.008
     #: metric models: "dense" estimates a pair the sparse fit rejects by aligning the whole frames
     #: against the camera-fixed light pattern learnt from the frames before (``camera.faint``): x, y
     #: and yaw only, for a camera facing the ice.  Rendered up-looking first-year ice at 0.5 m/s (400
@@ -688,7 +704,39 @@ class CameraOdometry:
             return m
         mr.covariance, mr.inliers = m.covariance, m.inliers
         mr.extra = {**m.extra, "model": mr.extra.get("model"), "_fit": mr.extra.get("_fit"), "refine": "ecc", "ecc_rho": rho}
+        if p.parallax_refit and mr.extra["model"] == "homography":
+            c = time.perf_counter()
+            mr = self._parallax_refit(mr, d0(), d1(), H)
+            self.seconds["dense"] += time.perf_counter() - c
         return mr
+
+    def _parallax_refit(self, m: Motion, d0, d1, H) -> Motion:
+        """``m`` (a plane fit of ECC's homography ``H``) with its rotation and translation direction
+        refitted to the epipolar constraint on the residual flow of the frames aligned by ``H``
+        (``parallax_refit``); ``m`` as it is when too few residual tracks or the refit turns too far."""
+        p, K = self.p, self.K
+        R, t = m.extra["_fit"]
+        if float(np.linalg.norm(t)) < 1e-9:
+            m.extra["parallax"] = "none: no translation"
+            return m
+        a0, a1 = residual_tracks(d0, d1, H, p.ecc_scale, self._ecc_maps()[2], p.parallax_step, p.parallax_win)
+        if len(a0) < p.parallax_min_tracks:
+            m.extra["parallax"] = f"none: {len(a0)} residual tracks"
+            return m
+        f, cc = np.array([K.fx, K.fy]), np.array([K.cx, K.cy])
+        R2, t2, rms, cov = refine_epipolar(R, t, (a0 - cc) / f, (a1 - cc) / f)
+        turn = float(np.degrees(np.linalg.norm(log_so3(R2 @ R.T))))
+        z = self.T_bc[:3, :3].T[:, 2]  # the body's z axis in the camera: its share of the rotation vector is the yaw
+        m.extra.update({"parallax_change_deg": turn, "parallax_yaw_sd_deg": float(np.degrees(np.sqrt(z @ cov @ z)))})
+        if turn > p.parallax_max_change_deg:
+            m.extra["parallax"] = f"rejected: turned {turn:.3f} deg"
+            return m
+        if m.extra["parallax_yaw_sd_deg"] > p.parallax_max_yaw_sd_deg:
+            m.extra["parallax"] = f"rejected: yaw sd {m.extra['parallax_yaw_sd_deg']:.4f} deg"
+            return m
+        m.T = self._to_body(R2, t2)
+        m.extra.update({"parallax": "epipolar", "_fit": (R2, t2), "parallax_tracks": len(a0), "parallax_rms_px": rms * K.fx})
+        return m
 
     # --- faint ice: whole-frame alignment against the learnt light pattern (``camera.faint``) ----
     def _faint_on(self) -> bool:
@@ -874,11 +922,7 @@ class CameraOdometry:
     def _gric_e(self, n0, n1, me: Motion) -> float:
         n = len(n0)
         s2 = (self.p.gric_sigma_px / self.K.fx) ** 2
-        X0 = np.column_stack([n0, np.ones(n)])
-        X1 = np.column_stack([n1, np.ones(n)])
-        E = me.extra["_E"]
-        Ex0, Etx1 = X0 @ E.T, X1 @ E
-        e_e = (np.einsum("ij,ij->i", X1, Ex0) ** 2) / (Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30)
+        e_e = sampson_errors(me.extra["_E"], n0, n1) ** 2
         return float(np.minimum(e_e / s2, 2 * (self._GRIC_R - 3)).sum()) + self._gric_penalty(n, 3, 5)
 
     def _to_body(self, R_21: np.ndarray, t_21: np.ndarray) -> np.ndarray:
