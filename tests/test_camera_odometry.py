@@ -790,3 +790,30 @@ def test_a_turns_camera_motion_is_the_body_turn_seen_from_the_camera():
     R, t = turn_camera_motion(R_b, T_bc)
     np.testing.assert_allclose(R, T_c[:3, :3], atol=1e-12)
     np.testing.assert_allclose(t, T_c[:3, 3], atol=1e-12)
+
+
+def test_a_turn_next_to_an_ice_deformation_is_not_over_read():
+    """The up camera sits 0.4 m ahead of the turn axis, so turning on the spot it translates, and the
+    yaw-only missions' 0.45 m ice deformation beside the spin gives parallax that the homography takes
+    partly into the rotation.  The epipolar refit of the rotation (``parallax_refit``) holds whatever
+    the depths: 5 deg turns at 12 headings, mean yaw error over-read without it, within noise with it."""
+    from icenav.sim.mission import build
+    from icenav.sim.scenarios import scenario
+
+    m = build(scenario("yaw-platelet-up"))
+    spec, w = m.cameras[0], m.world
+    assert any(a.kind == "ice-deformation" for a in w.anomalies)
+    r = CameraRenderer(w, spec, seed=0)
+    turn = np.radians(5.0)
+    err = {True: [], False: []}
+    for j in range(0, 360, 30):
+        T0 = se3(euler_zyx_to_matrix(np.radians(j), 0, 0), [0.0, 0.0, w.ice_draft + 2.5])
+        a, b = r.render(T0, j)[0], r.render(T0 @ se3(euler_zyx_to_matrix(turn, 0, 0), [0, 0, 0]), j + 1)[0]
+        for on in (True, False):
+            mo = CameraOdometry(spec.intrinsics, spec.T_body_sensor, "homography", parallax_refit=on).estimate(a, b, 0.0, 1.0, 2.5)
+            assert mo.valid
+            if on:
+                assert mo.extra["parallax"] == "epipolar" and mo.extra["parallax_yaw_sd_deg"] < 0.008
+            err[on].append(matrix_to_euler_zyx(mo.T[:3, :3])[0] / turn - 1)
+    off, on = 100 * np.mean(err[False]), 100 * np.mean(err[True])
+    assert off > 0.1 and abs(on) < 0.08, (off, on)

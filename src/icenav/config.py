@@ -452,6 +452,11 @@ class CameraOdometryConfig(_Model):
     refine: Literal["ecc", "none"] = Field("ecc", description="metric models: refine each fit by aligning the whole "
                                                               "frames (ECC); sparse tracks under-turn 5 % on faint "
                                                               "first-year ice.  none: sparse only, ~30 ms/frame faster")
+    parallax_refit: bool = Field(True, description="after ECC, refit a turn's rotation to the epipolar constraint on "
+                                                   "the residual flow, which holds over relief (a camera on a lever arm "
+                                                   "translates as the vehicle turns: up camera alone, 360 deg yaw-only "
+                                                   "multi-year seeds 0 / 1 / 2 0.182 / 0.348 / 0.150 -> 0.054 / 0.035 / "
+                                                   "0.043 % of rotation)")
 
     faint: Literal["dense", "none"] = Field("none", description="dense: estimate the pairs the sparse fit rejects on "
                                                                 "faint ice by aligning the whole frames against the "
@@ -468,7 +473,8 @@ class CameraOdometryConfig(_Model):
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
         return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine,
-                "faint": self.faint, "faint_model": self.faint_model, "rotation_model": self.rotation_model}
+                "faint": self.faint, "faint_model": self.faint_model, "rotation_model": self.rotation_model,
+                "parallax_refit": self.parallax_refit}
 
 
 def _streaming_fusion() -> "FusionConfig":

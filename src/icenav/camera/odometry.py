@@ -169,8 +169,8 @@ class CameraOdometryParams:
     #: homography, and faint texture smears.  ~0.2 where first-year ice shows no texture at all
     ecc_min_rho: float = 0.85
     #: refine only pairs whose image motion is mostly rotation: |yaw| / (|yaw| + |t_xy| / altitude) of
-    #: the sparse fit at least this.  A turn makes no parallax, so the whole-frame homography is exact
-    #: over any relief, and turning is where LK under-follows; translating, whole-frame alignment did
+    #: the sparse fit at least this.  A turn makes little parallax (a camera on a lever arm translates
+    #: a little: ``parallax_refit``), and turning is where LK under-follows; translating, whole-frame alignment did
     #: worse than the sparse tracks on first-year ice (the 30 m all-first-year demo dive, camera alone:
     #: final drift 13.7 % sparse, 17.4 % refined at correlation >= 0.85)
     ecc_rotation_share: float = 0.5
@@ -180,7 +180,10 @@ class CameraOdometryParams:
     #: ``parallax_win`` px); the plane's metric translation length stays.  A camera on a lever arm
     #: translates as the vehicle turns, so a turn over relief has parallax, which the homography
     #: takes partly into the rotation: rendered 5 deg turns on the spot next to the yaw-only
-    #: missions' 0.45 m ice deformation read +0.140 % (no anomalies -0.007 %)
+    #: missions' 0.45 m ice deformation read +0.140 % (no anomalies -0.007 %), refitted +0.037 %
+    #: (no anomalies +0.023 %).  On the 360 deg yaw-only missions the camera alone over-turned by
+    #: +0.13 to +0.41 % every ice type and draw; with the refit the mean error per pair is within
+    #: +-0.15 mdeg of 500 on multi-year, platelet and frazil ice (first-year: refits gated, below)
     parallax_refit: bool = True
     parallax_step: int = 12
     parallax_win: int = 15

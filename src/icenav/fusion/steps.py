@@ -205,6 +205,10 @@ class StepBuilder:
     _win_sums: list | tuple = ()  # class defaults: a checkpoint written before these existed still loads
     _win_appends = 0
     _sonar_yaw_mean = 1.0
+    _spin_window: deque | None = None  # turns on the spot: (clock, yaw innovation, camera var, sonar var)
+    _spin_sums = (0.0, 0.0, 0.0)
+    _spin_mean = 1.0
+    _spin_clock = 0.0
     _camera_peak = 1.0  # the largest camera inflation so far
     _sonar_yaw_peak = 1.0  # ... and sonar yaw inflation
     _rates: dict | None = None  # per pending sonar pair (t0, t1): its twist per second and covariance
@@ -340,7 +344,30 @@ class StepBuilder:
     @property
     def sonar_yaw_inflation(self) -> float:
         """The factor on the sonar's yaw variance on turns on the spot (``spin_turn``), at least 1."""
-        return max(1.0, self._sonar_yaw_mean)
+        return max(1.0, self._sonar_yaw_mean, self._spin_mean)
+
+    def _spin_windowed(self, e: float, cam: float, son: float, dt: float) -> None:
+        """The roles-swapped ``_windowed`` of turns on the spot: the sonar's yaw variance scale from
+        the yaw innovations summed over ``consistency_window`` seconds of turning, the camera's own
+        variance taken as right.  A sonar yaw bias that persists through a spin (multi-year relief
+        under its tilted fan: -9 mdeg a 1 deg pair on the yaw-only missions, 17-22 times the variance it
+        claims over 4 pairs) adds in amplitude there, which the per-step estimate averages away."""
+        if self._spin_window is None:
+            self._spin_window, self._spin_sums = deque(), (0.0, 0.0, 0.0)
+        w = self._spin_window
+        self._spin_clock += dt
+        w.append((self._spin_clock, e, cam, son))
+        E, C, S = self._spin_sums
+        E, C, S = E + e, C + cam, S + son
+        while w and w[0][0] <= self._spin_clock - self.cfg.consistency_window:
+            _, e0, c0, s0 = w.popleft()
+            E, C, S = E - e0, C - c0, S - s0
+        self._spin_sums = (E, C, S)
+        if w[-1][0] - w[0][0] < 0.8 * self.cfg.consistency_window - dt:
+            return
+        f = max(0.0, E * E - C) / max(S, 1e-30)
+        rate = min(1.0, dt / (_WINDOWS_AVERAGED * self.cfg.consistency_window))
+        self._spin_mean = _running_mean(self._spin_mean, f, rate)
 
     def _sonar_rate(self, m: Motion) -> tuple[np.ndarray, np.ndarray | None]:
         """A sonar pair's constant body twist per second (its parts compose back to its motion) and its
@@ -526,14 +553,19 @@ class StepBuilder:
         e = [float(T[0, 3]) - sd[0], float(T[1, 3]) - sd[1], float(T[2, 3]), roll, pitch,
              (yaw - sd[2] + math.pi) % (2 * math.pi) - math.pi]
         # the gate uses the camera's own covariance: inflation re-weights what passes, it must not
-        # let through what the camera itself would call inconsistent.  Python floats: a 6x6 numpy
-        # solve and its fancy indexing were a third of the step builder's time
+        # let through what the camera itself would call inconsistent.  Turning on the spot, it uses the
+        # sonar's yaw variance as inflated by the turns before (``sonar_yaw_inflation``): there the
+        # sonar is the one on trial, and against its own claim it dropped the camera's good steps
+        # (yaw-only multi-year: 64-169 of 719).  Python floats: a 6x6 numpy solve and its fancy
+        # indexing were a third of the step builder's time
         infl = self._inflation
         S = (cov / infl).tolist()
         cam_d = [S[i][i] for i in _XY_YAW_IDX]
         sc = sonar.cov.tolist()
+        k = self.sonar_yaw_inflation if spin else 1.0
+        sg = sc if k == 1.0 else _yaw_scaled(sonar.cov, k).tolist()
         for a, i in enumerate(_XY_YAW_IDX):
-            row, add = S[i], sc[a]
+            row, add = S[i], sg[a]
             for b, j in enumerate(_XY_YAW_IDX):
                 row[j] += add[b]
         att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
@@ -550,7 +582,9 @@ class StepBuilder:
             # relief its tilted fan sees: the same moment estimate with the roles swapped, on yaw
             f = max(0.0, e[5] ** 2 - cam_d[2]) / max(sc[2][2], 1e-30)
             self._sonar_yaw_mean = _running_mean(self._sonar_yaw_mean, f, _ADAPT_RATE)
-            self._sonar_yaw_peak = max(self._sonar_yaw_peak, self._sonar_yaw_mean)
+            if cfg.consistency_window > 0:
+                self._spin_windowed(e[5], cam_d[2], sc[2][2], dt)
+            self._sonar_yaw_peak = max(self._sonar_yaw_peak, self.sonar_yaw_inflation)
             self._window.clear()  # the sums over the window restart after the turn
             self._win_sums = []
         elif cfg.noise == "covariance" and cfg.adaptive and not spin:
@@ -607,8 +641,7 @@ class StepBuilder:
         f = [max(0.0, E[i] * E[i] - S[i]) / max(C[i], 1e-30) for i in range(3) if n[i] > 0]
         if not f:
             return
-        # consecutive windows overlap: average over about ten windows' worth of independent sums
-        rate = min(1.0, dt / (10.0 * self.cfg.consistency_window))
+        rate = min(1.0, dt / (_WINDOWS_AVERAGED * self.cfg.consistency_window))
         self._win_mean = _running_mean(self._win_mean, sum(f) / len(f), rate)
 
 
@@ -617,6 +650,10 @@ _SIX = [0, 1, 2, 3, 4, 5]
 
 #: per step: the running means of the adaptive inflation (``adaptive``) forget over ~50 steps
 _ADAPT_RATE = 0.02
+#: the running means of windowed sums (``consistency_window``) average about this many windows: consecutive
+#: windows overlap (on the yaw-only missions 3 or 1 let the sonar's spin inflation follow first-year
+#: turns, where the camera is the biased one: fused first-year 0.097-0.173 % against the sonar's 0.077-0.140)
+_WINDOWS_AVERAGED = 10.0
 
 
 def _running_mean(mean: float, f: float, rate: float) -> float:
