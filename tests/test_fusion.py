@@ -752,6 +752,27 @@ def test_turning_on_the_spot_the_camera_judges_the_sonar_yaw():
     assert _builder_after(s2, c2).sonar_yaw_inflation == 1.0
 
 
+def test_a_sonar_yaw_bias_through_a_spin_inflates_it_through_the_window():
+    """Turning on the spot, the sonar reads 1 mrad too much every pair (as its claimed sd, so per
+    camera step it hides in the noise) while the camera is right: summed over the 5 s window the bias
+    stands out, the sonar's yaw is inflated, and the fused heading follows the camera."""
+    rate, rng = math.radians(20.0), np.random.default_rng(5)
+    spin = lambda a, b: se3(rot_z(rate * (b - a)), [0.0, 0.0, 0.0])  # noqa: E731
+    ss, cs = np.arange(0.041, 60.0, 0.5), np.arange(0.013, 60.0, 0.1)
+    son = [Motion(a, b, spin(a, b) @ se3(rot_z(1e-3 + rng.normal(0, 1e-3)), [0, 0, 0]), SONAR_AXES.copy(), True, 400,
+                  None, True) for a, b in zip(ss[:-1], ss[1:])]
+    son = _sonar_cov(son, np.diag([1e-6, 1e-6, 1e-6]))
+    cam = [Motion(a, b, spin(a, b) @ se3(rot_z(rng.normal(0, 5e-4)), [0, 0, 0]), ALL_AXES.copy(), True, 300,
+                  np.diag([1e-6] * 3 + [2.5e-7] * 3), True, "", {"model": "x"}) for a, b in zip(cs[:-1], cs[1:])]
+    on, per_step = _builder_after(son, cam), _builder_after(son, cam, consistency_window=0.0)
+    assert per_step.sonar_yaw_inflation < 1.5 and on.sonar_yaw_inflation > 3, (per_step.sonar_yaw_inflation, on.sonar_yaw_inflation)
+    yaw_err = lambda r: np.abs(np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
+                               - rate * (r.trajectory.stamps - r.trajectory.stamps[0])).max()
+    e = {k: yaw_err(fuse(son, cam, FusionConfig(noise="covariance", aiding={"depth": False}, consistency_window=w)))
+         for k, w in (("window", 5.0), ("per step", 0.0))}
+    assert e["window"] < 0.8 * e["per step"], e
+
+
 def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
     """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
     ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""
