@@ -87,3 +87,17 @@ def test_residual_tracks_add_the_flow_a_homography_misses():
     near = np.linalg.norm(g0 - [220, 120], axis=1) < 20
     assert np.median(err) < 0.05 and np.percentile(err, 95) < 0.15
     assert near.sum() > 5 and err[near].max() < 0.15  # the bump is followed, not smoothed away
+
+
+def test_residual_tracks_of_frames_without_a_common_view_are_empty_not_an_error():
+    d0 = np.random.default_rng(4).normal(0, 1, (240, 320)).astype(np.float32)
+    mask = np.zeros((240, 320), np.uint8)
+    a0, a1 = residual_tracks(d0, d0, np.eye(3), 0.5, mask, step=12, win=15)  # nothing counts
+    assert a0.shape == (0, 2) and a1.shape == (0, 2)
+    mask[20:-20, 20:-20] = 1
+    far = np.array([[1.0, 0, 2000.0], [0, 1, 0], [0, 0, 1]])  # the second frame would be far off to the side
+    a0, a1 = residual_tracks(d0, d0, far, 0.5, mask, step=12, win=15)
+    assert a0.shape == (0, 2) and a1.shape == (0, 2)
+    flat = np.full((240, 320), 0.5, np.float32)  # no texture: LK finds nothing it can trust
+    a0, _ = residual_tracks(flat, flat, np.eye(3), 0.5, mask, step=12, win=15)
+    assert len(a0) < 50  # below parallax_min_tracks: the refit is not tried
