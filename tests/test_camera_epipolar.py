@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 
 from icenav.camera.dense import residual_tracks
-from icenav.camera.epipolar import refine_epipolar, sampson_errors, skew
-from icenav.camera.plane import exp_so3, log_so3
+from icenav.camera.epipolar import refine_epipolar, sampson_errors
+from icenav.camera.plane import exp_so3, hat, log_so3
 
 
 def _scene(rng, n=400):
@@ -22,7 +22,7 @@ def _scene(rng, n=400):
 
 def test_sampson_errors_vanish_on_exact_correspondences_and_grow_off_the_epipolar_line():
     x0, x1, R, t = _scene(np.random.default_rng(0))
-    E = skew(t) @ R
+    E = hat(t) @ R
     assert np.abs(sampson_errors(E, x0, x1)).max() < 1e-12
     # moving a point 1e-3 across its epipolar line gives a distance of 1e-3 (first order)
     l1 = np.column_stack([x0, np.ones(len(x0))]) @ E.T  # epipolar lines in image 1

@@ -35,8 +35,9 @@ def integrate(motions: list[Motion], t_first: float, hold_velocity: bool = True,
     where a camera over rough ice drifts by degrees a minute.  With ``tilt_gain`` > 0 the heading
     advances by each motion's own yaw, as for a level vehicle: the tilt the filter holds is against the
     ice, and under sloping ice a level vehicle turning about its own vertical would otherwise be turned
-    about the slope's normal (the yaw-only missions' up camera, multi-year ice: 0.570 -> 0.342 % of the
-    rotation with the filter off, the roll and pitch then drifting)."""
+    about the slope's normal (the yaw-only missions' up camera, multi-year ice seed 1, max accumulated
+    yaw: 0.570 % of the rotation before, 0.348 with this, 0.342 with the filter off and roll and pitch
+    left to drift)."""
     poses = [np.eye(4)]
     stamps = [t_first]
     last_v = None  # (T, dt) of the last valid motion

@@ -12,11 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plane import exp_so3
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+from .plane import exp_so3, hat
 
 
 def sampson_errors(E: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
@@ -40,8 +36,9 @@ def refine_epipolar(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray
                     robust: float = 2.5) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
     """R and the direction of t (its length kept) that minimise the Sampson errors of x0 -> x1, by
     Gauss-Newton from (R, t) (rotation vector left-multiplied, t moved on its sphere), the residuals
-    weighted by Cauchy's kernel at ``robust`` robust sds (wild tracks of a moving animal, a shadow).  Returns (R, t, rms Sampson error in normalised units, 3 x 3 covariance of the
-    rotation vector (left-multiplied) from the residuals).
+    weighted by Cauchy's kernel at ``robust`` robust sds (wild tracks of a moving animal, a shadow).
+    Returns (R, t, rms Sampson error in normalised units, 3 x 3 covariance of the rotation vector
+    (left-multiplied) from the residuals).
     ``t`` must not be zero; a direction the points cannot tell (too little parallax) stays near
     where it started (least-squares minimum-norm steps)."""
     R = np.asarray(R, float).copy()
@@ -51,7 +48,7 @@ def refine_epipolar(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray
     def errors(p, u, b1, b2):
         v = u + p[3] * b1 + p[4] * b2
         v /= np.linalg.norm(v)
-        return sampson_errors(skew(v) @ exp_so3(p[:3]) @ R, x0, x1)
+        return sampson_errors(hat(v) @ exp_so3(p[:3]) @ R, x0, x1)
 
     for _ in range(iterations):
         b1, b2 = _tangent_basis(u)
@@ -73,5 +70,5 @@ def refine_epipolar(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray
     JW = J * w[:, None]
     s2 = float(np.sum((r * w) ** 2)) / max(len(r) - 5, 1)
     cov = s2 * np.linalg.pinv(JW.T @ JW)[:3, :3]
-    r = sampson_errors(skew(u) @ R, x0, x1)
+    r = sampson_errors(hat(u) @ R, x0, x1)
     return R, u * L, float(np.sqrt(np.mean(r ** 2))), cov

@@ -22,7 +22,7 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def _hat(w):
+def hat(w):
     K = np.zeros((3, 3))
     K[0, 1], K[0, 2], K[1, 2] = -w[2], w[1], -w[0]
     K[1, 0], K[2, 0], K[2, 1] = w[2], -w[1], w[0]
@@ -32,7 +32,7 @@ def _hat(w):
 @njit(cache=True, nogil=True)
 def exp_so3(w: np.ndarray) -> np.ndarray:
     th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-    K = _hat(w)
+    K = hat(w)
     if th < 1e-9:
         return np.eye(3) + K
     return np.eye(3) + np.sin(th) / th * K + (1 - np.cos(th)) / th ** 2 * (K @ K)
@@ -51,7 +51,7 @@ def log_so3(R: np.ndarray) -> np.ndarray:
 def right_jacobian_inv(phi: np.ndarray) -> np.ndarray:
     """d log(exp(phi) exp(d)) / d d at d = 0 (the inverse right Jacobian of SO(3))."""
     th = np.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
-    K = _hat(phi)
+    K = hat(phi)
     if th < 1e-6:
         return np.eye(3) + 0.5 * K + (K @ K) / 12.0
     return np.eye(3) + 0.5 * K + (1.0 / th ** 2 - (1 + np.cos(th)) / (2 * th * np.sin(th))) * (K @ K)
