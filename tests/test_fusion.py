@@ -773,6 +773,32 @@ def test_a_sonar_yaw_bias_through_a_spin_inflates_it_through_the_window():
     assert e["window"] < 0.8 * e["per step"], e
 
 
+def test_turning_on_the_spot_a_camera_whose_translation_is_off_keeps_its_rotation():
+    """Turning on the spot the camera's translation is its lever arm's swing over relief: here 3 cm
+    off every pair while it claims 1 mm, its rotation right.  The 6-dof gate would drop every step and
+    leave the noisy sonar's yaw alone; the rotation-only gate keeps the camera's rotation."""
+    son, cam, rate = _spin_streams()
+    rng = np.random.default_rng(11)
+    swung = [Motion(m.t0, m.t1, m.T @ se3(np.eye(3), [*rng.normal(0, 0.03, 2), 0.0]), m.axes, True, m.inliers,
+                    m.covariance, True, "", m.extra) for m in cam]
+    kept = "camera translation gated on a turn on the spot (rotation kept)"
+    gated = "camera gated (disagrees with sonar and motion model)"
+    on, off = _builder_after(son, swung), _builder_after(son, swung, spin_rotation_only=False)
+    assert on.dropped[kept] > 0.9 * len(cam) and on.dropped[gated] < 0.1 * on.dropped[kept]
+    assert off.dropped[kept] == 0 and off.dropped[gated] > 0.9 * len(cam)
+    assert _builder_after(son, cam).dropped[kept] == 0  # an exact camera is kept whole
+    yaw_err = lambda r: np.abs(np.unwrap([matrix_to_euler_zyx(T[:3, :3])[0] for T in r.trajectory.poses])  # noqa: E731
+                               - rate * (r.trajectory.stamps - r.trajectory.stamps[0])).max()
+    res = {k: fuse(son, swung, FusionConfig(noise="covariance", aiding={"depth": False}, spin_rotation_only=k))
+           for k in (True, False)}
+    e = {k: yaw_err(r) for k, r in res.items()}
+    assert e[True] < 0.5 * e[False], e  # max yaw error 0.043 rad against 0.141
+    # the swung translation is not taken in: where the sonar measured, the fused position stays on the spot
+    # (at the ends, where the camera alone carries the nodes, it is taken whole, gated by nothing)
+    inner = np.array([s[0] == "measured" for s in res[True].sources])
+    assert inner.sum() > 0.9 * len(inner) and np.ptp(res[True].trajectory.positions[inner, :2], axis=0).max() < 0.01
+
+
 def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
     """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
     ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""

@@ -236,6 +236,9 @@ class FusionConfig(_Model):
                                                      "sonar's yaw variance is inflated by the running mean of its "
                                                      "normalised disagreement (the camera's inflation is not learnt "
                                                      "there); 0: the sonar judges on every step")
+    spin_rotation_only: bool = Field(True, description="on a turn on the spot (spin_turn), a camera motion whose "
+                                                       "translation fails camera_gate but whose rotation passes it "
+                                                       "is kept for its rotation alone")
     camera_bias_window: float = Field(300.0, ge=0, description="s; covariance mode: three camera biases are fitted "
                                                                "against the sonar over about this long (exponential "
                                                                "forgetting) on robust pairs (t_inliers), "

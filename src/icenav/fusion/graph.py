@@ -31,7 +31,7 @@ import numpy as np
 
 from ..config import FusionConfig
 from ..core.geometry import matrix_to_euler_zyx
-from ..core.types import SONAR_AXES
+from ..core.types import MOTION_AXES, SONAR_AXES
 from .factors import (axis_prior, between6, depth_prior, gaussian, level_prior, partial_between, pose3,
                       twist_continuity, twist_prior, world_z_between)
 from .steps import Step
@@ -185,13 +185,16 @@ class GraphEmitter:
         if cam is not None and cam.axes.all():
             g.add(between6(i, j, cam.T, cam.cov, cfg.robust, cfg.robust_k))
         else:
-            if cam is not None:  # x, y, yaw only (faint ice): as the sonar's, plus the walk below
-                k = np.flatnonzero(cam.axes)
-                yaw = matrix_to_euler_zyx(cam.T[:3, :3])[0]
-                meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], 0.0, 0.0, yaw])[k]
+            measured = cam.axes if cam is not None else np.zeros(6, bool)
+            if cam is not None:  # some axes only (faint ice: x, y, yaw; a turn on the spot: the rotation)
+                k = np.flatnonzero(measured)
+                yaw, pitch, roll = matrix_to_euler_zyx(cam.T[:3, :3])
+                meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], roll, pitch, yaw])[k]
                 g.add(partial_between(i, j, k, meas, cam.cov[np.ix_(k, k)], cfg.robust, cfg.robust_k))
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
-            g.add(partial_between(i, j, WALK_AXES, [0.0, 0.0, 0.0], np.diag([cfg.heave_walk ** 2 * dt, att, att])))
+            walk = [(a, v) for a, v in zip(WALK_AXES, [cfg.heave_walk ** 2 * dt, att, att]) if not measured[MOTION_AXES.index(a)]]
+            if walk:  # the vehicle's motion model on what nothing measured
+                g.add(partial_between(i, j, [a for a, _ in walk], [0.0] * len(walk), np.diag([v for _, v in walk])))
         base = previous_estimate if previous_estimate is not None else self._init_last
         x, y, z, roll, pitch, yaw = step.initial_params()
         init = self._anchored(base.compose(gtsam.Pose3(gtsam.Rot3.Ypr(yaw, pitch, roll), np.array([x, y, z]))), step.t1)

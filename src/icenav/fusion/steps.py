@@ -471,8 +471,13 @@ class StepBuilder:
             cov = np.diag([var.translation] * 3 + [var.rotation] * 3)
             if cfg.noise == "covariance":
                 cov = cov * self._inflation  # the inlier model stands in for a missing covariance
-        if source == "measured" and not self._consistent(T, cov, sonar, dt, axes, every, spin):
-            return None
+        if source == "measured":
+            kept = self._consistent(T, cov, sonar, dt, axes, every, spin)
+            if kept is None:
+                return None
+            if not kept.all() and axes.all():
+                axes = kept
+                cov = np.where(np.outer(axes, axes), cov, 0.0)
         if cfg.camera_bias_window > 0 and cfg.noise == "covariance" and source == "measured":
             # the gate and the inflation judged the camera as it measured: the fits are learnt from
             # the same sonar, and re-weighting the corrected camera against it counted that agreement
@@ -536,7 +541,7 @@ class StepBuilder:
             self._bias[2].update(step, step * unit[1] - sd[1], float(cov[1, 1] + sonar.cov[1, 1]), lam)
 
     def _consistent(self, T: np.ndarray, cov: np.ndarray, sonar: SonarPart, dt: float, axes: np.ndarray,
-                    every: bool, spin: bool = False) -> bool:
+                    every: bool, spin: bool = False) -> np.ndarray | None:
         """Gate the camera's motion against what else is known of the step: its x, y, yaw against the
         sonar's, its z, roll and pitch against the vehicle's motion model (``heave_walk``,
         ``attitude_walk_deg``); the normalised innovation squared is chi-square with 6 dof (with
@@ -544,10 +549,12 @@ class StepBuilder:
         In covariance mode the running mean of NIS / 6 (Mehra's innovation-based adaptation)
         inflates the camera covariances that follow when the camera proves over-confident; on a turn
         on the spot (``spin``) the camera's yaw judges the sonar's instead (``spin_turn``).
-        ``every``: the camera measured all six axes."""
+        ``every``: the camera measured all six axes.  Returns the axes of the camera's motion to use
+        (``axes``, or its rotation alone on a turn on the spot whose translation fails the gate and whose
+        rotation passes it), None when it fails the gate."""
         cfg = self.cfg
         if sonar.source != "measured":
-            return True
+            return axes
         yaw, pitch, roll = matrix_to_euler_zyx(T)
         sd = sonar.d.tolist()
         e = [float(T[0, 3]) - sd[0], float(T[1, 3]) - sd[1], float(T[2, 3]), roll, pitch,
@@ -576,7 +583,7 @@ class StepBuilder:
         idx = _SIX if every else [i for i in range(6) if ax[i]]
         nis = _nis(S, e, idx)
         if nis is None:
-            return True
+            return axes
         if spin and ax[5]:
             # turning on the spot, the camera's rotation needs no height and the sonar's yaw carries the
             # relief its tilted fan sees: the same moment estimate with the roles swapped, on yaw
@@ -603,9 +610,20 @@ class StepBuilder:
             self._inflation = max(1.0, self._nis_mean, self._win_mean)
             self._camera_peak = max(self._camera_peak, self._inflation)
         if cfg.camera_gate > 0 and nis > _gate(cfg.camera_gate, len(idx)):
+            if spin and every and cfg.spin_rotation_only:
+                # turning on the spot the camera's translation is its lever arm's swing over relief
+                # (the up camera 0.4 m ahead of the turn axis: its x 3 mm off a 1 deg pair on yaw-only
+                # multi-year, claiming 0.5), while its rotation needs no height: keep the rotation when
+                # that alone is consistent (it gated 50-100 of 719 such steps there, whose sonar yaw
+                # bias then made most of the fused error)
+                rot = _ROTATION
+                nr = _nis(S, e, rot)
+                if nr is not None and nr <= _gate(cfg.camera_gate, len(rot)):
+                    self.dropped["camera translation gated on a turn on the spot (rotation kept)"] += 1
+                    return np.array([i in rot for i in range(6)])
             self.dropped["camera gated (disagrees with sonar and motion model)"] += 1
-            return False
-        return True
+            return None
+        return axes
 
     def _win_add(self, x: tuple, sign: int) -> None:
         (E, C, S, n), e, c, v, m = self._win_sums, x[1], x[2], x[3], x[4]
@@ -646,6 +664,7 @@ class StepBuilder:
 
 
 _SIX = [0, 1, 2, 3, 4, 5]
+_ROTATION = [3, 4, 5]
 
 
 #: per step: the running means of the adaptive inflation (``adaptive``) forget over ~50 steps
