@@ -60,7 +60,10 @@ def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None)
         r = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise}), nav, covariances=False)
         trajs[f"fused {noise}"] = r.trajectory
         out[f"fused-{noise}"] = dissertation_errors(r.trajectory, truth)
-        extra[f"camera gated {noise}"] = sum(v for k, v in r.dropped.items() if "gated" in k)
+        extra[f"camera gated {noise}"] = sum(v for k, v in r.dropped.items() if "gated" in k and "kept" not in k)
+        kept = sum(v for k, v in r.dropped.items() if "kept" in k)
+        if kept:
+            extra[f"camera rotation only {noise}"] = kept
         extra[f"nodes/s {noise}"] = r.nodes / r.seconds
         if isam2:
             ri = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise, "smoother": "isam2"}), nav, covariances=False)
