@@ -799,6 +799,19 @@ def test_turning_on_the_spot_a_camera_whose_translation_is_off_keeps_its_rotatio
     assert inner.sum() > 0.9 * len(inner) and np.ptp(res[True].trajectory.positions[inner, :2], axis=0).max() < 0.01
 
 
+def test_turning_on_the_spot_the_camera_bias_fits_learn_nothing():
+    """The step-scale and sideways-slip fits regress the camera's step on the sonar's: on a turn on the
+    spot the camera's step is the lever arm's swing, millimetres of noise, and 2 mm of it taught the
+    step scale +0.83 (every later step taken as 1.83 times shorter)."""
+    son, cam, _ = _spin_streams()
+    rng = np.random.default_rng(11)
+    for sd in (0.002, 0.01):
+        swung = [Motion(m.t0, m.t1, m.T @ se3(np.eye(3), [*rng.normal(0, sd, 2), 0.0]), m.axes, True, m.inliers,
+                        m.covariance, True, "", m.extra) for m in cam]
+        b = _builder_after(son, swung)
+        assert b.camera_bias == (0.0, 0.0, 0.0), (sd, b.camera_bias)
+
+
 def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
     """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
     ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""

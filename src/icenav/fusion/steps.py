@@ -489,7 +489,10 @@ class StepBuilder:
             # pass the gate carry the plane scale's and the tracks' own errors (fused x / y % with all
             # pairs against these: rectangle 0.253 / 0.081 -> 0.249 / 0.055, surge 0.096 / 0.382 ->
             # 0.097 / 0.373, s-curve 0.106 / 0.106 -> 0.104 / 0.105)
-            if sonar.source == "measured" and inliers >= cfg.t_inliers:
+            # nor on a turn on the spot: the camera's translation there is its lever arm's swing over
+            # the relief, and a step length of millimetres regressed on it learnt a step scale of +0.83
+            # from 2 mm of swing (turning at 20 deg/s, sonar on the spot)
+            if sonar.source == "measured" and inliers >= cfg.t_inliers and not spin:
                 self._bias_update(raw, cov, sonar, dt)
         return CameraPart(T, cov, source, scale, inliers, str(m.extra.get("model", "")), axes.copy())
 
