@@ -1064,3 +1064,16 @@ def test_levenberg_marquardt_falls_back_to_damping_when_the_undamped_system_is_s
     res, _ = levenberg_marquardt(g, v)
     assert np.allclose(res.atPose3(0).translation(), [1.0, 2.0, 3.0], atol=1e-6)
     assert np.allclose(res.atPose3(1).translation(), [4.0, 5.0, 6.0], atol=1e-6)
+
+
+def test_the_gate_of_fewer_axes_has_the_six_axis_gates_tail_probability():
+    """The closed-form chi-square tail and its inverse against scipy's, 1 to 6 dof."""
+    from scipy.stats import chi2
+
+    from icenav.fusion.steps import _chi2_sf, _gate
+
+    for dof in range(1, 7):
+        for x in (0.01, 0.5, 3.0, 12.59, 30.0, 80.0):
+            assert _chi2_sf(x, dof) == pytest.approx(chi2.sf(x, dof), rel=1e-12)
+        for g in (5.0, 12.59, 22.46):
+            assert _gate(g, dof) == pytest.approx(chi2.isf(chi2.sf(g, 6), dof), rel=1e-10)

@@ -24,6 +24,7 @@ covered it, or once the camera is ``max_wait`` seconds ahead of a silent sonar. 
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -717,13 +718,39 @@ def _nis(S: list, e: list, idx: list) -> float | None:
     return sum(v * v for v in y)
 
 
+def _chi2_sf(x: float, dof: int) -> float:
+    """Chi-square survival function of integer ``dof`` in closed form (Abramowitz & Stegun 26.4.4-5):
+    even dof a Poisson sum, odd dof erfc plus a series (scipy.stats, imported for it, cost 0.9 s at the
+    first partial gate of a process)."""
+    h = 0.5 * x
+    if dof % 2 == 0:
+        term, total = 1.0, 1.0
+        for i in range(1, dof // 2):
+            term *= h / i
+            total += term
+        return math.exp(-h) * total
+    term = math.sqrt(h) * 2.0 / math.sqrt(math.pi)  # (x/2)^(1/2) / Gamma(3/2)
+    total = 0.0
+    for i in range(1, (dof + 1) // 2):
+        total += term
+        term *= h / (i + 0.5)
+    return math.erfc(math.sqrt(h)) + math.exp(-h) * total
+
+
+@functools.lru_cache(maxsize=64)
 def _gate(gate6: float, dof: int) -> float:
-    """The chi-square threshold of ``dof`` degrees of freedom with the tail probability ``gate6`` has with 6."""
+    """The chi-square threshold of ``dof`` degrees of freedom with the tail probability ``gate6`` has with 6
+    (by bisection on the closed-form tail; cached, asked per camera step)."""
     if dof == 6:
         return gate6
-    from scipy.stats import chi2
-
-    return float(chi2.isf(chi2.sf(gate6, 6), dof))
+    p = _chi2_sf(gate6, 6)
+    lo, hi = 0.0, gate6 + 10.0
+    while _chi2_sf(hi, dof) > p:
+        hi *= 2.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _chi2_sf(mid, dof) > p else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 def _scaled_motion(T: np.ndarray, f: float) -> np.ndarray:
