@@ -812,6 +812,42 @@ def test_turning_on_the_spot_the_camera_bias_fits_learn_nothing():
         assert b.camera_bias == (0.0, 0.0, 0.0), (sd, b.camera_bias)
 
 
+def test_a_second_turn_on_the_spot_judges_the_sonar_on_its_own_innovations():
+    """The spin's window of summed yaw innovations restarts when the vehicle moves on: a second spin
+    after a straight leg is judged on its own steps, not on the first spin's (as the camera's window
+    restarts at a turn)."""
+    from icenav.fusion.steps import StepBuilder
+
+    legs = [(0.0, 10.0, 0.0, math.radians(20.0)), (10.0, 20.0, 0.5, 0.0), (20.0, 30.0, 0.0, math.radians(20.0))]
+
+    def rel(a, b):  # body motion a -> b: each leg a constant forward speed and yaw rate
+        T = np.eye(4)
+        for lo, hi, v, w in legs:
+            dt = max(0.0, min(b, hi) - max(a, lo))
+            if dt > 0:
+                T = T @ se3(rot_z(w * dt), [v * dt, 0.0, 0.0])
+        return T
+
+    rng = np.random.default_rng(5)
+    ss, cs = np.arange(0.041, 30.0, 0.5), np.arange(0.013, 30.0, 0.1)
+    son = _sonar_cov([Motion(a, b, rel(a, b) @ se3(rot_z(rng.normal(0, 2e-3)), [0, 0, 0]), SONAR_AXES.copy(), True,
+                             400, None, True) for a, b in zip(ss[:-1], ss[1:])], np.diag([1e-6, 1e-6, 1e-6]))
+    cam = [Motion(a, b, rel(a, b), ALL_AXES.copy(), True, 300, np.diag([1e-6] * 3 + [2.5e-7] * 3), True, "",
+                  {"model": "x"}) for a, b in zip(cs[:-1], cs[1:])]
+    until = 21.5  # 1.5 s into the second spin
+    b = StepBuilder(FusionConfig(noise="covariance"))
+    for m in son:
+        if m.t1 <= until:
+            b.add_sonar(m)
+    for m in cam:
+        if m.t1 <= until:
+            b.add_camera(m)
+    b.steps(final=True)
+    w = b._spin_window
+    assert w is not None and len(w) > 5
+    assert w[-1][0] - w[0][0] < 1.6  # only the second spin's steps (the first spun 10 s)
+
+
 def _piecewise_streams(duration=120.0, per_m=0.0, turn_scale=0.0):
     """Sonar (2 Hz) exact and camera (10 Hz) whose yaw is off by ``per_m`` rad per metre travelled and
     ``turn_scale`` of the turn, over a path of 10 s legs alternating straight and turning."""

@@ -599,6 +599,7 @@ class StepBuilder:
             self._window.clear()  # the sums over the window restart after the turn
             self._win_sums = []
         elif cfg.noise == "covariance" and cfg.adaptive and not spin:
+            self._spin_window = None  # and the spin's sums restart at the next turn on the spot
             # moment estimate of the camera's variance scale on the axes the sonar shares:
             # e_k^2 ~ f * cam_kk + sonar_kk, with cam_kk the camera's own (uninflated) variance;
             # an axis the camera did not measure tells nothing of its variance (zeros, not counted)
