@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
@@ -52,9 +53,33 @@ def config_of(name: str, distance_scale: float = 1.0):
     return cfg
 
 
+@contextmanager
+def _exclusive(path: Path):
+    """Hold an exclusive lock on ``path`` (made if missing): two benchmark processes preparing the same
+    scenario used to read each other's partial odometry and clobber each other's ``.partial`` files; the
+    second now waits and then finds the work done."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock, as before
+            yield
+            return
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 def prepare(name: str, data: Path = DATA, distance_scale: float = 1.0, log=print) -> tuple[Path, Path]:
     """(dataset folder, run folder with odometry/ for both sensors) of one scenario."""
     tag = f"{name}-x{distance_scale:g}"
+    with _exclusive(data / "locks" / f"{tag}.lock"):
+        return _prepare(name, tag, data, distance_scale, log)
+
+
+def _prepare(name: str, tag: str, data: Path, distance_scale: float, log) -> tuple[Path, Path]:
     ds_path, run = data / tag, data / "runs" / tag
     if not (ds_path / "dataset.yaml").exists():
         t = time.perf_counter()
