@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 
 from icenav.camera.dense import residual_tracks
-from icenav.camera.epipolar import refine_epipolar, sampson_errors
+from icenav.camera.epipolar import refine_epipolar, sampson_errors, sampson_jacobian
 from icenav.camera.plane import exp_so3, hat, log_so3
 
 
@@ -101,3 +101,19 @@ def test_residual_tracks_of_frames_without_a_common_view_are_empty_not_an_error(
     flat = np.full((240, 320), 0.5, np.float32)  # no texture: LK finds nothing it can trust
     a0, _ = residual_tracks(flat, flat, np.eye(3), 0.5, mask, step=12, win=15)
     assert len(a0) < 50  # below parallax_min_tracks: the refit is not tried
+
+
+def test_sampson_jacobian_matches_finite_differences():
+    """The analytic derivatives of the Sampson errors along directions of E against central
+    differences, on noisy correspondences (non-zero errors, so both terms of the quotient count)."""
+    rng = np.random.default_rng(4)
+    x0, x1, R, t = _scene(rng)
+    x1 = x1 + rng.normal(0, 1e-3, x1.shape)
+    E = hat(t / np.linalg.norm(t)) @ R
+    dEs = [rng.normal(size=(3, 3)) for _ in range(4)]
+    r, J = sampson_jacobian(E, dEs, x0, x1)
+    assert np.allclose(r, sampson_errors(E, x0, x1), rtol=1e-12, atol=1e-15)
+    h = 1e-6
+    for k, dE in enumerate(dEs):
+        num = (sampson_errors(E + h * dE, x0, x1) - sampson_errors(E - h * dE, x0, x1)) / (2 * h)
+        assert np.allclose(J[:, k], num, rtol=1e-5, atol=1e-9 * np.abs(num).max())

@@ -25,11 +25,38 @@ def sampson_errors(E: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     return r / np.sqrt(Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30)
 
 
+def sampson_jacobian(E: np.ndarray, dEs: list[np.ndarray], x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sampson errors of ``E`` (as :func:`sampson_errors`) and their derivatives (N x len(dEs)) along
+    the directions ``dEs`` of E: with ``n = x1^T E x0`` and ``D`` the squared norm of the first two
+    entries of ``E x0`` and ``E^T x1``, ``dr = dn / sqrt(D) - n dD / (2 D^1.5)``."""
+    return _sampson_jacobian(E, dEs, _homogeneous(x0), _homogeneous(x1))
+
+
+def _homogeneous(x: np.ndarray) -> np.ndarray:
+    return np.column_stack([x, np.ones(len(x))])
+
+
+def _sampson_jacobian(E, dEs, X0, X1):
+    Ex0, Etx1 = X0 @ E.T, X1 @ E
+    n = np.einsum("ij,ij->i", X1, Ex0)
+    D = Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30
+    sD = np.sqrt(D)
+    J = np.empty((len(X0), len(dEs)))
+    for k, dE in enumerate(dEs):
+        dEx0, dEtx1 = X0 @ dE.T, X1 @ dE
+        dn = np.einsum("ij,ij->i", X1, dEx0)
+        dD = 2.0 * (Ex0[:, 0] * dEx0[:, 0] + Ex0[:, 1] * dEx0[:, 1] + Etx1[:, 0] * dEtx1[:, 0] + Etx1[:, 1] * dEtx1[:, 1])
+        J[:, k] = dn / sD - n * dD / (2.0 * D * sD)
+    return n / sD, J
+
+
 def _tangent_basis(t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.array([1.0, 0.0, 0.0]) if abs(t[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    b1 = np.cross(t, a)
+    """Two unit vectors orthogonal to the unit ``t`` and to each other (3-vector crosses written out:
+    ``np.cross`` cost a fifth of a refit)."""
+    x, y, z = (float(v) for v in t)
+    b1 = np.array([0.0, z, -y]) if abs(x) < 0.9 else np.array([-z, 0.0, x])  # t x e_x, or t x e_y
     b1 /= np.linalg.norm(b1)
-    return b1, np.cross(t, b1)
+    return b1, np.array([y * b1[2] - z * b1[1], z * b1[0] - x * b1[2], x * b1[1] - y * b1[0]])
 
 
 def refine_epipolar(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray, iterations: int = 10,
@@ -45,19 +72,14 @@ def refine_epipolar(R: np.ndarray, t: np.ndarray, x0: np.ndarray, x1: np.ndarray
     L = float(np.linalg.norm(t))
     u = np.asarray(t, float) / L
 
-    def errors(p, u, b1, b2):
-        v = u + p[3] * b1 + p[4] * b2
-        v /= np.linalg.norm(v)
-        return sampson_errors(hat(v) @ exp_so3(p[:3]) @ R, x0, x1)
-
+    X0, X1 = _homogeneous(x0), _homogeneous(x1)
     for _ in range(iterations):
         b1, b2 = _tangent_basis(u)
-        r = errors(np.zeros(5), u, b1, b2)
-        J = np.empty((len(r), 5))
-        for k in range(5):
-            d = np.zeros(5)
-            d[k] = 1e-7
-            J[:, k] = (errors(d, u, b1, b2) - r) / 1e-7
+        # E = [v]x exp(w) R with v = (u + p3 b1 + p4 b2) / |.|: at the current estimate dE/dw_k =
+        # [u]x [e_k]x R, and dE/dp = [b]x R (b is orthogonal to u, so the normalisation has no first-order term)
+        U = hat(u)
+        dEs = [U @ hat(e) @ R for e in np.eye(3)] + [hat(b1) @ R, hat(b2) @ R]
+        r, J = _sampson_jacobian(U @ R, dEs, X0, X1)
         s = 1.4826 * np.median(np.abs(r)) + 1e-15
         w = 1.0 / np.sqrt(1.0 + (r / (robust * s)) ** 2)  # Cauchy
         step = np.linalg.lstsq(J * w[:, None], -r * w, rcond=None)[0]
