@@ -244,10 +244,14 @@ def test_plane_model_normal_equations_match_central_differences():
     rng = np.random.default_rng(7)
     X0 = np.column_stack([rng.normal(0, 0.4, (40, 2)), np.ones(40)])
     n = np.array([0.05, -0.1, -1.0]) / np.linalg.norm([0.05, -0.1, -1.0])
+    T_bc = se3(exp_so3(np.array([0.3, -1.2, 0.4])), [0.4, 0.05, -0.1])  # the body prior: sway and heave
     model = _Model(X0, rng.normal(0, 0.4, (40, 2)), n, 2.5, np.radians(5), 1e-3,
-                   np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1))
+                   np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1), (T_bc, np.eye(3)[1:], 0.01))
     R, t, tilt = exp_so3(np.array([0.02, -0.03, 0.3])), np.array([0.1, -0.05, 0.02]), np.array([0.01, -0.02])
     A, g = model.normal_equations(R, t, tilt)
+    # the body translation the prior holds is the body motion's (as CameraOdometry._to_body makes it)
+    Tb = T_bc @ np.linalg.inv(se3(R, t)) @ np.linalg.inv(T_bc)
+    np.testing.assert_allclose(model.residual(R, t, tilt)[-2:], model.ws * Tb[1:3, 3], rtol=1e-12)
     h = 1e-6
     J = np.empty((len(model.residual(R, t, tilt)), 8))
     for k in range(8):
@@ -295,6 +299,36 @@ def test_level_prior_separates_a_small_surge_from_a_pitch():
     assert lev[:, 0].mean() < 0.2 * free[:, 0].mean()  # pitch error
     assert lev[:, 1].mean() < 0.5 * free[:, 1].mean()  # surge error
     assert lev[:, 1].mean() < 0.002  # 2 mm of a 5 cm step
+
+
+def test_sway_prior_separates_a_forward_cameras_yaw_from_a_sway():
+    """Analytic scene: a forward camera (0.4 m ahead of the body origin) over level ice 2.5 m up, points
+    6-30 m ahead, a 5 cm surge with a 0.3 deg turn, tracks with 0.7 px noise.  On grazing ice a sway and
+    a yaw move the image alike; with a 5 mm prior on the body's sway the fit puts the motion in the
+    turn (truth: no sway): sway rms 3.2 -> 1.0 mm, yaw rms 14 -> 11 mdeg."""
+    from icenav.camera.plane import fit_plane_motion
+
+    rng = np.random.default_rng(3)
+    spec = camera_spec(CameraConfig(id="fwd", tilt_deg=0))
+    T_bc, f = spec.T_body_sensor, spec.intrinsics.fx
+    R_bc, p_bc = T_bc[:3, :3], T_bc[:3, 3]
+    n_c = R_bc.T @ np.array([0.0, 0.0, -1.0])
+    T = se3(euler_zyx_to_matrix(np.radians(0.3), 0.0, 0.0), [0.05, 0.0, 0.0])
+    T_c1_c0 = np.linalg.inv(np.linalg.inv(T_bc) @ T @ T_bc)
+    errs = {"free": [], "sway": []}
+    for _ in range(20):
+        P = np.column_stack([rng.uniform(6, 30, 150), rng.uniform(-8, 8, 150), np.full(150, -2.5)])
+        X0 = (P - p_bc) @ R_bc
+        X1 = X0 @ T_c1_c0[:3, :3].T + T_c1_c0[:3, 3]
+        x0, x1 = X0[:, :2] / X0[:, 2:3], X1[:, :2] / X1[:, 2:3] + rng.normal(0, 0.7 / f, (150, 2))
+        d = float(X0[0] @ n_c)
+        for name, kw in (("free", {}), ("sway", dict(body_prior=(T_bc, np.array([[0.0, 1.0, 0.0]]), 0.005)))):
+            fit = fit_plane_motion(x0, x1, n_c, d, [(np.eye(3), np.zeros(3))], np.radians(5), 1 / f, **kw)
+            Tb = T_bc @ np.linalg.inv(se3(fit.R, fit.t)) @ np.linalg.inv(T_bc)
+            errs[name].append((np.degrees(matrix_to_euler_zyx(Tb[:3, :3])[0]) - 0.3, Tb[1, 3]))
+    rms = {k: np.sqrt((np.array(v) ** 2).mean(axis=0)) for k, v in errs.items()}
+    assert rms["sway"][1] < 0.5 * rms["free"][1]
+    assert rms["sway"][0] < 0.9 * rms["free"][0]
 
 
 @pytest.mark.parametrize("ice,min_ratio,faint", [("first-year", 0.6, True), ("multi-year", 0.9, False)])

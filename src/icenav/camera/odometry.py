@@ -135,6 +135,10 @@ class CameraOdometryParams:
     #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
+    #: m/s: prior on the vehicle's sideways (body y) speed in the plane fit (0: none).  On a forward
+    #: camera's grazing ice the plane trades yaw for sway on every pair; a vehicle does not slide sideways
+    #: faster than the current drifts it
+    sway_rate: float = 0.0
     flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
     #: features and tracks on the frame resized by this factor (area average); every length here is in
     #: pixels of the full frame (win and min_distance are scaled with the frame)
@@ -996,9 +1000,10 @@ class CameraOdometry:
         level = None
         if p.level_rate_deg > 0:
             level = (self.T_bc[:3, :3].T @ np.eye(3)[:, :2]).T  # body x (roll) and y (pitch) axes, camera frame
+        body = (self.T_bc, np.array([[0.0, 1.0, 0.0]]), p.sway_rate * max(t1 - t0, 1e-3)) if p.sway_rate > 0 else None
         fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
                                np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None,
-                               pure_rotation=start is None)
+                               pure_rotation=start is None, body_prior=body)
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")

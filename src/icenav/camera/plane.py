@@ -212,21 +212,32 @@ def _unit_normal(n, e1, e2, tilt):
 
 
 @njit(cache=True, nogil=True)
-def _residual(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt):
-    """Transfer residuals (2N), the tilt prior (2) and the level prior (rows of ``L``)."""
+def _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
+    """Transfer residuals (2N), the tilt prior (2), the level prior (rows of ``L``) and the body
+    translation prior (rows of ``S``)."""
     m, _ = _unit_normal(n, e1, e2, tilt)
     rt = _transfer(X0, x1, R + np.outer(t, m) / d)
     k = 2 * X0.shape[0]
-    r = np.empty(k + 2 + L.shape[0])
+    r = np.empty(k + 2 + L.shape[0] + S.shape[0])
     r[:k] = rt
     r[k], r[k + 1] = w * tilt[0], w * tilt[1]
     if L.shape[0]:
-        r[k + 2:] = wl * (L @ log_so3(R))
+        r[k + 2:k + 2 + L.shape[0]] = wl * (L @ log_so3(R))
+    if S.shape[0]:
+        r[k + 2 + L.shape[0]:] = ws * (S @ _body_translation(Rbc, pbc, R, t))
     return r
 
 
 @njit(cache=True, nogil=True)
-def _equations(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt):
+def _body_translation(Rbc, pbc, R, t):
+    """The body's translation T_b0_b1 of a camera point map ``X1 = R X0 + t`` (camera ``T_body_camera``
+    = (Rbc, pbc)): ``pbc - Rbc R^T Rbc^T pbc - Rbc R^T t``."""
+    Rt = R.T
+    return pbc - Rbc @ (Rt @ (Rbc.T @ pbc)) - Rbc @ (Rt @ t)
+
+
+@njit(cache=True, nogil=True)
+def _equations(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
     """J^T J and J^T r of all residuals (transfer and priors) at (R, t, tilt); J is the derivative with
     respect to (rotation vector right-multiplied on R, t, tilt)."""
     m, dm = _unit_normal(n, e1, e2, tilt)
@@ -239,20 +250,30 @@ def _equations(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt):
         J = (wl * L) @ right_jacobian_inv(phi)
         A[:3, :3] += J.T @ J
         g[:3] += J.T @ (wl * (L @ phi))
+    if S.shape[0]:
+        # d t_b / d(rotation right-multiplied) = -Rbc [q]x with q = R^T (Rbc^T pbc + t); d t_b / dt = -Rbc R^T
+        q = R.T @ (Rbc.T @ pbc + t)
+        Jb = np.zeros((3, 6))
+        Jb[:, :3] = -Rbc @ hat(q)
+        Jb[:, 3:] = -Rbc @ R.T
+        Js = (ws * S) @ Jb
+        rs = ws * (S @ _body_translation(Rbc, pbc, R, t))
+        A[:6, :6] += Js.T @ Js
+        g[:6] += Js.T @ rs
     return A, g
 
 
 @njit(cache=True, nogil=True)
-def _refine(X0, x1, n, e1, e2, d, w, L, wl, R, t, iterations):
+def _refine(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, iterations):
     """Levenberg-Marquardt from (R, t) and no tilt; returns (R, t, tilt, cost, J^T J, iterations)."""
     tilt = np.zeros(2)
-    r = _residual(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt)
+    r = _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
     cost = np.sum(r * r)
     lam = 1e-6
     A = np.zeros((8, 8))
     it = 0
     for it in range(1, iterations + 1):
-        A, g = _equations(X0, x1, n, e1, e2, d, w, L, wl, R, t, tilt)
+        A, g = _equations(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
         damp = np.diag(np.diag(A) + 1e-12)
         while True:
             try:
@@ -260,7 +281,7 @@ def _refine(X0, x1, n, e1, e2, d, w, L, wl, R, t, iterations):
             except Exception:  # singular or not finite
                 return R, t, tilt, cost, A, it
             R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
-            r2 = _residual(X0, x1, n, e1, e2, d, w, L, wl, R2, t2, tilt2)
+            r2 = _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R2, t2, tilt2)
             c2 = np.sum(r2 * r2)
             if c2 <= cost:
                 break
@@ -278,7 +299,7 @@ def _refine(X0, x1, n, e1, e2, d, w, L, wl, R, t, iterations):
 class _Model:
     """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
 
-    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None):
+    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None, body=None):
         self.X0, self.x1, self.n, self.d = np.ascontiguousarray(X0, float), np.ascontiguousarray(x1, float), n, d
         self.e1, self.e2 = _basis(n)
         self.w = prior_unit / tilt_sigma
@@ -286,10 +307,18 @@ class _Model:
         level = level_axes is not None and bool(level_sigma)
         self.level_axes = np.ascontiguousarray(level_axes, float) if level else np.zeros((0, 3))
         self.wl = prior_unit / level_sigma if level else 0.0
+        # optional prior on the body's translation along body axes (rows of S), sd sigma (m): (T_body_camera, S, sigma)
+        if body is not None and body[2]:
+            T_bc, S, sigma = body
+            self.Rbc, self.pbc = np.ascontiguousarray(T_bc[:3, :3], float), np.ascontiguousarray(T_bc[:3, 3], float)
+            self.S, self.ws = np.ascontiguousarray(S, float).reshape(-1, 3), prior_unit / sigma
+        else:
+            self.Rbc, self.pbc, self.S, self.ws = np.eye(3), np.zeros(3), np.zeros((0, 3)), 0.0
 
     @property
     def args(self):
-        return self.X0, self.x1, self.n, self.e1, self.e2, float(self.d), float(self.w), self.level_axes, float(self.wl)
+        return (self.X0, self.x1, self.n, self.e1, self.e2, float(self.d), float(self.w), self.level_axes, float(self.wl),
+                self.S, float(self.ws), self.Rbc, self.pbc)
 
     def normal(self, tilt):
         return _unit_normal(self.n, self.e1, self.e2, np.asarray(tilt, float))[0]
@@ -310,16 +339,19 @@ class _Model:
 
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
                      tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3, level_axes: np.ndarray | None = None,
-                     level_sigma: float | None = None, pure_rotation: bool = True) -> PlaneFit:
+                     level_sigma: float | None = None, pure_rotation: bool = True,
+                     body_prior: tuple[np.ndarray, np.ndarray, float] | None = None) -> PlaneFit:
     """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0,
     whose normal may tilt by about ``tilt_sigma`` (rad); ``pixel``: one pixel in normalised units
     (1 / focal length), the scale of the priors.  ``starts``: initial (R, t) guesses; the pure
     rotation is tried too unless ``pure_rotation`` is False.  ``level_axes`` (2 x 3, camera frame) and ``level_sigma`` (rad): a
     prior holding the rotation about those axes (the vehicle's roll and pitch) near zero, which
-    separates a small pitch from a small surge (they move the image alike)."""
+    separates a small pitch from a small surge (they move the image alike).  ``body_prior``
+    (T_body_camera, k x 3 body axes, sigma in m): a prior holding the body's translation along those axes
+    (sway, heave) near zero, which separates a yaw from a sway on grazing ice (a forward camera)."""
     X0 = np.column_stack([x0, np.ones(len(x0))])
     n = np.asarray(n, float) / np.linalg.norm(n)
-    model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma)
+    model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma, body_prior)
     best = None
     tried = list(starts) + ([(starts[0][0] if starts else np.eye(3), np.zeros(3))] if pure_rotation or not starts else [])
     for R0, t0 in tried:
