@@ -794,18 +794,18 @@ def test_rotation_model_auto_is_on_for_cameras_looking_less_than_45_deg_up():
         _rotation_model_on("sometimes", np.eye(3))
 
 
-def test_sway_rate_auto_holds_a_forward_cameras_sway_and_leaves_an_up_cameras_fit_free():
-    from icenav.camera.odometry import FORWARD_SWAY_RATE, _sway_rate
+def test_sway_heave_rate_auto_holds_a_forward_cameras_sway_and_leaves_an_up_cameras_fit_free():
+    from icenav.camera.odometry import FORWARD_SWAY_HEAVE_RATE, _sway_heave_rate
     from icenav.config import CameraOdometryConfig
 
-    assert _sway_rate(None, rotation_body_camera(0.0)) == FORWARD_SWAY_RATE
-    assert _sway_rate(None, rotation_body_camera(np.pi / 2)) == 0.0
-    assert _sway_rate(0.05, rotation_body_camera(np.pi / 2)) == 0.05 and _sway_rate(0.0, rotation_body_camera(0.0)) == 0.0
-    with pytest.raises(ConfigError, match="sway_rate -1"):
-        _sway_rate(-1.0, np.eye(3))
-    with pytest.raises(ValueError, match="sway_rate"):
-        CameraOdometryConfig(sway_rate=-0.1)
-    assert CameraOdometryConfig().params()["sway_rate"] is None
+    assert _sway_heave_rate(None, rotation_body_camera(0.0)) == FORWARD_SWAY_HEAVE_RATE
+    assert _sway_heave_rate(None, rotation_body_camera(np.pi / 2)) == 0.0
+    assert _sway_heave_rate(0.05, rotation_body_camera(np.pi / 2)) == 0.05 and _sway_heave_rate(0.0, rotation_body_camera(0.0)) == 0.0
+    with pytest.raises(ConfigError, match="sway_heave_rate -1"):
+        _sway_heave_rate(-1.0, np.eye(3))
+    with pytest.raises(ValueError, match="sway_heave_rate"):
+        CameraOdometryConfig(sway_heave_rate=-0.1)
+    assert CameraOdometryConfig().params()["sway_heave_rate"] is None
 
 
 def test_a_keyframe_keeps_only_the_features_its_first_pair_tracked(fwd):

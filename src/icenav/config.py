@@ -472,16 +472,17 @@ class CameraOdometryConfig(_Model):
         "auto", description="fit a pair as a turn on the spot where its tracks show no translation (GRIC, 3 against "
                             "8 parameters).  auto: for a camera looking less than 45 deg up (a forward camera: its far "
                             "ice lets the plane trade yaw for sway), not for an up camera")
-    sway_rate: float | None = Field(
-        None, ge=0, description="m/s: prior on the vehicle's sideways speed in the plane fit (0: none).  None (auto): "
-                                "0.02 for a camera looking less than 45 deg up (forward s-curve camera alone: yaw 12.9 "
-                                "-> 8.4 % of rotation, metric x / y 44 / 34 -> 19 / 18 %), none for an up camera")
+    sway_heave_rate: float | None = Field(
+        None, ge=0, description="m/s: prior on the vehicle's sideways and vertical speed (sway, heave) in the plane "
+                                "fit (0: none).  None (auto): 0.02 for a camera looking less than 45 deg up (forward "
+                                "s-curve camera alone: yaw 12.9 -> 6.7 % of rotation, metric x / y 44 / 34 -> 13 / 11 %), "
+                                "none for an up camera")
 
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
         return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine,
                 "faint": self.faint, "faint_model": self.faint_model, "rotation_model": self.rotation_model,
-                "parallax_refit": self.parallax_refit, "sway_rate": self.sway_rate}
+                "parallax_refit": self.parallax_refit, "sway_heave_rate": self.sway_heave_rate}
 
 
 def _streaming_fusion() -> "FusionConfig":

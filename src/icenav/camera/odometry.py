@@ -135,11 +135,12 @@ class CameraOdometryParams:
     #: deg/s: prior on the vehicle's roll and pitch rate in the plane fit (0: none).  Between two frames
     #: a small pitch and a small surge move the image alike; a passively stable vehicle barely pitches
     level_rate_deg: float = 0.5
-    #: m/s: prior on the vehicle's sideways (body y) speed in the plane fit (0: none; None: auto,
-    #: ``FORWARD_SWAY_RATE`` for a camera looking less than ``ROTATION_MODEL_ELEVATION_DEG`` up, none for
-    #: an up camera, whose plane fit is well posed).  On a forward camera's grazing ice the plane trades
-    #: yaw for sway on every pair; a vehicle does not slide sideways faster than a current drifts it
-    sway_rate: float | None = None
+    #: m/s: prior on the vehicle's sideways and vertical speed (body y and z: sway and heave) in the plane
+    #: fit (0: none; None: auto, ``FORWARD_SWAY_HEAVE_RATE`` for a camera looking less than
+    #: ``ROTATION_MODEL_ELEVATION_DEG`` up, none for an up camera, whose plane fit is well posed).  On a
+    #: forward camera's grazing ice the plane trades yaw for sway on every pair; a vehicle does not
+    #: slide sideways faster than a current drifts it, nor change depth faster than it dives
+    sway_heave_rate: float | None = None
     flatten_sigma: float = 20.0  # px: divide each frame by its own blur of this width before CLAHE (0: off)
     #: features and tracks on the frame resized by this factor (area average); every length here is in
     #: pixels of the full frame (win and min_distance are scaled with the frame)
@@ -323,14 +324,15 @@ def rejected(t0, t1, why, n=0, model=""):
 ROTATION_MODEL_ELEVATION_DEG = 45.0
 
 
-#: m/s, ``sway_rate`` auto for a forward camera.  Measured 2026-12-25 (benchmarks/camera_reference.py
-#: --set sway_rate=R, forward camera alone, max accumulated yaw % of rotation), off / 0.01 / 0.02 / 0.05:
-#: yaw-only platelet 0.618 / 0.302 / 0.272 / 0.432, multi-year 0.141 / - / 0.185 / 0.114, frazil 0.188 /
-#: - / 0.127 / 0.188, first-year 20.50 / - / 4.84 / - (valid pairs 86.8 -> 62.2 %); s-curve 377 m 12.95 / -
-#: / 8.41 / 10.03 (metric x / y 44.0 / 33.6 -> 19.3 / 18.1 with 0.02; valid pairs 96.3 -> 91.9 %).  The
-#: plane's rms gate (``plane_rms_px``) rejects more pairs once they may not slide: their tracks are
-#: bridged instead of taken as a yaw.
-FORWARD_SWAY_RATE = 0.02
+#: m/s, ``sway_heave_rate`` auto for a forward camera.  Measured 2026-12-25 (benchmarks/camera_reference.py
+#: --set sway_heave_rate=R, forward camera alone, max accumulated yaw % of rotation; ice first-year /
+#: multi-year / platelet / frazil): off 20.50 / 0.141 / 0.618 / 0.188, s-curve 377 m 12.95 (metric x / y
+#: 44.0 / 33.6 % of distance); 0.02 on sway and heave 8.59 / 0.174 / 0.248 / 0.128, s-curve 6.67 (12.8 /
+#: 11.5).  Sway alone: 0.02 4.84 / 0.185 / 0.272 / 0.127, s-curve 8.41 (19.3 / 18.1); 0.05 - / 0.114 /
+#: 0.432 / 0.188, s-curve 10.03; 0.01 platelet 0.302.  The plane's rms gate (``plane_rms_px``) rejects
+#: more pairs once they may not slide (their tracks are bridged instead of taken as a yaw): valid pairs
+#: first-year 86.8 -> 48.8 %, s-curve 96.3 -> 90.3 %.
+FORWARD_SWAY_HEAVE_RATE = 0.02
 
 
 def _looks_forward(R_body_camera: np.ndarray) -> bool:
@@ -339,12 +341,12 @@ def _looks_forward(R_body_camera: np.ndarray) -> bool:
     return float(np.degrees(np.arcsin(np.clip(-axis[2], -1.0, 1.0)))) < ROTATION_MODEL_ELEVATION_DEG
 
 
-def _sway_rate(setting: float | None, R_body_camera: np.ndarray) -> float:
-    """The plane fit's sway prior (m/s, 0: none) of ``sway_rate`` (None: auto)."""
+def _sway_heave_rate(setting: float | None, R_body_camera: np.ndarray) -> float:
+    """The plane fit's sway and heave prior (m/s, 0: none) of ``sway_heave_rate`` (None: auto)."""
     if setting is None:
-        return FORWARD_SWAY_RATE if _looks_forward(R_body_camera) else 0.0
+        return FORWARD_SWAY_HEAVE_RATE if _looks_forward(R_body_camera) else 0.0
     if setting < 0:
-        raise ConfigError(f"camera sway_rate {setting!r}: expected a speed >= 0 (m/s), or none for auto")
+        raise ConfigError(f"camera sway_heave_rate {setting!r}: expected a speed >= 0 (m/s), or none for auto")
     return float(setting)
 
 
@@ -384,7 +386,7 @@ class CameraOdometry:
             static_mask = cv2.resize(static_mask, None, fx=self.p.image_scale, fy=self.p.image_scale, interpolation=cv2.INTER_NEAREST)
         self.mask = static_mask
         self._turns = _rotation_model_on(self.p.rotation_model, self.T_bc[:3, :3])
-        self._sway = _sway_rate(self.p.sway_rate, self.T_bc[:3, :3])
+        self._sway_heave = _sway_heave_rate(self.p.sway_heave_rate, self.T_bc[:3, :3])
         sc = self.p.image_scale
         self._win = max(5, int(round(self.p.win * sc)) | 1)  # in the resized frame
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
@@ -1026,7 +1028,7 @@ class CameraOdometry:
         level = None
         if p.level_rate_deg > 0:
             level = (self.T_bc[:3, :3].T @ np.eye(3)[:, :2]).T  # body x (roll) and y (pitch) axes, camera frame
-        body = (self.T_bc, np.array([[0.0, 1.0, 0.0]]), self._sway * max(t1 - t0, 1e-3)) if self._sway > 0 else None
+        body = (self.T_bc, np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), self._sway_heave * max(t1 - t0, 1e-3)) if self._sway_heave > 0 else None
         fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
                                np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None,
                                pure_rotation=start is None, body_prior=body)
