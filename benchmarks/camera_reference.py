@@ -34,7 +34,7 @@ for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import cv2  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
-from fusion_data import config_of  # noqa: E402
+from fusion_data import config_of, exclusive  # noqa: E402
 
 from icenav.config import RunConfig, parse_assignments  # noqa: E402
 from icenav.evaluation.metrics import dissertation_errors, with_true_step_length  # noqa: E402
@@ -98,20 +98,22 @@ def prepare(name: str, data: Path, drop_frames: bool = False, log=print, overrid
     """(dataset folder, run folder, camera ids) of one scenario, cameras only."""
     tag = name
     ds_path, run = data / tag, runs_folder(data, overrides or {}) / tag
-    if not (ds_path / "dataset.yaml").exists():
-        cfg = config_of(name)
-        cfg.sonar.enabled = False
-        t = time.perf_counter()
-        simulate(cfg, ds_path, overwrite=True)
-        log(f"{tag}: simulated in {time.perf_counter() - t:.0f} s")
+    with exclusive(data / "locks" / f"{tag}.lock"):  # one simulation per dataset; runs of other overrides wait
+        if not (ds_path / "dataset.yaml").exists():
+            cfg = config_of(name)
+            cfg.sonar.enabled = False
+            t = time.perf_counter()
+            simulate(cfg, ds_path, overwrite=True)
+            log(f"{tag}: simulated in {time.perf_counter() - t:.0f} s")
     ds = Dataset(ds_path, check_images=False)
     cams = sorted(s.id for s in ds.sensors.values() if s.type == "camera")
-    for cam in cams:
-        if not (run / "odometry" / f"{cam}.csv").exists():
-            t = time.perf_counter()
-            c = RunConfig().camera  # what icenav run does by default
-            r = run_camera_odometry(ds, run, cam, c.method, params={**c.params(), **(overrides or {})})
-            log(f"{tag}: {cam} odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+    with exclusive(data / "locks" / f"{run.parent.name}-{tag}.lock"):  # one odometry writer per run folder
+        for cam in cams:
+            if not (run / "odometry" / f"{cam}.csv").exists():
+                t = time.perf_counter()
+                c = RunConfig().camera  # what icenav run does by default
+                r = run_camera_odometry(ds, run, cam, c.method, params={**c.params(), **(overrides or {})})
+                log(f"{tag}: {cam} odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
     if drop_frames:
         n = _drop_frames(ds)
         if n:

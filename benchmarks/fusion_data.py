@@ -54,7 +54,7 @@ def config_of(name: str, distance_scale: float = 1.0):
 
 
 @contextmanager
-def _exclusive(path: Path):
+def exclusive(path: Path):
     """Hold an exclusive lock on ``path`` (made if missing): two benchmark processes preparing the same
     scenario used to read each other's partial odometry and clobber each other's ``.partial`` files; the
     second now waits and then finds the work done."""
@@ -75,7 +75,7 @@ def _exclusive(path: Path):
 def prepare(name: str, data: Path = DATA, distance_scale: float = 1.0, log=print) -> tuple[Path, Path]:
     """(dataset folder, run folder with odometry/ for both sensors) of one scenario."""
     tag = f"{name}-x{distance_scale:g}"
-    with _exclusive(data / "locks" / f"{tag}.lock"):
+    with exclusive(data / "locks" / f"{tag}.lock"):
         return _prepare(name, tag, data, distance_scale, log)
 
 
