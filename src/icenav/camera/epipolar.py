@@ -18,11 +18,7 @@ from .plane import exp_so3, hat
 def sampson_errors(E: np.ndarray, x0: np.ndarray, x1: np.ndarray) -> np.ndarray:
     """Signed first-order distances of the pairs (x0, x1) (N x 2 normalised) to the epipolar model
     ``E``: ``x1^T E x0 / |(E x0)_12, (E^T x1)_12|``.  Squared, Sampson's distance."""
-    X0 = np.column_stack([x0, np.ones(len(x0))])
-    X1 = np.column_stack([x1, np.ones(len(x1))])
-    Ex0, Etx1 = X0 @ E.T, X1 @ E
-    r = np.einsum("ij,ij->i", X1, Ex0)
-    return r / np.sqrt(Ex0[:, 0] ** 2 + Ex0[:, 1] ** 2 + Etx1[:, 0] ** 2 + Etx1[:, 1] ** 2 + 1e-30)
+    return _sampson_jacobian(E, [], _homogeneous(x0), _homogeneous(x1))[0]
 
 
 def sampson_jacobian(E: np.ndarray, dEs: list[np.ndarray], x0: np.ndarray, x1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

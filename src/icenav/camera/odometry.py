@@ -333,6 +333,7 @@ ROTATION_MODEL_ELEVATION_DEG = 45.0
 #: more pairs once they may not slide (their tracks are bridged instead of taken as a yaw): valid pairs
 #: first-year 86.8 -> 48.8 %, s-curve 96.3 -> 90.3 %.
 FORWARD_SWAY_HEAVE_RATE = 0.02
+_SWAY_HEAVE_AXES = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])  # body y and z
 
 
 def _looks_forward(R_body_camera: np.ndarray) -> bool:
@@ -1028,9 +1029,10 @@ class CameraOdometry:
         level = None
         if p.level_rate_deg > 0:
             level = (self.T_bc[:3, :3].T @ np.eye(3)[:, :2]).T  # body x (roll) and y (pitch) axes, camera frame
-        body = (self.T_bc, np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), self._sway_heave * max(t1 - t0, 1e-3)) if self._sway_heave > 0 else None
+        dt = max(t1 - t0, 1e-3)
+        body = (self.T_bc, _SWAY_HEAVE_AXES, self._sway_heave * dt) if self._sway_heave > 0 else None
         fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
-                               np.radians(p.level_rate_deg) * max(t1 - t0, 1e-3) if level is not None else None,
+                               np.radians(p.level_rate_deg) * dt if level is not None else None,
                                pure_rotation=start is None, body_prior=body)
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:

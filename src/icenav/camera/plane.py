@@ -297,7 +297,8 @@ def _refine(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, iterations):
 
 
 class _Model:
-    """Transfer residuals of (R, t, tilt) plus the tilt prior, all in normalised image units."""
+    """Transfer residuals of (R, t, tilt) plus the tilt prior and the optional level and body-translation
+    priors, all in normalised image units."""
 
     def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None, body=None):
         self.X0, self.x1, self.n, self.d = np.ascontiguousarray(X0, float), np.ascontiguousarray(x1, float), n, d

@@ -37,6 +37,7 @@ from .factors import (axis_prior, between6, depth_prior, gaussian, level_prior, 
 from .steps import Step
 
 WALK_AXES = ["z", "roll", "pitch"]  # the weak random walk where no camera measured them
+_WALK_IDX = [MOTION_AXES.index(a) for a in WALK_AXES]
 
 #: prior of the first node: the origin, known to 1 mm and 0.01 deg (never a zero sigma)
 PRIOR_SIGMAS = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3])  # gtsam order: rotation, translation
@@ -192,7 +193,7 @@ class GraphEmitter:
                 meas = np.array([cam.T[0, 3], cam.T[1, 3], cam.T[2, 3], roll, pitch, yaw])[k]
                 g.add(partial_between(i, j, k, meas, cam.cov[np.ix_(k, k)], cfg.robust, cfg.robust_k))
             att = math.radians(cfg.attitude_walk_deg) ** 2 * dt
-            walk = [(a, v) for a, v in zip(WALK_AXES, [cfg.heave_walk ** 2 * dt, att, att]) if not measured[MOTION_AXES.index(a)]]
+            walk = [(a, v) for a, i, v in zip(WALK_AXES, _WALK_IDX, [cfg.heave_walk ** 2 * dt, att, att]) if not measured[i]]
             if walk:  # the vehicle's motion model on what nothing measured
                 g.add(partial_between(i, j, [a for a, _ in walk], [0.0] * len(walk), np.diag([v for _, v in walk])))
         base = previous_estimate if previous_estimate is not None else self._init_last
