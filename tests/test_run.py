@@ -329,7 +329,14 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
 
     m = json.loads((ran / "metrics.json").read_text())
     assert set(m["trajectories"]) >= {"fused", "fls"}
-    assert (ran / "metrics.md").read_text().startswith("# ")
+    md = (ran / "metrics.md").read_text()
+    assert md.startswith("# ")
+    # each odometry table's covariances against the truth, on the axes it measures
+    son = m["odometry"]["fls"]["consistency"]
+    assert set(son) == {"x", "y", "yaw"} and son["yaw"]["pairs"] > 0 and son["yaw"]["rms_z"] > 0
+    cam = next(o for o in m["odometry"].values() if o["kind"] == "camera")["consistency"]
+    assert "yaw" in cam and "roll" in cam
+    assert "Do the claimed covariances hold?" in md and "| fls | yaw |" in md
     truth = str(dive / "truth" / "poses.tum")
     for name, t in m["trajectories"].items():
         if "error" in t:  # e.g. Sim(3) alignment of an unscaled camera track that barely moved

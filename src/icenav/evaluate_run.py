@@ -9,6 +9,7 @@ why pairs were rejected; and the mapping scores when the run mapped.  No algorit
 from __future__ import annotations
 
 import json
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -28,7 +29,15 @@ def _dataset_of(run: Path) -> str | None:
     return None
 
 
-def _odometry_summary(run: Path) -> dict:
+#: pairs per window of the covariance-consistency figures (``evaluation.consistency``): a camera
+#: keyframe's span at most (``CameraOdometryParams.keyframe_max``)
+CONSISTENCY_WINDOW = 10
+
+
+def _odometry_summary(run: Path, truth=None) -> dict:
+    """Per odometry table: the valid share and why pairs were rejected, and, given the ``truth``
+    trajectory, how the pairs' errors compare with their claimed covariances."""
+    from .evaluation.consistency import covariance_consistency
     from .pipeline import _odometry_tables
     from .io.odometry import read_camera_odometry, read_sonar_odometry
     from .streaming import reason_kind
@@ -45,6 +54,9 @@ def _odometry_summary(run: Path) -> dict:
                            "valid_pct": round(100.0 * sum(m.valid for m in ms) / max(len(ms), 1), 2),
                            "median_inliers": float(sorted(m.inliers for m in ms)[len(ms) // 2]) if ms else None,
                            "rejected": dict(why.most_common())}
+            if truth is not None:
+                out[p.stem]["consistency"] = {k: a.as_dict() for k, a in
+                                              covariance_consistency(ms, truth, CONSISTENCY_WINDOW).items()}
     return out
 
 
@@ -98,7 +110,7 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
                 m["dissertation"]["table22_pct"] = TABLE22[scen]
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
-               "trajectories": trajectories, "odometry": _odometry_summary(run)}
+               "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}
     scores = run / "mapping" / "scores.json"
     if scores.is_file():
         metrics["mapping"] = json.loads(scores.read_text())
@@ -127,6 +139,26 @@ def trajectory_line(name: str, t: dict) -> str:
         return f"{name:12s} not evaluated: {t['error']}"
     return (f"{name:12s} APE rmse {t['ape']['rmse']:.3f} m ({t['alignment']}), RPE/frame {t['rpe_frame']['rmse']:.4f} m, "
             f"final drift {_n(t['final_drift_pct'], 2)} % of {t['distance_m']:.1f} m")
+
+
+def consistency_markdown(odometry: dict) -> list[str]:
+    """The covariance-consistency table of the odometry summaries that have one (else no lines)."""
+    rows = [(name, a) for name, o in odometry.items() for a in o.get("consistency", {}).values()]
+    if not rows:
+        return []
+    L = ["", "### Do the claimed covariances hold?", "",
+         "Each valid pair's error against the true motion over the standard deviation it claimed (z), per "
+         f"measured axis; also over windows of {CONSISTENCY_WINDOW} consecutive pairs (errors and variances "
+         "summed: a camera's keyframe pairs cancel pairwise, so one pair's z overstates). Calibrated: rms z 1, "
+         "95 % of |z| below 2; above 1 the fusion trusts that axis too much, below 1 too little.", "",
+         "| table | axis | pairs | error rms | claimed sd rms | rms z | within 2 sd % | "
+         f"rms z, {CONSISTENCY_WINDOW} pairs | within 2 sd %, {CONSISTENCY_WINDOW} pairs |",
+         "|---|---|---|---|---|---|---|---|---|"]
+    for name, a in rows:
+        unit, f = ("mm", 1e3) if a["axis"] in ("x", "y", "z") else ("mdeg", 1e3 * 180.0 / math.pi)
+        L.append(f"| {name} | {a['axis']} | {a['pairs']} | {a['error_rms'] * f:.3f} {unit} | {a['claimed_sd_rms'] * f:.3f} {unit} | "
+                 f"{a['rms_z']:.2f} | {a['within_2sd_pct']:.1f} | {_n(a['window_rms_z'], 2)} | {_n(a['window_within_2sd_pct'], 1)} |")
+    return L
 
 
 def metrics_markdown(m: dict, run: Path) -> str:
@@ -167,6 +199,7 @@ def metrics_markdown(m: dict, run: Path) -> str:
         for name, o in m["odometry"].items():
             why = "; ".join(f"{k} ({v})" for k, v in list(o["rejected"].items())[:4]) or "-"
             L.append(f"| {name} | {o['kind']} | {o['pairs']} | {o['valid_pct']:.1f} | {_n(o['median_inliers'], 0)} | {why} |")
+        L += consistency_markdown(m["odometry"])
     md = run / "mapping" / "scores.md"
     if "mapping" in m and md.is_file():
         body = md.read_text().split("\n")
