@@ -142,17 +142,18 @@ def trajectory_line(name: str, t: dict) -> str:
 
 
 def consistency_markdown(odometry: dict) -> list[str]:
-    """The covariance-consistency table of the odometry summaries that have one (else no lines)."""
+    """The covariance-consistency table of the odometry summaries that have one, as markdown lines
+    (none when no summary has one; the report shows it with the rest of metrics.md)."""
     rows = [(name, a) for name, o in odometry.items() for a in o.get("consistency", {}).values()]
     if not rows:
         return []
+    w = CONSISTENCY_WINDOW
     L = ["", "### Do the claimed covariances hold?", "",
-         "Each valid pair's error against the true motion over the standard deviation it claimed (z), per "
-         f"measured axis; also over windows of {CONSISTENCY_WINDOW} consecutive pairs (errors and variances "
-         "summed: a camera's keyframe pairs cancel pairwise, so one pair's z overstates). Calibrated: rms z 1, "
-         "95 % of |z| below 2; above 1 the fusion trusts that axis too much, below 1 too little.", "",
-         "| table | axis | pairs | error rms | claimed sd rms | rms z | within 2 sd % | "
-         f"rms z, {CONSISTENCY_WINDOW} pairs | within 2 sd %, {CONSISTENCY_WINDOW} pairs |",
+         "Each valid pair's error against the true motion over the standard deviation it claimed (z), per measured "
+         f"axis; also over windows of {w} consecutive pairs (errors and variances summed: a camera's keyframe pairs "
+         "cancel pairwise, so one pair's z overstates). Calibrated: rms z 1, 95 % of |z| below 2; above 1 the fusion "
+         "trusts that axis too much, below 1 too little; a window z well above the pair z is a bias (errors of one sign).", "",
+         f"| table | axis | pairs | error rms | claimed sd rms | rms z | within 2 sd % | rms z, {w} pairs | within 2 sd %, {w} pairs |",
          "|---|---|---|---|---|---|---|---|---|"]
     for name, a in rows:
         unit, f = ("mm", 1e3) if a["axis"] in ("x", "y", "z") else ("mdeg", 1e3 * 180.0 / math.pi)
