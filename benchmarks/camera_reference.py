@@ -40,7 +40,7 @@ from icenav.config import RunConfig, parse_assignments  # noqa: E402
 from icenav.evaluation.metrics import dissertation_errors, with_true_step_length  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.io.odometry import read_camera_odometry  # noqa: E402
-from icenav.pipeline import integrate, run_camera_odometry  # noqa: E402
+from icenav.pipeline import camera_estimator, integrate, odometry_out_of_date, run_camera_odometry  # noqa: E402
 from icenav.sim.mission import simulate  # noqa: E402
 
 DATA = Path("/tmp/icenav-camera-reference")
@@ -109,11 +109,13 @@ def prepare(name: str, data: Path, drop_frames: bool = False, log=print, overrid
     cams = sorted(s.id for s in ds.sensors.values() if s.type == "camera")
     with exclusive(data / "locks" / f"{run.parent.name}-{tag}.lock"):  # one odometry writer per run folder
         for cam in cams:
-            if not (run / "odometry" / f"{cam}.csv").exists():
+            c = RunConfig().camera  # what icenav run does by default
+            params = {**c.params(), **(overrides or {})}
+            stale = odometry_out_of_date(run, cam, camera_estimator(ds.sensors[cam], c.method, params))
+            if stale:  # missing, or made by other parameters than these (an older default)
                 t = time.perf_counter()
-                c = RunConfig().camera  # what icenav run does by default
-                r = run_camera_odometry(ds, run, cam, c.method, params={**c.params(), **(overrides or {})})
-                log(f"{tag}: {cam} odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+                r = run_camera_odometry(ds, run, cam, c.method, params=params)
+                log(f"{tag}: {cam} odometry ({stale}) {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
     if drop_frames:
         n = _drop_frames(ds)
         if n:

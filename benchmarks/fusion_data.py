@@ -24,7 +24,8 @@ import cv2  # noqa: E402
 
 from icenav.config import EventConfig, RunConfig  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
-from icenav.pipeline import run_camera_odometry, run_sonar_odometry  # noqa: E402
+from icenav.pipeline import (camera_estimator, odometry_out_of_date, run_camera_odometry, run_sonar_odometry,  # noqa: E402
+                             sonar_estimator)
 from icenav.sim.mission import build, simulate  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
@@ -86,16 +87,19 @@ def _prepare(name: str, tag: str, data: Path, distance_scale: float, log) -> tup
         simulate(config_of(name, distance_scale), ds_path, overwrite=True)
         log(f"{tag}: simulated in {time.perf_counter() - t:.0f} s")
     ds = Dataset(ds_path)
-    if not (run / "odometry" / "fls.csv").exists():
+    son = next(s for s in ds.sensors.values() if s.type == "fls")
+    stale = odometry_out_of_date(run, son.id, sonar_estimator(son, "lk-rigid"))
+    if stale:  # missing, or made by other parameters than the current defaults
         t = time.perf_counter()
         r = run_sonar_odometry(ds, run, "lk-rigid")
-        log(f"{tag}: sonar odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
-    cam = next(s.id for s in ds.sensors.values() if s.type == "camera")
-    if not (run / "odometry" / f"{cam}.csv").exists():
+        log(f"{tag}: sonar odometry ({stale}) {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+    cam = next(s for s in ds.sensors.values() if s.type == "camera")
+    c = RunConfig().camera  # what icenav run does by default
+    stale = odometry_out_of_date(run, cam.id, camera_estimator(cam, c.method, c.params()))
+    if stale:
         t = time.perf_counter()
-        c = RunConfig().camera  # what icenav run does by default
-        r = run_camera_odometry(ds, run, cam, c.method, params=c.params())
-        log(f"{tag}: camera odometry {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
+        r = run_camera_odometry(ds, run, cam.id, c.method, params=c.params())
+        log(f"{tag}: camera odometry ({stale}) {r['valid']}/{r['pairs']} valid in {time.perf_counter() - t:.0f} s")
     return ds_path, run
 
 

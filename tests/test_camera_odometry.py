@@ -178,6 +178,11 @@ def test_run_files(tmp_path, tiny_dataset):
                           for r in tilted)
     tr = read_tum(res["tum"])
     assert len(tr) == len(rows) + 1 and (res["tum"].name.endswith(".unscaled.tum") != res["scale_known"])
+    import yaml
+
+    ran = yaml.safe_load((tmp_path / "run" / "odometry" / f"{res['sensor']}.config.yaml").read_text())["parameters"]
+    assert ran["method"] == "auto" and ran["rotation_model"] in ("on", "off") and ran["keyframe_max"] == 10
+    assert isinstance(ran["sway_heave_rate"], float)  # the automatic value as this camera resolved it
 
 
 def test_plane_fit_recovers_an_exact_motion_from_noiseless_points():

@@ -60,6 +60,9 @@ def test_run_writes_the_run_folder(ran):
     assert not list(ran.rglob("*.partial")) and not (ran / "checkpoint.pkl").exists()
     summary = yaml.safe_load((ran / "run.yaml").read_text())
     assert summary["state"] == "finished" and summary["frames"] > 40
+    # every parameter each odometry estimator ran with, the automatic ones resolved
+    est = summary["estimators"]
+    assert set(est) == {"fls", "cam_up"} and est["cam_up"]["rotation_model"] in ("on", "off") and "prep" in est["fls"]
     # the camera's biases fitted against the sonar: a short dive, so they stay near their priors' zero
     assert abs(summary["camera_heading_drift_mdeg_per_m"]) < 100 and abs(summary["camera_step_scale"] - 1) < 0.1
     # CPU time per thread: each stream's work on its own thread (parallel by default), the rest OpenCV's and BLAS's pools

@@ -139,6 +139,30 @@ def test_pipeline_writes_csv_and_tum(tmp_path, tiny_dataset):
     assert not (tmp_path / "run" / "odometry" / "fls.csv.partial").exists()
 
 
+def test_the_table_records_every_parameter_and_knows_when_it_is_out_of_date(tmp_path, tiny_dataset):
+    """The config beside the table holds every parameter the estimator ran with (the fan-width
+    defaults resolved), so a cached table made by another default is recognised as such."""
+    import yaml
+
+    from icenav.pipeline import odometry_out_of_date
+
+    g = Dataset(tiny_dataset).sensors["fls"].geometry
+    run_sonar_odometry(tiny_dataset, tmp_path / "run", params={"fb_max": 0.8})
+    meta = tmp_path / "run" / "odometry" / "fls.config.yaml"
+    saved = yaml.safe_load(meta.read_text())
+    assert saved["fb_max"] == 0.8 and saved["parameters"]["fb_max"] == 0.8  # as given, and as run
+    assert isinstance(saved["parameters"]["win"], int) and "blur_sigma" in saved["parameters"]["prep"]
+    assert odometry_out_of_date(tmp_path / "run", "fls", make_estimator("lk-rigid", g, fb_max=0.8)) is None
+    why = odometry_out_of_date(tmp_path / "run", "fls", make_estimator("lk-rigid", g, fb_max=0.8, blur_sigma=2.5))
+    assert why == "parameters changed: prep.blur_sigma"
+    assert odometry_out_of_date(tmp_path / "nowhere", "fls", make_estimator("lk-rigid", g)) == "no table"
+    del saved["parameters"]
+    meta.write_text(yaml.safe_dump(saved))
+    assert "before its parameters were recorded" in odometry_out_of_date(tmp_path / "run", "fls", make_estimator("lk-rigid", g))
+    for name in ("phase-correlation", "farneback", "ecc"):  # every method says what it runs with
+        assert make_estimator(name, g).parameters()
+
+
 def test_pipeline_needs_an_altitude(tmp_path, tiny_dataset):
     import shutil
 

@@ -134,24 +134,68 @@ def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress
     return motions
 
 
+def sonar_estimator(sensor, method: str = "lk-rigid", params: dict | None = None):
+    """The sonar motion estimator ``method`` for a dataset's sonar stream, with ``params``."""
+    from .sonar.odometry import make_estimator
+
+    return make_estimator(method, sensor.geometry, **(params or {}))
+
+
+def camera_estimator(sensor, method: str = "auto", params: dict | None = None):
+    """``CameraOdometry`` for a dataset's camera stream (its calibration, mounting and static mask)."""
+    from .camera.odometry import CameraOdometry
+    from .io.files import read_image
+
+    mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
+    return CameraOdometry(sensor.calibration, sensor.T_body_sensor, method, static_mask=mask, **(params or {}))
+
+
+def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, altitude, params, est) -> None:
+    """``odometry/<sensor>.config.yaml``: how the table was made, the parameters as given and
+    (``parameters``) every parameter the estimator ran with, defaults and automatic ones resolved."""
+    write_yaml(out / "odometry" / f"{sensor_id}.config.yaml",
+               {"method": method, "sensor": sensor_id, "dataset": str(ds.path),
+                "altitude": "nav/altitude.csv" if altitude is None else altitude, **dict(params or {}),
+                "parameters": est.parameters()})
+
+
+def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
+    """Why ``out``'s odometry table of ``sensor_id`` is not what ``est`` would write now (missing, no
+    recorded parameters, or which parameters differ), or None when it is: a cached table made by an
+    older default is not mistaken for the current one."""
+    from .io.files import plain, read_yaml
+
+    out = Path(out)
+    table, meta = out / "odometry" / f"{sensor_id}.csv", out / "odometry" / f"{sensor_id}.config.yaml"
+    if not table.is_file() or not meta.is_file():
+        return "no table"
+    saved = read_yaml(meta).get("parameters")
+    if saved is None:
+        return "made before its parameters were recorded"
+    now = plain(est.parameters())
+
+    def flat(d, pre=""):
+        return {kk: vv for k, v in d.items() for kk, vv in (flat(v, f"{pre}{k}.").items() if isinstance(v, dict) else [(pre + k, v)])}
+
+    a, b = flat(saved), flat(now)
+    diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+    return f"parameters changed: {', '.join(diff)}" if diff else None
+
+
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
                        params: dict | None = None) -> dict:
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
     ``trajectories/<sonar>.tum``.  ``params``: the estimator's own parameters (e.g. ``LKRigidParams``,
     prep and fit fields included).  Returns a summary (pairs, valid, paths)."""
-    from .sonar.odometry import make_estimator
-
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
-    est = make_estimator(method, s.geometry, **(params or {}))
+    est = sonar_estimator(s, method, params)
     alt_at = _altitude_series(ds, altitude)
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
-                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude,
-                                                           **dict(params or {})})
+    _write_odometry_config(out, s.id, method, ds, altitude, params, est)
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
@@ -169,19 +213,13 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     step has no metric scale (essential matrix), the trajectory is ``<camera>.unscaled.tum``: its
     translations are directions, never metres.  ``params`` are ``CameraOdometryParams`` (as
     ``CameraOdometryConfig.params()`` gives them), so this and ``icenav run`` estimate alike."""
-    from .camera.odometry import CameraOdometry
-    from .io.files import read_image
-
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "camera", camera, "camera")
-    mask = read_image(s.static_mask, 0) if s.static_mask is not None else None
-    est = CameraOdometry(s.calibration, s.T_body_sensor, method, static_mask=mask, **(params or {}))
+    est = camera_estimator(s, method, params)
     alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    write_yaml(out / "odometry" / f"{s.id}.config.yaml", {"method": method, "sensor": s.id, "dataset": str(ds.path),
-                                                           "altitude": "nav/altitude.csv" if altitude is None else altitude,
-                                                           **dict(params or {})})
+    _write_odometry_config(out, s.id, method, ds, altitude, params, est)
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)), index=i),

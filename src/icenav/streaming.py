@@ -41,7 +41,7 @@ from .io.tables import read_csv
 from .io.tum import format_tum
 from .map_run import MapRecorder, read_frame
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, fusion_node_row,
-                       odometry_trajectory)
+                       camera_estimator, odometry_trajectory, sonar_estimator)
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
@@ -193,16 +193,10 @@ class PairEstimator:
         self.kind, self.sensor, self.cfg = kind, sensor, cfg
         self.alt_at = _altitude_series(ds, cfg.altitude)
         if kind == 0:
-            from .sonar.odometry import make_estimator
-
-            self.est = make_estimator(cfg.sonar.method, sensor.geometry, **cfg.sonar.params())
+            self.est = sonar_estimator(sensor, cfg.sonar.method, cfg.sonar.params())
             self.lever_z = float(sensor.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
         else:
-            from .camera.odometry import CameraOdometry
-
-            mask = read_image(sensor.static_mask, 0) if sensor.static_mask is not None else None
-            self.est = CameraOdometry(sensor.calibration, sensor.T_body_sensor, cfg.camera.method, static_mask=mask,
-                                      **cfg.camera.params())
+            self.est = camera_estimator(sensor, cfg.camera.method, cfg.camera.params())
 
     def motion(self, a: FrameWork, b: FrameWork) -> Motion:
         if a.image is None or b.image is None:
@@ -286,10 +280,16 @@ class DiveRun:
         self.wall = 0.0  # s of processing, over all sessions of this run
         self.stage_s: Counter = Counter()  # s per stage (workers' stages overlap the main loop's)
         write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
-        write_yaml(self.out / "run.yaml", {"dataset": str(ds.path), "sonar": self.sonar_id, "camera": self.camera_id,
-                                           "frames": len(self.events), "map_every": self.map_every,
-                                           "state": "running"})
         self._live(ds, self._precomputed)
+        self._write_meta("running", frames=len(self.events), map_every=self.map_every)
+
+    def _write_meta(self, state: str, **fields) -> None:
+        """``run.yaml``: the dataset, the streams, the state, ``fields``, and every parameter each
+        odometry estimator runs with (``parameters()``: defaults and automatic ones resolved)."""
+        write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
+                                           "state": state, **fields,
+                                           "estimators": {(self.sonar_id, self.camera_id)[k]: pe.est.parameters()
+                                                          for k, pe in self.pairs.items()}})
 
     # --- live objects ---------------------------------------------------------------------------
     _LIVE = ("ds", "son", "cam", "pairs", "fusion", "poses", "node_table", "fused_table", "cam_est",
@@ -550,8 +550,7 @@ class DiveRun:
         mission = self.events[-1][0] - self.events[0][0] if self.events else 0.0
         summary["mission_s"] = round(mission, 3)
         summary["real_time_factor"] = round(mission / max(self.wall, 1e-9), 2)
-        write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
-                                           "state": "finished", **summary})
+        self._write_meta("finished", **summary)
         (self.out / CHECKPOINT).unlink(missing_ok=True)
         return summary
 

@@ -39,7 +39,7 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
@@ -398,6 +398,12 @@ class CameraOdometry:
         self._flat = SequenceFlat(self.p.faint_frames, self.p.faint_min_frames)
         self._fkf: _FaintKeyframe | None = None
         self.seconds: Counter = Counter()  # per stage, over this estimator's life (benchmarks/bench_camera_odometry.py)
+
+    def parameters(self) -> dict:
+        """Every parameter this estimator runs with, the automatic ones as this camera resolved them
+        (``rotation_model`` on / off, ``sway_heave_rate`` in m/s)."""
+        return {"method": self.method, **asdict(self.p), "rotation_model": "on" if self._turns else "off",
+                "sway_heave_rate": self._sway_heave}
 
     # --- front end ------------------------------------------------------------------------------
     def prepare(self, img: np.ndarray, clahe=None) -> np.ndarray:

@@ -22,6 +22,9 @@ class SonarOdometry(Protocol):
         """Motion of the body from t0 to t1 (in the body at t0) from two polar frames; ``altitude`` is the
         sonar's height below the ice (m).  A frame pair that cannot be trusted gives a rejected Motion."""
 
+    def parameters(self) -> dict:
+        """Every parameter the estimator runs with (what a run records, to be reproduced or compared)."""
+
 
 def _body_params(g: SonarGeometry, tx: float, ty: float, theta: float) -> np.ndarray:
     """(x, y, yaw) of the body motion for a ground-plane map ``q = R(theta) p + t`` of ice points

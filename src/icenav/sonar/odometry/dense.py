@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import cv2
 import numpy as np
 
@@ -38,6 +40,10 @@ class _Dense:
         self.g, self.prep, self.fit = geometry, PrepParams(**{**self.prep_defaults, **prep}), FitParams(**fit)
         self.static_mask = static_mask(geometry, self.prep)
         self._cache = PreparedCache()
+
+    def parameters(self) -> dict:
+        """Every parameter this estimator runs with."""
+        return {"prep": asdict(self.prep), "fit": asdict(self.fit)}
 
     def _prepared(self, img, t):
         return self._cache.get(img, t, lambda im: prepare(im, self.prep, self.static_mask))

@@ -8,7 +8,7 @@ plane with the altitude, weighted SVD rigid fit inside RANSAC, rejection with a 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
@@ -108,6 +108,10 @@ class LKRigid:
         self.static_mask = static_mask(geometry, self.p.prep)
         self._cache = PreparedCache()
         self._edges = PreparedCache()
+
+    def parameters(self) -> dict:
+        """Every parameter this estimator runs with (defaults and the fan-width ones resolved)."""
+        return asdict(self.p)
 
     def _prep(self, img: np.ndarray):
         flat, mask = prepare(img, self.p.prep, self.static_mask)

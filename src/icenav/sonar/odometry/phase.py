@@ -13,7 +13,7 @@ Conventions: ice points ``p`` (frame 0) and ``q`` (frame 1) in the level sonar f
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
@@ -87,6 +87,10 @@ class PhaseCorrelation:
         self.static_mask = static_mask(geometry, self.p.prep)
         self._cache = PreparedCache()
         self._maps: dict = {}
+
+    def parameters(self) -> dict:
+        """Every parameter this estimator runs with."""
+        return asdict(self.p)
 
     # --- sampling grids (cached per altitude, to the centimetre) ---------------------------------
     def _grids(self, altitude: float):
