@@ -91,3 +91,30 @@ def test_pairs_outside_the_truth_and_empty_input():
     assert covariance_consistency([], truth) == {}
     with pytest.raises(ValueError, match="window 0"):
         covariance_consistency(ms, truth, window=0)
+
+
+def test_fused_nodes_whose_drift_matches_their_sigmas_read_one():
+    """Node errors drawn from the sigmas the nodes claim (a random walk's growing sd) give rms z ~1;
+    the same errors against sigmas 4x too small read 4; nodes outside the truth do not count."""
+    from icenav.evaluation.consistency import node_consistency
+    from icenav.evaluation.metrics import truth_from_first
+
+    truth = _truth(3001)
+    t = truth.stamps
+    gt = truth_from_first(truth, t)
+    sd = np.column_stack([0.002 * np.sqrt(t + 1), 0.003 * np.sqrt(t + 1), 1e-4 * np.sqrt(t + 1)])
+    rng = np.random.default_rng(7)
+    err = rng.normal(0.0, sd)
+    err[0] = 0.0
+    est = gt + err
+    c = node_consistency(t, est, sd, truth)
+    assert set(c) == {"x", "y", "yaw"} and c["x"].pairs == 3001 and c["x"].window_rms_z is None
+    for a in c.values():
+        assert a.rms_z == pytest.approx(1.0, abs=0.05)
+    small = node_consistency(t, est, sd / 4.0, truth)
+    assert small["yaw"].rms_z == pytest.approx(4.0, rel=0.05)
+    later = node_consistency(np.append(t, 5000.0), np.vstack([est, est[-1]]), np.vstack([sd, sd[-1]]), truth)
+    assert later["x"].pairs == 3001  # the node after the truth's end is left out
+    sd2 = sd.copy()
+    sd2[:, 2] = np.nan  # a node table without yaw sigmas: no yaw figure
+    assert "yaw" not in node_consistency(t, est, sd2, truth)

@@ -340,6 +340,9 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
     cam = next(o for o in m["odometry"].values() if o["kind"] == "camera")["consistency"]
     assert "yaw" in cam and "roll" in cam
     assert "Do the claimed covariances hold?" in md and "| fls | yaw |" in md
+    fused = m["fused_consistency"]  # the fused nodes' marginal sigmas against their drift
+    assert set(fused) == {"x", "y", "yaw"} and fused["yaw"]["pairs"] > 20 and fused["x"]["rms_z"] > 0
+    assert "| fused nodes | yaw |" in md
     truth = str(dive / "truth" / "poses.tum")
     for name, t in m["trajectories"].items():
         if "error" in t:  # e.g. Sim(3) alignment of an unscaled camera track that barely moved

@@ -60,6 +60,25 @@ def _odometry_summary(run: Path, truth=None) -> dict:
     return out
 
 
+def _fused_node_consistency(run: Path, truth) -> dict | None:
+    """``evaluation.consistency.node_consistency`` of ``fusion/nodes.csv`` (None without one)."""
+    import numpy as np
+
+    from .evaluation.consistency import node_consistency
+    from .io.tables import read_csv
+
+    path = run / "fusion" / "nodes.csv"
+    if not path.is_file():
+        return None
+    header, rows = read_csv(path)
+    cols = ["t", "x", "y", "yaw", "sd_x", "sd_y", "sd_yaw"]
+    if not rows or not all(c in header for c in cols):
+        return None
+    idx = [header.index(c) for c in cols]
+    a = np.array([[float(r[i]) if r[i] not in ("", "nan") else np.nan for i in idx] for r in rows])
+    return {k: v.as_dict() for k, v in node_consistency(a[:, 0], a[:, 1:4], a[:, 4:7], truth).items()}
+
+
 def reference_scenario(name: str) -> str | None:
     """The dissertation Table 22 scenario a dataset name belongs to (``scurve-all-both`` -> ``scurve-all-up``)."""
     from .evaluation.metrics import TABLE22
@@ -111,6 +130,9 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
                "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}
+    fused = _fused_node_consistency(run, truth_traj)
+    if fused:
+        metrics["fused_consistency"] = fused
     scores = run / "mapping" / "scores.json"
     if scores.is_file():
         metrics["mapping"] = json.loads(scores.read_text())
@@ -141,10 +163,12 @@ def trajectory_line(name: str, t: dict) -> str:
             f"final drift {_n(t['final_drift_pct'], 2)} % of {t['distance_m']:.1f} m")
 
 
-def consistency_markdown(odometry: dict) -> list[str]:
-    """The covariance-consistency table of the odometry summaries that have one, as markdown lines
-    (none when no summary has one; the report shows it with the rest of metrics.md)."""
+def consistency_markdown(odometry: dict, fused: dict | None = None) -> list[str]:
+    """The covariance-consistency table of the odometry summaries that have one and of the fused
+    nodes' marginal sigmas (``fused``), as markdown lines (none when there is nothing; the report shows
+    it with the rest of metrics.md)."""
     rows = [(name, a) for name, o in odometry.items() for a in o.get("consistency", {}).values()]
+    rows += [("fused nodes", a) for a in (fused or {}).values()]
     if not rows:
         return []
     w = CONSISTENCY_WINDOW
@@ -152,7 +176,9 @@ def consistency_markdown(odometry: dict) -> list[str]:
          "Each valid pair's error against the true motion over the standard deviation it claimed (z), per measured "
          f"axis; also over windows of {w} consecutive pairs (errors and variances summed: a camera's keyframe pairs "
          "cancel pairwise, so one pair's z overstates). Calibrated: rms z 1, 95 % of |z| below 2; above 1 the fusion "
-         "trusts that axis too much, below 1 too little; a window z well above the pair z is a bias (errors of one sign).", "",
+         "trusts that axis too much, below 1 too little; a window z well above the pair z is a bias (errors of one sign). "
+         "Fused nodes: each node's error from the start over its marginal sd (drift against the uncertainty the "
+         "fusion claims for it).", "",
          f"| table | axis | pairs | error rms | claimed sd rms | rms z | within 2 sd % | rms z, {w} pairs | within 2 sd %, {w} pairs |",
          "|---|---|---|---|---|---|---|---|---|"]
     for name, a in rows:
@@ -200,7 +226,7 @@ def metrics_markdown(m: dict, run: Path) -> str:
         for name, o in m["odometry"].items():
             why = "; ".join(f"{k} ({v})" for k, v in list(o["rejected"].items())[:4]) or "-"
             L.append(f"| {name} | {o['kind']} | {o['pairs']} | {o['valid_pct']:.1f} | {_n(o['median_inliers'], 0)} | {why} |")
-        L += consistency_markdown(m["odometry"])
+        L += consistency_markdown(m["odometry"], m.get("fused_consistency"))
     md = run / "mapping" / "scores.md"
     if "mapping" in m and md.is_file():
         body = md.read_text().split("\n")

@@ -7,6 +7,12 @@ frame at ``t0``; translation in metres, roll / pitch / yaw as Euler ZYX differen
 normalised by the standard deviation the pair claimed, ``z = error / sd``.  For a calibrated Gaussian
 claim the rms of z is 1 and 95.4 % of |z| are below 2.
 
+The fused trajectory's own claim is its nodes' marginal standard deviations (``fusion/nodes.csv``):
+``node_consistency`` compares each node's x, y and yaw error (both started at the origin, the truth
+re-referenced to its pose at the first node) with them.  Node errors are drift, correlated from node
+to node, so its rms z says whether the claimed growth of the uncertainty matches the drift over the
+mission, not a per-node test.
+
 One pair's z is not the whole test: a camera's keyframe pairs are differences of fits against one
 keyframe, so their errors cancel pairwise and their covariances are divided to add up to about one
 fit's (``CameraOdometryParams.keyframe_cov_power``).  So the same is also reported over windows of
@@ -22,6 +28,7 @@ import numpy as np
 
 from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
 from ..core.types import MOTION_AXES, Motion, Trajectory
+from .metrics import truth_from_first
 
 #: share of |z| below 2 for a standard normal (the calibrated value of ``within_2sd_pct``)
 GAUSSIAN_WITHIN_2SD_PCT = 95.45
@@ -96,4 +103,31 @@ def covariance_consistency(motions: list[Motion], truth: Trajectory, window: int
             w_rms, w_within = _z_stats(ew, vw)
         out[axis] = AxisConsistency(axis, n, float(np.sqrt(np.mean(e ** 2))), float(np.sqrt(np.mean(v))),
                                     rms_z, within, nw, w_rms, w_within)
+    return out
+
+
+def node_consistency(stamps: np.ndarray, xy_yaw: np.ndarray, sd: np.ndarray, truth: Trajectory) -> dict[str, AxisConsistency]:
+    """x, y and yaw of a fused trajectory's nodes (``stamps`` (n,), ``xy_yaw`` (n, 3) from the origin,
+    yaw in rad) against the truth, over their marginal standard deviations ``sd`` (n, 3; x and y in
+    the trajectory's frame, yaw in rad).  Nodes outside the truth, or without a positive finite sd on
+    an axis, do not count on it.  No windows (``window_*`` None): node errors are already sums."""
+    stamps, xy_yaw, sd = np.asarray(stamps, float), np.asarray(xy_yaw, float), np.asarray(sd, float)
+    inside = (stamps >= truth.stamps[0]) & (stamps <= truth.stamps[-1])
+    if inside.sum() < 2:
+        return {}
+    gt = truth_from_first(truth, stamps[inside])
+    est = xy_yaw[inside].copy()
+    est[:, 2] = np.unwrap(est[:, 2])
+    err = est - est[0] - gt
+    err[:, 2] = wrap_angle(err[:, 2])
+    out = {}
+    for k, axis in enumerate(("x", "y", "yaw")):
+        s = sd[inside, k]
+        ok = np.isfinite(s) & (s > 0) & np.isfinite(err[:, k])
+        if not ok.any():
+            continue
+        e, v = err[ok, k], s[ok] ** 2
+        rms_z, within = _z_stats(e, v)
+        out[axis] = AxisConsistency(axis, int(ok.sum()), float(np.sqrt(np.mean(e ** 2))), float(np.sqrt(np.mean(v))),
+                                    rms_z, within, 0, None, None)
     return out

@@ -62,16 +62,20 @@ def _xy_yaw(traj: Trajectory) -> np.ndarray:
     return out
 
 
-def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> DissertationErrors:
-    """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated)."""
-    t = estimate.stamps
+def truth_from_first(truth: Trajectory, stamps: np.ndarray) -> np.ndarray:
+    """(n, 3) x, y, unwrapped yaw of ``truth`` at ``stamps`` (interpolated: linear in x, y and unwrapped
+    yaw), in the frame of its pose at the first stamp: what an odometry started at the origin there
+    should read."""
     tr = _xy_yaw(truth)
-    # truth at the estimate's stamps (linear in x, y, unwrapped yaw)
-    gt = np.column_stack([np.interp(t, truth.stamps, tr[:, k]) for k in range(3)])
-    # re-reference the truth to its value at the estimate's first stamp
+    gt = np.column_stack([np.interp(stamps, truth.stamps, tr[:, k]) for k in range(3)])
     c, s = np.cos(gt[0, 2]), np.sin(gt[0, 2])
     d = gt[:, :2] - gt[0, :2]
-    gt_rel = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], gt[:, 2] - gt[0, 2]])
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], gt[:, 2] - gt[0, 2]])
+
+
+def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> DissertationErrors:
+    """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated)."""
+    gt_rel = truth_from_first(truth, estimate.stamps)
     est = _xy_yaw(estimate)
     dist = float(np.linalg.norm(np.diff(gt_rel[:, :2], axis=0), axis=1).sum())
     rot = float(np.abs(np.diff(gt_rel[:, 2])).sum())
