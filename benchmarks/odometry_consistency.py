@@ -55,9 +55,9 @@ def main():
             P = r.trajectory.poses
             xy_yaw = np.column_stack([P[:, 0, 3], P[:, 1, 3], [matrix_to_euler_zyx(T)[0] for T in P]])
             c = node_consistency(r.trajectory.stamps, xy_yaw, r.sigmas[:, [0, 1, 5]], truth)
-            cells = [f"{c[a].rms_z:.2f} (error rms {c[a].error_rms * (1e3 if a != 'yaw' else 1e3 * 57.29578):.1f} "
-                     f"{'mm' if a != 'yaw' else 'mdeg'}, sd rms {c[a].claimed_sd_rms * (1e3 if a != 'yaw' else 1e3 * 57.29578):.1f})"
-                     if a in c else "-" for a in MOTION_AXES]
+            f = {a: 1e3 if a != "yaw" else 1e3 * np.degrees(1.0) for a in c}  # mm, mdeg
+            cells = [f"{c[a].rms_z:.2f} (error rms {c[a].error_rms * f[a]:.1f} {'mm' if a != 'yaw' else 'mdeg'}, "
+                     f"sd rms {c[a].claimed_sd_rms * f[a]:.1f})" if a in c else "-" for a in MOTION_AXES]
             print(f"| {ds.name} | fused nodes (rms z) | " + " | ".join(cells) + " |")
 
 

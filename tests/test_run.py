@@ -343,6 +343,17 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
     fused = m["fused_consistency"]  # the fused nodes' marginal sigmas against their drift
     assert set(fused) == {"x", "y", "yaw"} and fused["yaw"]["pairs"] > 20 and fused["x"]["rms_z"] > 0
     assert "| fused nodes | yaw |" in md
+    nodes = ran / "fusion" / "nodes.csv"
+    text = nodes.read_text()
+    try:  # a node table with a word where a number should be: one line naming the file
+        nodes.write_text(text.replace("\n", "\nbad,", 1).replace("bad,", "bad", 1))
+        from icenav.core.errors import FileFormatError
+        from icenav.evaluate_run import evaluate_run
+
+        with pytest.raises(FileFormatError, match="nodes.csv"):
+            evaluate_run(ran, dive)
+    finally:
+        nodes.write_text(text)
     truth = str(dive / "truth" / "poses.tum")
     for name, t in m["trajectories"].items():
         if "error" in t:  # e.g. Sim(3) alignment of an unscaled camera track that barely moved

@@ -13,7 +13,7 @@ import math
 from collections import Counter
 from pathlib import Path
 
-from .core.errors import DatasetError, EvaluationError
+from .core.errors import DatasetError, EvaluationError, FileFormatError
 from .io.dataset import Dataset
 from .io.files import atomic_write_text, read_yaml
 from .io.tables import number_or_dash as _n
@@ -75,7 +75,10 @@ def _fused_node_consistency(run: Path, truth) -> dict | None:
     if not rows or not all(c in header for c in cols):
         return None
     idx = [header.index(c) for c in cols]
-    a = np.array([[float(r[i]) if r[i] not in ("", "nan") else np.nan for i in idx] for r in rows])
+    try:
+        a = np.array([[float(r[i]) if r[i] != "" else np.nan for i in idx] for r in rows])
+    except (ValueError, IndexError):
+        raise FileFormatError(path, f"expected numbers in columns {', '.join(cols)}") from None
     return {k: v.as_dict() for k, v in node_consistency(a[:, 0], a[:, 1:4], a[:, 4:7], truth).items()}
 
 

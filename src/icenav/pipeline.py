@@ -172,12 +172,13 @@ def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
     saved = read_yaml(meta).get("parameters")
     if saved is None:
         return "made before its parameters were recorded"
-    now = plain(est.parameters())
+    def flat(d: dict, prefix: str = "") -> dict:  # nested groups (the sonar's prep, fit) as "prep.blur_sigma"
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
 
-    def flat(d, pre=""):
-        return {kk: vv for k, v in d.items() for kk, vv in (flat(v, f"{pre}{k}.").items() if isinstance(v, dict) else [(pre + k, v)])}
-
-    a, b = flat(saved), flat(now)
+    a, b = flat(saved), flat(plain(est.parameters()))
     diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
     return f"parameters changed: {', '.join(diff)}" if diff else None
 
