@@ -31,9 +31,8 @@ def main():
     dives = []
     for k in range(args.dives):
         d = CACHE / f"surge-all-up-{args.distance:g}m-seed{k}"
-        if not (d / "dataset.yaml").is_file():
-            subprocess.run([sys.executable, "-m", "icenav.cli", "simulate", "surge-all-up", "--distance", str(args.distance),
-                            "--seed", str(k), "--out", str(d), "--force"], check=True)
+        subprocess.run([sys.executable, "-m", "icenav.cli", "simulate", "surge-all-up", "--distance", str(args.distance),
+                        "--seed", str(k), "--out", str(d), "--reuse"], check=True)  # kept while current
         dives.append(d)
     from icenav.batch import run_batch
     from icenav.streaming import run_dive

@@ -33,10 +33,9 @@ def dataset(distance: float, given: str | None) -> Path:
     if given:
         return Path(given)
     ds = CACHE / f"surge-all-up-{distance:g}m-10hz"
-    if not (ds / "dataset.yaml").is_file():
-        print(f"simulating {ds} (once) ...", flush=True)
-        subprocess.run([sys.executable, "-m", "icenav.cli", "simulate", "surge-all-up", "--distance", str(distance),
-                        "--sonar-rate", "10", "--camera-rate", "10", "--out", str(ds), "--force"], check=True)
+    # simulated once and then kept while it is what this command would make (--reuse)
+    subprocess.run([sys.executable, "-m", "icenav.cli", "simulate", "surge-all-up", "--distance", str(distance),
+                    "--sonar-rate", "10", "--camera-rate", "10", "--out", str(ds), "--reuse"], check=True)
     return ds
 
 

@@ -24,6 +24,7 @@ from icenav.evaluation.metrics import TABLE22  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import run_sonar_odometry  # noqa: E402
 from icenav.sim.mission import simulate  # noqa: E402
+from icenav.sim.provenance import out_of_date as dataset_out_of_date  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
 TARGET = {
@@ -53,7 +54,9 @@ def main():
         cfg.trajectory.distance *= args.distance_scale
         cfg.trajectory.angle_deg *= args.distance_scale
         ds_path = args.data / f"{name}-x{args.distance_scale:g}"
-        if not (ds_path / "dataset.yaml").exists():
+        why = dataset_out_of_date(ds_path, cfg)
+        if why:  # missing, or made by other simulator code, libraries or settings
+            print(f"{name}: simulating ({why})", flush=True)
             simulate(cfg, ds_path, overwrite=True)
         ds = Dataset(ds_path)
         t = time.perf_counter()

@@ -72,6 +72,9 @@ def simulate(
     camera: str = typer.Option("up", help="calibration: up | fwd"),
     lens: str = typer.Option("radtan", help="calibration: radtan | fisheye (dome port)"),
     force: bool = typer.Option(False, "--force", help="replace an existing output folder"),
+    reuse: bool = typer.Option(False, "--reuse", help="keep an existing output folder if it is what this command "
+                               "would simulate now (same config, simulator code and library versions: "
+                               "truth/provenance.yaml), else replace it, saying why"),
     dump_config: bool = typer.Option(False, "--dump-config", help="print the resolved configuration and exit"),
     workers: Optional[int] = typer.Option(None, min=1, help="rendering processes (default: one per core for missions of 400+ frames)"),
 ) -> None:
@@ -105,6 +108,16 @@ def simulate(
             _fail("give --out DATASET_FOLDER")
         from .sim.mission import simulate as run
 
+        if reuse:
+            from .sim.provenance import out_of_date
+
+            why = out_of_date(out, cfg)
+            if why is None:
+                typer.echo(f"kept {out} (what this command would simulate now)")
+                return
+            if why != "no dataset":
+                typer.echo(f"re-simulating {out}: {why}")
+            force = True
         prog, cb = _progress(f"simulating {cfg.name}")
         try:
             path = run(cfg, out, overwrite=force, progress=cb, workers=workers)

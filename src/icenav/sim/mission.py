@@ -30,6 +30,7 @@ from .anomalies import KINDS, Anomaly, place_along, place_ring
 from .camera import CameraRenderer, CameraSpec, Optics
 from .ice import ICE_PROPS, ICE_TYPES
 from .noise import salt_of
+from .provenance import PROVENANCE, provenance
 from .sonar import SonarRenderer, SonarSpec
 from .trajectories import DenseTrajectory, Event, TrajectoryParams, generate, sensor_times
 from .world import IceWorld
@@ -361,3 +362,4 @@ def _write_truth(m: Mission, writer: DatasetWriter, order, poses, labels) -> Non
                       for a in w.anomalies],
     })
     write_yaml(d / "simulation.yaml", m.config.model_dump(mode="json"))
+    write_yaml(d / PROVENANCE, provenance())  # what made it: simulator code and library versions

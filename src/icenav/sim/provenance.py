@@ -1,0 +1,133 @@
+"""What made a simulated dataset, so a cached one can be told from a fresh one.
+
+A dataset simulated by older simulator code, by another version of the libraries that render it, or
+from another configuration is not the dataset the current code would make; a benchmark that reuses it
+measures data nobody can make again.  This happened: the 600 m rectangle's sonar figures in the
+notes (x / y 0.262 / 0.098 %) came from a cached folder, and the same code at the same commit gives
+0.359 / 0.219 % on a freshly simulated one.  ``truth/provenance.yaml`` records the simulator's source
+fingerprint (every icenav module the simulator imports, followed statically), the icenav and library
+versions, and ``out_of_date`` compares a folder against what would be made now.
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+from functools import lru_cache
+from pathlib import Path
+
+from ..io.files import read_yaml
+
+PROVENANCE = "provenance.yaml"  # in the dataset's truth/
+#: modules left out of the fingerprint: the package's own ``__init__``, and the configuration models,
+#: which hold every other stage's settings too (a simulation's settings are compared value by value,
+#: ``truth/simulation.yaml`` against the config asked for)
+NOT_FINGERPRINTED = ("icenav", "icenav.config")
+#: libraries whose numerics the rendered bytes depend on
+LIBRARIES = ("numpy", "opencv-contrib-python-headless", "scipy", "numba")
+
+
+def _module_file(name: str) -> Path | None:
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    return Path(spec.origin) if spec is not None and spec.origin and spec.origin.endswith(".py") else None
+
+
+def _imports(name: str, path: Path) -> set[str]:
+    """The icenav modules ``name`` (at ``path``) imports, absolute or relative, with their packages."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.split(".")[0] == "icenav")
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if mod.split(".")[0] != "icenav":
+                continue
+            out.add(mod)
+            out.update(f"{mod}.{a.name}" for a in node.names)  # a submodule, when it is one
+    parents = {".".join(m.split(".")[:k]) for m in out for k in range(1, m.count(".") + 1)}
+    return out | parents
+
+
+@lru_cache(maxsize=None)
+def simulator_sources() -> tuple[tuple[str, Path], ...]:
+    """(module name, file) of every icenav module the simulator's mission module imports, directly or
+    through others, sorted by name."""
+    todo, seen = ["icenav.sim.mission"], {}
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        path = _module_file(name)
+        if path is None or name in NOT_FINGERPRINTED:  # an attribute imported from a module, not a module
+            continue
+        seen[name] = path
+        todo.extend(_imports(name, path) - set(seen))
+    return tuple(sorted(seen.items()))
+
+
+def simulator_fingerprint() -> str:
+    """sha256 over the simulator's sources (``simulator_sources``: names and bytes)."""
+    h = hashlib.sha256()
+    for name, path in simulator_sources():
+        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def library_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for lib in LIBRARIES:
+        try:
+            out[lib] = version(lib)
+        except PackageNotFoundError:
+            out[lib] = "missing"
+    return out
+
+
+def provenance() -> dict:
+    """What ``truth/provenance.yaml`` holds for a dataset simulated now."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        icenav = version("icenav")
+    except PackageNotFoundError:
+        icenav = "not installed"
+    return {"icenav": icenav, "simulator_sha256": simulator_fingerprint(),
+            "simulator_modules": [name for name, _ in simulator_sources()], "libraries": library_versions()}
+
+
+def out_of_date(dataset: str | Path, config) -> str | None:
+    """Why the dataset folder is not what simulating ``config`` (a SimulationConfig, or its
+    ``model_dump(mode="json")``) would make now, or
+    None when it is: "no dataset", "simulated before its provenance was recorded", "simulation config
+    changed: <keys>", "simulator code changed", "libraries changed: <name old -> new>"."""
+    d = Path(dataset)
+    if not (d / "dataset.yaml").is_file():
+        return "no dataset"
+    prov_file, cfg_file = d / "truth" / PROVENANCE, d / "truth" / "simulation.yaml"
+    if not prov_file.is_file() or not cfg_file.is_file():
+        return "simulated before its provenance was recorded"
+    stored = read_yaml(cfg_file)
+    wanted = config if isinstance(config, dict) else config.model_dump(mode="json")
+    changed = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+    if changed:
+        return "simulation config changed: " + ", ".join(changed)
+    prov, now = read_yaml(prov_file), provenance()
+    if prov.get("simulator_sha256") != now["simulator_sha256"]:
+        return "simulator code changed"
+    libs = [f"{k} {prov.get('libraries', {}).get(k)} -> {v}" for k, v in now["libraries"].items()
+            if prov.get("libraries", {}).get(k) != v]
+    if libs:
+        return "libraries changed: " + ", ".join(libs)
+    return None
