@@ -3,8 +3,9 @@
 A dataset simulated by older simulator code, by another version of the libraries that render it, or
 from another configuration is not the dataset the current code would make; a benchmark that reuses it
 measures data nobody can make again.  This happened: the 600 m rectangle's sonar figures in the
-notes (x / y 0.262 / 0.098 %) came from a cached folder, and the same code at the same commit gives
-0.359 / 0.219 % on a freshly simulated one.  ``truth/provenance.yaml`` records the simulator's source
+notes (x / y 0.262 / 0.098 %, measured at 9534b59) came from a folder simulated earlier, by older code
+or other libraries (it is gone, so which is not known); the same commit gives 0.359 / 0.219 % on a
+freshly simulated one (2026-12-25).  ``truth/provenance.yaml`` records the simulator's source
 fingerprint (every icenav module the simulator imports, followed statically), the icenav and library
 versions, and ``out_of_date`` compares a folder against what would be made now.
 """
