@@ -72,3 +72,15 @@ def test_cli_reuse_keeps_a_current_folder_and_replaces_a_stale_one(tmp_path):
     res = runner.invoke(app, args + ["--seed", "5", "--reuse"])
     assert res.exit_code == 0 and "re-simulating" in res.output and "simulation config changed: seed" in res.output, res.output
     assert yaml.safe_load((out / "truth" / "simulation.yaml").read_text())["seed"] == 5
+
+
+def test_info_says_what_simulated_a_dataset(tmp_path):
+    ds = simulate(tiny_config(distance=0.5), tmp_path / "ds")
+    res = runner.invoke(app, ["info", str(ds)])
+    text = " ".join(res.output.split())  # rich wraps the line to the terminal
+    assert res.exit_code == 0 and "simulated: icenav" in text and "what this installation simulates" in text, res.output
+    rec = read_yaml(ds / "truth" / prov.PROVENANCE)
+    write_yaml(ds / "truth" / prov.PROVENANCE, {**rec, "simulator_sha256": "0" * 64})
+    assert prov.describe(ds).endswith("not what this installation simulates (simulator code changed)")
+    (ds / "truth" / "simulation.yaml").unlink()
+    assert prov.describe(ds) is None  # not simulated (an imported recording)

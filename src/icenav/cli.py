@@ -211,6 +211,11 @@ def info(dataset: Path = typer.Argument(..., help="dataset folder")) -> None:
         con.print("truth: " + ", ".join(f"{k} {v}" for k, v in s["truth"].items()))
     else:
         con.print("truth: none")
+    from .sim.provenance import describe
+
+    made = describe(dataset)
+    if made:
+        con.print(f"simulated: {made}")
 
 
 @app.command()

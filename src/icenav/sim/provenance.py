@@ -132,3 +132,18 @@ def out_of_date(dataset: str | Path, config) -> str | None:
     if libs:
         return "libraries changed: " + ", ".join(libs)
     return None
+
+
+def describe(dataset: str | Path) -> str | None:
+    """One line on what simulated the dataset, and whether this installation would make the same
+    (its own recorded config simulated now); None for a dataset that was not simulated."""
+    d = Path(dataset) / "truth"
+    if not (d / "simulation.yaml").is_file():
+        return None
+    if not (d / PROVENANCE).is_file():
+        return "simulated before datasets recorded their provenance (truth/provenance.yaml)"
+    prov = read_yaml(d / PROVENANCE)
+    libs = ", ".join(f"{k} {v}" for k, v in prov.get("libraries", {}).items())
+    why = out_of_date(dataset, read_yaml(d / "simulation.yaml"))
+    return (f"icenav {prov.get('icenav')}, simulator {str(prov.get('simulator_sha256'))[:12]}, {libs}: "
+            + ("what this installation simulates" if why is None else f"not what this installation simulates ({why})"))
