@@ -1,7 +1,9 @@
 """Sonar odometry on the reference scenarios, full length, beside the dissertation's Table 22.
 
-Simulates each scenario with the sonar alone (the cameras do not change the sonar data), runs the
-odometry and prints the maximum accumulated and average frame-to-frame errors, and pairs/s.
+Simulates each scenario rendering the sonar alone (``simulate(..., sensors=[sonar])``: the world stays
+the whole scenario's, whose anomalies are placed along the cameras' views, so the sonar frames are the
+bytes the fusion benchmarks' datasets hold; dropping the cameras from the config instead moved the
+anomalies, and the 600 m rectangle read x / y 0.359 / 0.219 % on that world), runs the odometry and prints the maximum accumulated and average frame-to-frame errors, and pairs/s.
 
     .venv/bin/python benchmarks/sonar_reference.py [--method lk-rigid] [--data DIR] [--distance-scale F]
         [--only NAME ...] [--param key=value ...]
@@ -50,14 +52,14 @@ def main():
     rows = []
     for name in args.only or TABLE22:
         cfg = scenario(name)
-        cfg.cameras = []
         cfg.trajectory.distance *= args.distance_scale
         cfg.trajectory.angle_deg *= args.distance_scale
         ds_path = args.data / f"{name}-x{args.distance_scale:g}"
-        why = dataset_out_of_date(ds_path, cfg)
+        only = [cfg.sonar.id]
+        why = dataset_out_of_date(ds_path, cfg, only)
         if why:  # missing, or made by other simulator code, libraries or settings
             print(f"{name}: simulating ({why})", flush=True)
-            simulate(cfg, ds_path, overwrite=True)
+            simulate(cfg, ds_path, overwrite=True, sensors=only)
         ds = Dataset(ds_path)
         t = time.perf_counter()
         res = run_sonar_odometry(ds, args.data / "runs" / f"{name}-{args.method}{tag}", args.method, params=params)

@@ -84,3 +84,25 @@ def test_info_says_what_simulated_a_dataset(tmp_path):
     assert prov.describe(ds).endswith("not what this installation simulates (simulator code changed)")
     (ds / "truth" / "simulation.yaml").unlink()
     assert prov.describe(ds) is None  # not simulated (an imported recording)
+
+
+def test_one_sensor_rendered_alone_is_the_same_bytes_as_in_the_whole_mission(tmp_path):
+    import numpy as np
+    import pytest
+
+    from icenav.core.errors import ConfigError
+    from icenav.io.dataset import Dataset
+
+    cfg = tiny_config(distance=1.0)
+    whole = Dataset(simulate(cfg, tmp_path / "whole"))
+    alone = Dataset(simulate(cfg, tmp_path / "alone", sensors=["fls"]))
+    assert set(alone.sensors) == {"fls"} and set(whole.sensors) == {"cam_up", "fls"}
+    a, w = alone.sensors["fls"], whole.sensors["fls"]
+    assert np.array_equal(a.stamps, w.stamps) and len(a.stamps) >= 4
+    assert all(np.array_equal(a.read(i), w.read(i)) for i in range(len(a.stamps)))
+    # without the camera in the config the anomalies move (they are placed along the cameras' views)
+    assert (tmp_path / "whole" / "truth" / "anomalies.geojson").read_text() == (tmp_path / "alone" / "truth" / "anomalies.geojson").read_text()
+    assert prov.out_of_date(tmp_path / "alone", cfg, ["fls"]) is None
+    assert prov.out_of_date(tmp_path / "alone", cfg) == "sensors rendered: fls -> cam_up, fls"
+    with pytest.raises(ConfigError, match="this mission has"):
+        simulate(cfg, tmp_path / "bad", sensors=["sonar0"])

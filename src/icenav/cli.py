@@ -66,6 +66,8 @@ def simulate(
     camera_rate: Optional[float] = typer.Option(None, help="Hz"),
     sonar_rate: Optional[float] = typer.Option(None, help="Hz"),
     no_sonar: bool = typer.Option(False, "--no-sonar", help="cameras only"),
+    sensor: list[str] = typer.Option([], "--sensor", help="render only this sensor (repeatable; the world, anomalies "
+                                     "included, stays the whole mission's, so its frames are the same bytes)"),
     event: list[str] = typer.Option([], help="KIND:START:DURATION[:MODE], e.g. ice-out-of-view:20:30:descend (s)"),
     config: Optional[Path] = typer.Option(None, help="YAML file of SimulationConfig fields, merged over the scenario"),
     views: int = typer.Option(20, help="calibration: number of chessboard views"),
@@ -111,7 +113,7 @@ def simulate(
         if reuse:
             from .sim.provenance import out_of_date
 
-            why = out_of_date(out, cfg)
+            why = out_of_date(out, cfg, sensor or None)
             if why is None:
                 typer.echo(f"kept {out} (what this command would simulate now)")
                 return
@@ -120,7 +122,7 @@ def simulate(
             force = True
         prog, cb = _progress(f"simulating {cfg.name}")
         try:
-            path = run(cfg, out, overwrite=force, progress=cb, workers=workers)
+            path = run(cfg, out, overwrite=force, progress=cb, workers=workers, sensors=sensor or None)
         finally:
             if prog.live.is_started:
                 prog.stop()

@@ -139,16 +139,24 @@ ProgressFn = Callable[[int, int], None]
 
 
 def simulate(cfg: SimulationConfig, out: str | Path, overwrite: bool = False, progress: ProgressFn | None = None,
-             workers: int | None = None) -> Path:
+             workers: int | None = None, sensors: list[str] | None = None) -> Path:
     """Render the mission and write the dataset folder; returns its path.
 
     ``workers`` processes render the frames (each builds the same world from ``cfg``; every frame
     depends only on its pose and index, so the bytes are the same for any number of workers).
-    None: one per available core when the mission has at least :data:`PARALLEL_MIN_FRAMES` frames."""
+    None: one per available core when the mission has at least :data:`PARALLEL_MIN_FRAMES` frames.
+    ``sensors``: render only these (ids; None: all).  The world stays the whole configuration's (the
+    anomalies are placed along the cameras' views), so their frames are byte for byte those of the
+    whole mission; leaving a camera out of ``cfg`` instead would move the anomalies."""
     m = build(cfg)
+    every = [c.id for c in m.cameras] + ([m.sonar.id] if m.sonar is not None else [])
+    chosen = every if sensors is None else list(sensors)
+    unknown = [s for s in chosen if s not in every]
+    if unknown or not chosen:
+        raise ConfigError(f"sensors {chosen}: this mission has {every}")
     writer = DatasetWriter(out, overwrite=overwrite)
     try:
-        return _write(m, writer, progress, workers)
+        return _write(m, writer, progress, workers, chosen)
     except BaseException:
         writer.abort()
         raise
@@ -164,10 +172,12 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _renderers(m: Mission) -> dict:
-    """Sensor id -> (kind, renderer); pure, so worker processes rebuild the same ones."""
-    out: dict = {c.id: ("camera", CameraRenderer(m.world, c, seed=m.config.seed)) for c in m.cameras}
-    if m.sonar is not None:
+def _renderers(m: Mission, sensors: list[str] | None = None) -> dict:
+    """Sensor id -> (kind, renderer) of ``sensors`` (None: all); pure, so worker processes rebuild the
+    same ones."""
+    out: dict = {c.id: ("camera", CameraRenderer(m.world, c, seed=m.config.seed)) for c in m.cameras
+                 if sensors is None or c.id in sensors}
+    if m.sonar is not None and (sensors is None or m.sonar.id in sensors):
         out[m.sonar.id] = ("fls", SonarRenderer(m.world, m.sonar, seed=m.config.seed))
     return out
 
@@ -183,9 +193,10 @@ def _render(renderers: dict, job: tuple) -> tuple[np.ndarray, list | None]:
     return img, None
 
 
-def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, workers: int | None = None) -> Path:
+def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, workers: int | None,
+           sensors: list[str]) -> Path:
     cfg, dense = m.config, m.trajectory
-    renderers = _renderers(m)
+    renderers = _renderers(m, sensors)
     for sid, (kind, r) in renderers.items():
         if kind == "camera":
             spec = r.spec
@@ -203,7 +214,7 @@ def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, worke
             writer.add_sensor(sid, "fls", "sonar.yaml", meta)
 
     # every sample of every sensor, in time order
-    order = sorted((float(t), sid, i) for sid, ts in m.times.items() for i, t in enumerate(ts))
+    order = sorted((float(t), sid, i) for sid, ts in m.times.items() if sid in renderers for i, t in enumerate(ts))
     stamps = np.array([o[0] for o in order])
     poses = dense.poses(stamps)
     dropout = dense.flags("camera-dropout", stamps)
@@ -211,7 +222,7 @@ def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, worke
     jobs = [(t, sid, i, T, bool(d), bool(s)) for (t, sid, i), T, d, s in zip(order, poses, dropout, silent)]
     n_workers = min(available_cores(), 8) if workers is None and len(jobs) >= PARALLEL_MIN_FRAMES else (workers or 1)
     if n_workers > 1:
-        labels = _render_parallel(cfg, writer, jobs, n_workers, progress)
+        labels = _render_parallel(cfg, writer, jobs, n_workers, progress, sensors)
     else:
         labels = []
         for n, job in enumerate(jobs):
@@ -224,7 +235,7 @@ def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, worke
 
     if cfg.nav.enabled:
         _write_nav(m, writer)
-    _write_truth(m, writer, order, poses, labels)
+    _write_truth(m, writer, order, poses, labels, sensors)
     origin = None
     if cfg.world.origin_lat is not None and cfg.world.origin_lon is not None:
         origin = {"lat": cfg.world.origin_lat, "lon": cfg.world.origin_lon}
@@ -236,11 +247,11 @@ def _write(m: Mission, writer: DatasetWriter, progress: ProgressFn | None, worke
 _worker: dict = {}
 
 
-def _worker_start(config: dict, root: str) -> None:
+def _worker_start(config: dict, root: str, sensors: list[str]) -> None:
     import cv2
 
     cv2.setNumThreads(1)  # the workers fill the cores; OpenCV's own threads would only contend
-    _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)))
+    _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)), sensors)
     _worker["root"] = Path(root)
 
 
@@ -256,7 +267,7 @@ def _worker_chunk(chunk: list[tuple]) -> list[list | None]:
 
 
 def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tuple], n_workers: int,
-                     progress: ProgressFn | None) -> list[list]:
+                     progress: ProgressFn | None, sensors: list[str]) -> list[list]:
     """Frames rendered in time-contiguous chunks by ``n_workers`` processes (spawned: the caller
     may run threads, a progress bar's, that a fork would copy mid-lock), recorded in time order."""
     import multiprocessing as mp
@@ -269,7 +280,7 @@ def _render_parallel(cfg: SimulationConfig, writer: DatasetWriter, jobs: list[tu
     # workers start as chunks are submitted; they must find one BLAS thread each in their environment
     with single_threaded_children():
         pool = ProcessPoolExecutor(n_workers, mp_context=mp.get_context("spawn"), initializer=_worker_start,
-                                   initargs=(cfg.model_dump(mode="json"), str(writer.tmp)))
+                                   initargs=(cfg.model_dump(mode="json"), str(writer.tmp), sensors))
         try:
             pending = {pool.submit(_worker_chunk, c): k for k, c in enumerate(chunks)}
             done_frames = 0
@@ -340,7 +351,7 @@ def anomalies_geojson(anomalies: list[Anomaly]) -> dict:
             "features": feats}
 
 
-def _write_truth(m: Mission, writer: DatasetWriter, order, poses, labels) -> None:
+def _write_truth(m: Mission, writer: DatasetWriter, order, poses, labels, sensors: list[str]) -> None:
     d = writer.truth_dir()
     stamps = np.array([o[0] for o in order])
     keep = np.concatenate([[True], np.diff(stamps) > 0])
@@ -362,4 +373,4 @@ def _write_truth(m: Mission, writer: DatasetWriter, order, poses, labels) -> Non
                       for a in w.anomalies],
     })
     write_yaml(d / "simulation.yaml", m.config.model_dump(mode="json"))
-    write_yaml(d / PROVENANCE, provenance())  # what made it: simulator code and library versions
+    write_yaml(d / PROVENANCE, provenance(sensors))  # what made it: simulator code, library versions, sensors rendered

@@ -96,23 +96,25 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def provenance() -> dict:
-    """What ``truth/provenance.yaml`` holds for a dataset simulated now."""
+def provenance(sensors: list[str] | None = None) -> dict:
+    """What ``truth/provenance.yaml`` holds for a dataset simulated now, of ``sensors`` (the ids
+    rendered; None: not recorded)."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:
         icenav = version("icenav")
     except PackageNotFoundError:
         icenav = "not installed"
-    return {"icenav": icenav, "simulator_sha256": simulator_fingerprint(),
+    return {"icenav": icenav, "sensors": None if sensors is None else list(sensors), "simulator_sha256": simulator_fingerprint(),
             "simulator_modules": [name for name, _ in simulator_sources()], "libraries": library_versions()}
 
 
-def out_of_date(dataset: str | Path, config) -> str | None:
+def out_of_date(dataset: str | Path, config, sensors: list[str] | None = None) -> str | None:
     """Why the dataset folder is not what simulating ``config`` (a SimulationConfig, or its
-    ``model_dump(mode="json")``) would make now, or
-    None when it is: "no dataset", "simulated before its provenance was recorded", "simulation config
-    changed: <keys>", "simulator code changed", "libraries changed: <name old -> new>"."""
+    ``model_dump(mode="json")``) would make now, rendering ``sensors`` (ids; None: every sensor the
+    config has), or None when it is: "no dataset", "simulated before its provenance was recorded",
+    "simulation config changed: <keys>", "sensors rendered: <old> -> <new>", "simulator code changed",
+    "libraries changed: <name old -> new>"."""
     d = Path(dataset)
     if not (d / "dataset.yaml").is_file():
         return "no dataset"
@@ -125,6 +127,10 @@ def out_of_date(dataset: str | Path, config) -> str | None:
     if changed:
         return "simulation config changed: " + ", ".join(changed)
     prov, now = read_yaml(prov_file), provenance()
+    every = [c["id"] for c in wanted.get("cameras", [])] + ([wanted["sonar"]["id"]] if wanted.get("sonar", {}).get("enabled") else [])
+    rendered, asked = prov.get("sensors"), every if sensors is None else list(sensors)
+    if rendered is not None and sorted(rendered) != sorted(asked):
+        return f"sensors rendered: {', '.join(sorted(rendered))} -> {', '.join(sorted(asked))}"
     if prov.get("simulator_sha256") != now["simulator_sha256"]:
         return "simulator code changed"
     libs = [f"{k} {prov.get('libraries', {}).get(k)} -> {v}" for k, v in now["libraries"].items()
