@@ -2,10 +2,11 @@
 
 A dataset simulated by older simulator code, by another version of the libraries that render it, or
 from another configuration is not the dataset the current code would make; a benchmark that reuses it
-measures data nobody can make again.  This happened: the 600 m rectangle's sonar figures in the
-notes (x / y 0.262 / 0.098 %, measured at 9534b59) came from a folder simulated earlier, by older code
-or other libraries (it is gone, so which is not known); the same commit gives 0.359 / 0.219 % on a
-freshly simulated one (2026-12-25).  ``truth/provenance.yaml`` records the simulator's source
+measures data nobody can make again, and figures measured on two folders compare only when both are
+what one configuration makes now.  (How much the world matters: the 600 m rectangle's sonar reads
+x / y 0.262 / 0.101 % on the fusion benchmarks' world and 0.359 / 0.219 % on the world of the same
+scenario with its camera left out of the config, whose anomalies sit elsewhere; 2026-12-25.)
+``truth/provenance.yaml`` records the simulator's source
 fingerprint (every icenav module the simulator imports, followed statically), the icenav and library
 versions, and ``out_of_date`` compares a folder against what would be made now.
 """
