@@ -106,3 +106,11 @@ def test_one_sensor_rendered_alone_is_the_same_bytes_as_in_the_whole_mission(tmp
     assert prov.out_of_date(tmp_path / "alone", cfg) == "sensors rendered: fls -> cam_up, fls"
     with pytest.raises(ConfigError, match="this mission has"):
         simulate(cfg, tmp_path / "bad", sensors=["sonar0"])
+
+
+def test_the_fingerprint_reads_code_not_documentation(tmp_path):
+    a, b, c = tmp_path / "a.py", tmp_path / "b.py", tmp_path / "c.py"
+    a.write_text('"""Module doc."""\n\ndef f(x):\n    """Doc."""\n    return x + 1  # a comment\n')
+    b.write_text('"""Another module doc,\nlonger."""\n\n\ndef f(x):\n    """Other doc."""\n    # new comment\n    return x + 1\n')
+    c.write_text('"""Module doc."""\n\ndef f(x):\n    """Doc."""\n    return x + 2\n')
+    assert prov.code_of(a) == prov.code_of(b) != prov.code_of(c)

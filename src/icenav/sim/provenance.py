@@ -6,8 +6,9 @@ measures data nobody can make again, and figures measured on two folders compare
 what one configuration makes now.  (How much the world matters: the 600 m rectangle's sonar reads
 x / y 0.262 / 0.101 % on the fusion benchmarks' world and 0.359 / 0.219 % on the world of the same
 scenario with its camera left out of the config, whose anomalies sit elsewhere; 2026-12-25.)
-``truth/provenance.yaml`` records the simulator's source
-fingerprint (every icenav module the simulator imports, followed statically), the icenav and library
+``truth/provenance.yaml`` records the simulator's code
+fingerprint (every icenav module the simulator imports, followed statically; their syntax trees, so
+comments and docstrings do not count), the icenav and library
 versions, and ``out_of_date`` compares a folder against what would be made now.
 """
 
@@ -77,11 +78,25 @@ def simulator_sources() -> tuple[tuple[str, Path], ...]:
     return tuple(sorted(seen.items()))
 
 
+def code_of(path: Path) -> str:
+    """A module's code without its comments, docstrings and layout (its syntax tree, docstrings
+    dropped): what runs, so editing the documentation does not make every dataset stale."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
 def simulator_fingerprint() -> str:
-    """sha256 over the simulator's sources (``simulator_sources``: names and bytes)."""
+    """sha256 over the simulator's code (``simulator_sources``: names and ``code_of``; the syntax tree's
+    form is Python's, so another Python version may read as changed code)."""
     h = hashlib.sha256()
     for name, path in simulator_sources():
-        h.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
+        h.update(name.encode() + b"\0" + code_of(path).encode() + b"\0")
     return h.hexdigest()
 
 
