@@ -114,3 +114,19 @@ def test_the_fingerprint_reads_code_not_documentation(tmp_path):
     b.write_text('"""Another module doc,\nlonger."""\n\n\ndef f(x):\n    """Other doc."""\n    # new comment\n    return x + 1\n')
     c.write_text('"""Module doc."""\n\ndef f(x):\n    """Doc."""\n    return x + 2\n')
     assert prov.code_of(a) == prov.code_of(b) != prov.code_of(c)
+
+
+def test_a_worker_that_cannot_start_says_why(tmp_path):
+    import pytest
+
+    from icenav.sim import mission
+
+    saved = dict(mission._worker)
+    try:
+        mission._worker.clear()
+        mission._worker_start({"trajectory": {"kind": "no-such-kind"}}, str(tmp_path), ["fls"])
+        with pytest.raises(RuntimeError, match="a simulation worker could not start: ValidationError: .* trajectory.kind"):
+            mission._worker_chunk([])
+    finally:
+        mission._worker.clear()
+        mission._worker.update(saved)

@@ -251,13 +251,18 @@ def _worker_start(config: dict, root: str, sensors: list[str]) -> None:
     import cv2
 
     cv2.setNumThreads(1)  # the workers fill the cores; OpenCV's own threads would only contend
-    _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)), sensors)
-    _worker["root"] = Path(root)
+    try:
+        _worker["renderers"] = _renderers(build(SimulationConfig.model_validate(config)), sensors)
+        _worker["root"] = Path(root)
+    except Exception as e:  # an initializer that raises breaks the pool without saying why: say it with the first chunk
+        _worker["error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
 
 
 def _worker_chunk(chunk: list[tuple]) -> list[list | None]:
     from ..io.files import write_png
 
+    if "error" in _worker:
+        raise RuntimeError(f"a simulation worker could not start: {_worker['error']}")
     out = []
     for job in chunk:
         img, label = _render(_worker["renderers"], job)
