@@ -5,7 +5,9 @@ from another configuration is not the dataset the current code would make; a ben
 measures data nobody can make again, and figures measured on two folders compare only when both are
 what one configuration makes now.  (How much the world matters: the 600 m rectangle's sonar reads
 x / y 0.262 / 0.101 % on the fusion benchmarks' world and 0.359 / 0.219 % on the world of the same
-scenario with its camera left out of the config, whose anomalies sit elsewhere; 2026-12-25.)
+scenario with its camera left out of the config, whose anomalies sit elsewhere; and 9534b59 reported
+the 600 m surge's sonar y at 0.289 % on a cached camera-less folder, where the same commit reads
+0.197 % on a freshly simulated one; 2026-12-25.)
 ``truth/provenance.yaml`` records the simulator's code
 fingerprint (every icenav module the simulator imports, followed statically; their syntax trees, so
 comments and docstrings do not count), the icenav and library
