@@ -42,8 +42,7 @@ from icenav.evaluation.metrics import dissertation_errors, with_true_step_length
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.io.odometry import read_camera_odometry  # noqa: E402
 from icenav.pipeline import camera_estimator, integrate, odometry_out_of_date, run_camera_odometry  # noqa: E402
-from icenav.sim.mission import simulate  # noqa: E402
-from icenav.sim.provenance import out_of_date as dataset_out_of_date  # noqa: E402
+from icenav.sim.mission import simulate_unless_current  # noqa: E402
 
 DATA = Path("/tmp/icenav-camera-reference")
 ICE = ("firstyear", "multiyear", "platelet", "frazil")
@@ -103,12 +102,11 @@ def prepare(name: str, data: Path, drop_frames: bool = False, log=print, overrid
     with exclusive(data / "locks" / f"{tag}.lock"):  # one simulation per dataset; runs of other overrides wait
         cfg = config_of(name)
         cfg.sonar.enabled = False
-        why = dataset_out_of_date(ds_path, cfg)
+        t = time.perf_counter()
+        why = simulate_unless_current(cfg, ds_path)
         if why:  # missing, or made by other simulator code, libraries or settings: every run of it goes too
-            t = time.perf_counter()
             for runs in data.glob("runs*"):
                 shutil.rmtree(runs / tag, ignore_errors=True)
-            simulate(cfg, ds_path, overwrite=True)
             log(f"{tag}: simulated ({why}) in {time.perf_counter() - t:.0f} s")
     ds = Dataset(ds_path, check_images=False)
     cams = sorted(s.id for s in ds.sensors.values() if s.type == "camera")

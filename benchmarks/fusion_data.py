@@ -27,8 +27,7 @@ from icenav.config import EventConfig, RunConfig  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import (camera_estimator, odometry_out_of_date, run_camera_odometry, run_sonar_odometry,  # noqa: E402
                              sonar_estimator)
-from icenav.sim.mission import build, simulate  # noqa: E402
-from icenav.sim.provenance import out_of_date as dataset_out_of_date  # noqa: E402
+from icenav.sim.mission import build, simulate_unless_current  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
 DEFAULT = ["yaw-firstyear-up", "yaw-multiyear-up", "yaw-platelet-up", "yaw-frazil-up", "scurve-all-up",
@@ -84,12 +83,10 @@ def prepare(name: str, data: Path = DATA, distance_scale: float = 1.0, log=print
 
 def _prepare(name: str, tag: str, data: Path, distance_scale: float, log) -> tuple[Path, Path]:
     ds_path, run = data / tag, data / "runs" / tag
-    cfg = config_of(name, distance_scale)
-    why = dataset_out_of_date(ds_path, cfg)
+    t = time.perf_counter()
+    why = simulate_unless_current(config_of(name, distance_scale), ds_path)
     if why:  # missing, or made by other simulator code, libraries or settings: its odometry goes with it
-        t = time.perf_counter()
         shutil.rmtree(run, ignore_errors=True)
-        simulate(cfg, ds_path, overwrite=True)
         log(f"{tag}: simulated ({why}) in {time.perf_counter() - t:.0f} s")
     ds = Dataset(ds_path)
     son = next(s for s in ds.sensors.values() if s.type == "fls")

@@ -1,9 +1,10 @@
 """Sonar odometry on the reference scenarios, full length, beside the dissertation's Table 22.
 
-Simulates each scenario rendering the sonar alone (``simulate(..., sensors=[sonar])``: the world stays
-the whole scenario's, whose anomalies are placed along the cameras' views, so the sonar frames are the
-bytes the fusion benchmarks' datasets hold; dropping the cameras from the config instead moved the
-anomalies, and the 600 m rectangle read x / y 0.359 / 0.219 % on that world), runs the odometry and prints the maximum accumulated and average frame-to-frame errors, and pairs/s.
+Simulates each scenario rendering the sonar alone (``sensors=[sonar]``: the world stays the whole
+scenario's, whose anomalies are placed along the cameras' views, so the sonar frames are the bytes the
+fusion benchmarks' datasets hold; dropping the cameras from the config instead moved the anomalies,
+and the 600 m rectangle read x / y 0.359 / 0.219 % on that world), runs the odometry and prints the
+maximum accumulated and average frame-to-frame errors, and pairs/s.
 
     .venv/bin/python benchmarks/sonar_reference.py [--method lk-rigid] [--data DIR] [--distance-scale F]
         [--only NAME ...] [--param key=value ...]
@@ -25,8 +26,7 @@ from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
 from icenav.evaluation.metrics import TABLE22  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import run_sonar_odometry  # noqa: E402
-from icenav.sim.mission import simulate  # noqa: E402
-from icenav.sim.provenance import out_of_date as dataset_out_of_date  # noqa: E402
+from icenav.sim.mission import simulate_unless_current  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
 TARGET = {
@@ -55,11 +55,9 @@ def main():
         cfg.trajectory.distance *= args.distance_scale
         cfg.trajectory.angle_deg *= args.distance_scale
         ds_path = args.data / f"{name}-x{args.distance_scale:g}"
-        only = [cfg.sonar.id]
-        why = dataset_out_of_date(ds_path, cfg, only)
+        why = simulate_unless_current(cfg, ds_path, [cfg.sonar.id])
         if why:  # missing, or made by other simulator code, libraries or settings
-            print(f"{name}: simulating ({why})", flush=True)
-            simulate(cfg, ds_path, overwrite=True, sensors=only)
+            print(f"{name}: simulated ({why})", flush=True)
         ds = Dataset(ds_path)
         t = time.perf_counter()
         res = run_sonar_odometry(ds, args.data / "runs" / f"{name}-{args.method}{tag}", args.method, params=params)

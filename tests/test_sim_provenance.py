@@ -130,3 +130,15 @@ def test_a_worker_that_cannot_start_says_why(tmp_path):
     finally:
         mission._worker.clear()
         mission._worker.update(saved)
+
+
+def test_simulate_unless_current_keeps_a_current_folder(tmp_path):
+    from icenav.sim.mission import simulate_unless_current
+
+    cfg = tiny_config(distance=0.5)
+    assert simulate_unless_current(cfg, tmp_path / "ds", ["fls"]) == "no dataset"
+    stamp = (tmp_path / "ds" / "truth" / "poses.tum").stat().st_mtime_ns
+    assert simulate_unless_current(cfg, tmp_path / "ds", ["fls"]) is None
+    assert (tmp_path / "ds" / "truth" / "poses.tum").stat().st_mtime_ns == stamp
+    assert simulate_unless_current(cfg, tmp_path / "ds") == "sensors rendered: fls -> cam_up, fls"
+    assert prov.out_of_date(tmp_path / "ds", cfg) is None and prov.sensor_ids(cfg) == ["cam_up", "fls"]

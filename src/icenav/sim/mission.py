@@ -30,7 +30,7 @@ from .anomalies import KINDS, Anomaly, place_along, place_ring
 from .camera import CameraRenderer, CameraSpec, Optics
 from .ice import ICE_PROPS, ICE_TYPES
 from .noise import salt_of
-from .provenance import PROVENANCE, provenance
+from .provenance import PROVENANCE, out_of_date, provenance, sensor_ids
 from .sonar import SonarRenderer, SonarSpec
 from .trajectories import DenseTrajectory, Event, TrajectoryParams, generate, sensor_times
 from .world import IceWorld
@@ -149,7 +149,7 @@ def simulate(cfg: SimulationConfig, out: str | Path, overwrite: bool = False, pr
     anomalies are placed along the cameras' views), so their frames are byte for byte those of the
     whole mission; leaving a camera out of ``cfg`` instead would move the anomalies."""
     m = build(cfg)
-    every = [c.id for c in m.cameras] + ([m.sonar.id] if m.sonar is not None else [])
+    every = sensor_ids(cfg)
     chosen = every if sensors is None else list(sensors)
     unknown = [s for s in chosen if s not in every]
     if unknown or not chosen:
@@ -160,6 +160,16 @@ def simulate(cfg: SimulationConfig, out: str | Path, overwrite: bool = False, pr
     except BaseException:
         writer.abort()
         raise
+
+
+def simulate_unless_current(cfg: SimulationConfig, out: str | Path, sensors: list[str] | None = None,
+                            progress: ProgressFn | None = None, workers: int | None = None) -> str | None:
+    """``simulate`` into ``out`` (replacing it) unless it already holds what that would make now
+    (``provenance.out_of_date``); returns why it simulated, or None when the folder was kept."""
+    why = out_of_date(out, cfg, sensors)
+    if why is not None:
+        simulate(cfg, out, overwrite=True, progress=progress, workers=workers, sensors=sensors)
+    return why
 
 
 PARALLEL_MIN_FRAMES = 400

@@ -102,28 +102,30 @@ def simulator_fingerprint() -> str:
     return h.hexdigest()
 
 
-def library_versions() -> dict[str, str]:
+def _version(dist: str) -> str:
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {}
-    for lib in LIBRARIES:
-        try:
-            out[lib] = version(lib)
-        except PackageNotFoundError:
-            out[lib] = "missing"
-    return out
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return "missing"
+
+
+def library_versions() -> dict[str, str]:
+    return {lib: _version(lib) for lib in LIBRARIES}
+
+
+def sensor_ids(config) -> list[str]:
+    """Every sensor id a SimulationConfig (or its ``model_dump(mode="json")``) renders: the cameras',
+    then the sonar's when enabled."""
+    c = config if isinstance(config, dict) else config.model_dump(mode="json")
+    return [cam["id"] for cam in c.get("cameras", [])] + ([c["sonar"]["id"]] if c.get("sonar", {}).get("enabled") else [])
 
 
 def provenance(sensors: list[str] | None = None) -> dict:
     """What ``truth/provenance.yaml`` holds for a dataset simulated now, of ``sensors`` (the ids
     rendered; None: not recorded)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        icenav = version("icenav")
-    except PackageNotFoundError:
-        icenav = "not installed"
-    return {"icenav": icenav, "sensors": None if sensors is None else list(sensors), "simulator_sha256": simulator_fingerprint(),
+    return {"icenav": _version("icenav"), "sensors": None if sensors is None else list(sensors), "simulator_sha256": simulator_fingerprint(),
             "simulator_modules": [name for name, _ in simulator_sources()], "libraries": library_versions()}
 
 
@@ -145,8 +147,7 @@ def out_of_date(dataset: str | Path, config, sensors: list[str] | None = None) -
     if changed:
         return "simulation config changed: " + ", ".join(changed)
     prov, now = read_yaml(prov_file), provenance()
-    every = [c["id"] for c in wanted.get("cameras", [])] + ([wanted["sonar"]["id"]] if wanted.get("sonar", {}).get("enabled") else [])
-    rendered, asked = prov.get("sensors"), every if sensors is None else list(sensors)
+    rendered, asked = prov.get("sensors"), sensor_ids(wanted) if sensors is None else list(sensors)
     if rendered is not None and sorted(rendered) != sorted(asked):
         return f"sensors rendered: {', '.join(sorted(rendered))} -> {', '.join(sorted(asked))}"
     if prov.get("simulator_sha256") != now["simulator_sha256"]:
