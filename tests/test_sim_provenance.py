@@ -43,9 +43,10 @@ def test_the_fingerprint_follows_the_simulators_imports():
     assert names == sorted(names)
     # imported relatively by the mission, by the renderers, and through a package: all followed
     for m in ("icenav.sim.mission", "icenav.sim.sonar", "icenav.sim.world", "icenav.sonar.geometry", "icenav.io.dataset",
-              "icenav.core.lens", "icenav.sim.provenance"):
+              "icenav.core.lens", "icenav.io.files"):
         assert m in names, m
     assert "icenav.config" not in names  # compared value by value instead
+    assert "icenav.sim.provenance" not in names  # records, renders nothing
     assert not any(n.startswith(("icenav.fusion", "icenav.camera", "icenav.sonar.odometry", "icenav.mapping")) for n in names)
 
 

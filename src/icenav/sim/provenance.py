@@ -25,10 +25,12 @@ from pathlib import Path
 from ..io.files import read_yaml
 
 PROVENANCE = "provenance.yaml"  # in the dataset's truth/
-#: modules left out of the fingerprint: the package's own ``__init__``, and the configuration models,
+#: modules left out of the fingerprint: the package's own ``__init__``; the configuration models,
 #: which hold every other stage's settings too (a simulation's settings are compared value by value,
-#: ``truth/simulation.yaml`` against the config asked for)
-NOT_FINGERPRINTED = ("icenav", "icenav.config")
+#: ``truth/simulation.yaml`` against the config asked for); and this module, which records what made a
+#: dataset and renders nothing (until 2026-12-25 it counted, and a refactoring of it made every cached
+#: dataset stale)
+NOT_FINGERPRINTED = ("icenav", "icenav.config", "icenav.sim.provenance")
 #: libraries whose numerics the rendered bytes depend on
 LIBRARIES = ("numpy", "opencv-contrib-python-headless", "scipy", "numba")
 
