@@ -5,7 +5,11 @@ them with each noise model, and prints the maximum accumulated errors of sonar a
 fused; then iSAM2 against batch, and the dropout mission against the same mission without dropouts.
 
     .venv/bin/python benchmarks/fusion_reference.py [--data DIR] [--only NAME ...] [--noise inliers covariance] [--isam2]
-        [--set key=value ...]   (FusionConfig overrides, YAML values: --set camera_gate=12.59)
+        [--loops] [--set key=value ...]   (FusionConfig overrides, YAML values: --set camera_gate=12.59)
+
+``--loops``: also the sonar's loop closures (``icenav loops``; found once per run folder and kept in
+``loops/fls.csv`` while the odometry table and the loop parameters are unchanged): columns
+``fused-<noise>+loops`` and ``sonar+loops`` (the sonar's pairs and its loops alone in the graph).
 """
 
 import argparse
@@ -27,7 +31,9 @@ from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry  # noqa: E402
-from icenav.pipeline import _nav_series, integrate  # noqa: E402
+from icenav.io.files import read_yaml  # noqa: E402
+from icenav.pipeline import _nav_series, find_sonar_loops, integrate, loops_table  # noqa: E402
+from icenav.sonar.loops import LoopParams  # noqa: E402
 
 #: the dissertation's fused / sonar / camera figures where it gives them (% of distance or rotation)
 DISSERTATION = {
@@ -44,7 +50,19 @@ def _pct(e, k):
     return a.percent
 
 
-def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None):
+def loops_of(ds_path: Path, run: Path) -> list:
+    """The run's sonar loop closures, found again when missing, older than the odometry table or made
+    with other loop parameters."""
+    table, odo = loops_table(run, "fls"), run / "odometry" / "fls.csv"
+    meta = table.with_name("fls.config.yaml")
+    if (not table.is_file() or not meta.is_file() or table.stat().st_mtime < odo.stat().st_mtime
+            or read_yaml(meta).get("loops") != LoopParams().to_dict()):
+        r = find_sonar_loops(ds_path, run)
+        print(f"{run.name}: {r['valid']} of {r['candidates']} revisits registered as loops", file=sys.stderr, flush=True)
+    return read_sonar_odometry(table)
+
+
+def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None, loops=False):
     ds_path, run = prepare(name, data, log=lambda s: print(s, file=sys.stderr, flush=True))
     ds = Dataset(ds_path, check_images=False)
     truth = ds.truth_poses()
@@ -56,7 +74,20 @@ def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None)
     nav = _nav_series(ds)
     extra = {}
     trajs = {"truth": truth, "sonar": integrate(son, son[0].t0), "camera": integrate(cam, cam[0].t0)}
+    loop_list = loops_of(ds_path, run) if loops else None
+    if loops:
+        r = fuse(son, [], FusionConfig(**(overrides or {})), nav, covariances=False, loops=loop_list)
+        out["sonar+loops"] = dissertation_errors(r.trajectory, truth)
+        extra["loops"] = sum(m.valid for m in loop_list)
     for noise in noises:
+        if loops:
+            r = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise}), nav, covariances=False, loops=loop_list)
+            out[f"fused-{noise}+loops"] = dissertation_errors(r.trajectory, truth)
+            trajs[f"fused {noise} + loops"] = r.trajectory
+            if isam2:
+                ri = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise, "smoother": "isam2"}), nav,
+                          covariances=False, loops=loop_list)
+                extra[f"isam2-batch mm {noise}+loops"] = 1000 * float(np.abs(ri.trajectory.positions - r.trajectory.positions).max())
         r = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise}), nav, covariances=False)
         trajs[f"fused {noise}"] = r.trajectory
         out[f"fused-{noise}"] = dissertation_errors(r.trajectory, truth)
@@ -80,6 +111,7 @@ def main():
     ap.add_argument("--only", nargs="*", default=None)
     ap.add_argument("--noise", nargs="*", default=["inliers", "covariance"])
     ap.add_argument("--isam2", action="store_true", help="also run iSAM2 and report its distance to batch")
+    ap.add_argument("--loops", action="store_true", help="also fuse with the sonar's loop closures")
     ap.add_argument("--data", type=Path, default=DATA, help="datasets and odometry of fusion_data.py")
     ap.add_argument("--json", type=Path, default=None, help="default: DATA/fusion_reference.json")
     ap.add_argument("--figures", type=Path, default=None, help="one trajectory plot per scenario (default: DATA/figures)")
@@ -91,8 +123,9 @@ def main():
     names = args.only or DEFAULT
     results = {}
     for name in names:
-        results[name] = evaluate(name, args.noise, args.isam2, args.figures, args.data, overrides)
-    cols = ["sonar", "camera"] + [f"fused-{n}" for n in args.noise]
+        results[name] = evaluate(name, args.noise, args.isam2, args.figures, args.data, overrides, args.loops)
+    cols = (["sonar", "camera"] + (["sonar+loops"] if args.loops else []) + [f"fused-{n}" for n in args.noise]
+            + ([f"fused-{n}+loops" for n in args.noise] if args.loops else []))
     if overrides:
         print(f"\nfusion config overrides: {json.dumps(overrides)}")
     print("\nmax accumulated error, % of distance (x, y) or of rotation (yaw); dissertation fused/sonar/camera in brackets;"

@@ -515,6 +515,25 @@ def _validated(model, values: dict, config: Optional[Path], what: str):
         _fail(format_validation_error(str(config) if config else what, e))
 
 
+@app.command("loops")
+def loops_cmd(
+    dataset: Path = typer.Argument(..., help="dataset folder"),
+    out: Path = typer.Option(..., "--out", "-o", help="run folder with odometry/<sonar>.csv"),
+    sensor: Optional[str] = typer.Option(None, help="sonar id (default: the first)"),
+    altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
+    max_distance: Optional[float] = typer.Option(None, help="m: how near the dead reckoning must bring a frame back "
+                                                            "to an earlier one (default 0.5)"),
+    max_yaw: Optional[float] = typer.Option(None, help="deg: ... and to its heading (default 3)"),
+) -> None:
+    """Sonar loop closures: frames that revisit an earlier frame's pose, registered against it and checked
+    against the dead reckoning; loops/<sonar>.csv, which `icenav fuse` then uses."""
+    from .pipeline import find_sonar_loops
+
+    given = {k: v for k, v in dict(max_distance=max_distance, max_yaw_deg=max_yaw).items() if v is not None}
+    res = _with_progress("sonar loops", lambda cb: find_sonar_loops(dataset, out, sensor, given, altitude, progress=cb))
+    typer.echo(f"{res['valid']} of {res['candidates']} revisits registered as loops; wrote {res['csv']}")
+
+
 @app.command("fuse")
 def fuse_cmd(
     run: Path = typer.Argument(..., help="run folder with odometry/<sonar>.csv and/or odometry/<camera>.csv"),
@@ -542,7 +561,8 @@ def fuse_cmd(
     cfg = _validated(FusionConfig, {**base, **over}, config, "fusion options")
     res = _with_progress(f"fusion ({cfg.smoother})", lambda cb: run_fusion(run, dataset, cfg, sonar, camera, progress=cb))
     dropped = ", ".join(f"{v} {k}" for k, v in res["dropped"].items())
-    typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s); wrote {res['tum']} "
+    loops = f"; {res['loops']} loop closures" if res["loops"] else ""
+    typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s){loops}; wrote {res['tum']} "
                f"and {res['nodes_csv']}{f'; dropped {dropped}' if dropped else ''}")
     from .evaluate_run import adaptation_text
 

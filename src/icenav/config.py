@@ -215,6 +215,17 @@ class FusionConfig(_Model):
                                                    "the sonar measured the step; own where it did not)")
     robust: Literal["none", "huber", "cauchy"] = Field("none", description="none | huber | cauchy on odometry factors")
     robust_k: float = Field(1.345, gt=0)
+    loops: bool = Field(True, description="use the run's sonar loop closures (loops/<sonar>.csv, `icenav loops`) "
+                                          "where there are some; batch and isam2 smoothers")
+    loop_robust: Literal["none", "huber", "cauchy"] = Field("huber", description="robust kernel on loop-closure "
+                                                            "factors, whose matches are already gated against the "
+                                                            "dead reckoning (icenav.sonar.loops.check_loop).  Cauchy "
+                                                            "(k 2-10) left a correct loop at a sixth of its weight "
+                                                            "where the odometry's claimed variance hides its bias "
+                                                            "(yaw-only multi-year spin: 0.9 deg off after 360 deg "
+                                                            "against a 0.2 deg claimed sd): sonar with the loop "
+                                                            "0.374 % of rotation, 0.308 with huber or none")
+    loop_robust_k: float = Field(2.0, gt=0)
     sonar_correlation: float = Field(0.0, ge=0, le=1, description="share of the sonar's off-diagonal covariance kept "
                                      "(its sway-yaw correlation: a fan cannot tell a yaw from a rotation about its own "
                                      "centre); 0: variances only.  Kept, it turns any disagreement of the camera on sway "

@@ -207,6 +207,61 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj}
 
 
+def loops_table(run: str | Path, sensor_id: str) -> Path:
+    """Where a run keeps its sonar's loop closures (``loops/<sonar>.csv``, the odometry table's columns:
+    one row per candidate pair of frames, rejected ones with their reason)."""
+    return Path(run) / "loops" / f"{sensor_id}.csv"
+
+
+def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = None, params=None,
+                     altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Loop closures of a run's sonar (:mod:`icenav.sonar.loops`): revisits found on the sonar's own
+    trajectory (its odometry table, rejected pairs bridged as ``integrate`` does), each registered by
+    the estimator that made the table (its method and parameters from ``odometry/<sonar>.config.yaml``)
+    and checked against the dead reckoning.  Writes ``loops/<sonar>.csv`` and ``loops/<sonar>.config.yaml``;
+    returns a summary (candidates, valid, path)."""
+    from .io.files import read_yaml
+    from .io.odometry import read_sonar_odometry
+    from .sonar.loops import LoopParams, check_loop, drift_sd, loop_candidates
+
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
+    run = Path(run)
+    table, meta = run / "odometry" / f"{s.id}.csv", run / "odometry" / f"{s.id}.config.yaml"
+    if not table.is_file():
+        raise DatasetError(table, "missing: run `icenav odometry sonar` first (loops are found on its trajectory)")
+    made = read_yaml(meta) if meta.is_file() else {}
+    method = made.get("method", "lk-rigid")
+    given = {k: v for k, v in made.items() if k not in ("method", "sensor", "dataset", "altitude", "parameters")}
+    p = params if isinstance(params, LoopParams) else LoopParams(**(params or {}))
+    motions = read_sonar_odometry(table)
+    traj = integrate(motions, float(s.stamps[0]))
+    frame_of = {round(float(t), 6): k for k, t in enumerate(s.stamps)}
+    idx = [frame_of.get(round(float(t), 6)) for t in traj.stamps]
+    if any(k is None for k in idx):
+        raise DatasetError(table, f"its stamps are not {s.id}'s frame stamps: made from another dataset?")
+    cands = loop_candidates(traj.stamps, traj.poses, p)
+    est = sonar_estimator(s, method, given)
+    alt_at = _altitude_series(ds, altitude)
+    lever_z = float(s.T_body_sensor[2, 3])
+    out = StreamedFile(loops_table(run, s.id), SONAR_COLUMNS)
+    write_yaml(run / "loops" / f"{s.id}.config.yaml", {"sensor": s.id, "dataset": str(ds.path), "odometry": str(table),
+                                                       "method": method, **given, "loops": p.to_dict()})
+    valid = 0
+    for n, (a, b) in enumerate(cands, 1):
+        t0, t1 = float(traj.stamps[a]), float(traj.stamps[b])
+        pred = np.linalg.inv(traj.poses[a]) @ traj.poses[b]
+        prior = {"prior": pred} if getattr(est, "accepts_prior", False) else {}
+        m = est.estimate(s.read(idx[a]), s.read(idx[b]), t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z, **prior)
+        m = check_loop(m, pred, drift_sd(traj.poses, a, b, p), p)
+        valid += m.valid
+        out.writerow(sonar_row(m))
+        if progress is not None:
+            progress(n, len(cands))
+    path = out.close()
+    return {"candidates": len(cands), "valid": valid, "csv": path, "sensor": s.id}
+
+
 def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
                         altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
                         params: dict | None = None) -> dict:
@@ -315,10 +370,13 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
     ds = Dataset(dataset, check_images=False) if dataset is not None and Path(dataset).exists() else None
     son = read_sonar_odometry(son_p) if son_p else []
     cam = read_camera_odometry(cam_p) if cam_p else []
+    loops_p = loops_table(run, son_p.stem) if son_p is not None else None
+    loops = read_sonar_odometry(loops_p) if cfg.loops and loops_p is not None and loops_p.is_file() else None
     (run / "fusion").mkdir(parents=True, exist_ok=True)
     (run / "trajectories").mkdir(parents=True, exist_ok=True)
     write_yaml(run / "fusion" / "config.yaml", {"fusion": cfg.model_dump(), "sonar": son_p and son_p.name,
-                                                "camera": cam_p and cam_p.name, "dataset": ds and str(ds.path)})
+                                                "camera": cam_p and cam_p.name, "dataset": ds and str(ds.path),
+                                                "loops": str(loops_p) if loops is not None else None})
     nodes = StreamedFile(run / "fusion" / "nodes.csv", FUSION_NODE_COLUMNS)
     tum = StreamedFile(run / "trajectories" / "fused.tum")
     count = [0]
@@ -331,11 +389,11 @@ def run_fusion(run: str | Path, dataset: str | Path | None = None, cfg=None, son
             nodes.flush()
             tum.flush()
 
-    res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress)
+    res = fuse(son, cam, cfg, _nav_series(ds), on_node=on_node, progress=progress, loops=loops)
     nodes_final, tum_final = nodes.close(), tum.close()
     traj = read_tum(tum_final) if cfg.smoother == "fixed-lag" else res.trajectory
     summary = {"nodes": count[0], "seconds": round(res.seconds, 3), "nodes_per_s": round(count[0] / max(res.seconds, 1e-9), 1),
-               "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations,
+               "smoother": cfg.smoother, "dropped": dict(res.dropped), "iterations": res.iterations, "loops": res.loops,
                **res.adaptation_summary()}
     write_yaml(run / "fusion" / "summary.yaml", summary)
     return {**summary, "tum": tum_final, "nodes_csv": nodes_final, "trajectory": traj, "dataset": ds}

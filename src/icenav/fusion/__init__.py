@@ -17,9 +17,12 @@ from typing import Callable, Iterable, Iterator
 
 import numpy as np
 
+import gtsam
+
 from ..config import FusionConfig
+from ..core.errors import ConfigError
 from ..core.types import Motion, Trajectory
-from .graph import GraphEmitter, NavSeries
+from .graph import GraphEmitter, NavSeries, NewFactors
 from .smoothers import NodeEstimate, make_smoother
 from .steps import StepBuilder
 
@@ -44,6 +47,7 @@ class FusionResult:
     #: over the run (the end says little after the last bad stretch or turn)
     inflation: tuple[float, float] = (1.0, 1.0)
     inflation_max: tuple[float, float] = (1.0, 1.0)
+    loops: int = 0  # loop-closure factors in the graph
 
     def adaptation_summary(self) -> dict:
         """The final camera bias estimates and inflation factors in the units people read (summary files)."""
@@ -83,9 +87,12 @@ def _merged(sonar: list[Motion], camera: list[Motion]) -> Iterator[tuple[str, Mo
 
 def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
          on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None,
-         progress: Callable[[int, int], None] | None = None, covariances: bool = True) -> FusionResult:
-    """Fuse two complete odometry streams (merged in arrival order); see :func:`fuse_stream`."""
-    return fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera))
+         progress: Callable[[int, int], None] | None = None, covariances: bool = True,
+         loops: list[Motion] | None = None) -> FusionResult:
+    """Fuse two complete odometry streams (merged in arrival order); see :func:`fuse_stream`.  ``loops``:
+    the sonar's loop closures (:mod:`icenav.fusion.loops`), added once every node is in (``cfg.loops``)."""
+    return fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera),
+                       loops=(loops, sonar) if loops else None)
 
 
 class FusionStream:
@@ -105,6 +112,7 @@ class FusionStream:
         self.smoother = make_smoother(cfg.smoother, lag=cfg.lag, on_final=final, sigmas_every=cfg.sigmas_every)
         self.streaming = cfg.smoother != "batch"
         self.pushed = 0
+        self.loops_used = 0
 
     def _commit(self, steps) -> None:
         for st in steps:
@@ -128,9 +136,27 @@ class FusionStream:
         except RuntimeError:
             return None
 
-    def finish(self, covariances: bool = True) -> FusionResult:
+    def add_loops(self, loops: list[Motion], sonar: list[Motion]) -> None:
+        """Loop-closure factors between nodes already in the graph (the sonar's pairs carry each loop end
+        to its node); batch and isam2 only: a fixed-lag window has let the earlier node go."""
+        from .loops import loop_factors
+
+        if self.cfg.smoother == "fixed-lag":
+            raise ConfigError("loop closures need the batch or isam2 smoother (fixed-lag has marginalised the "
+                              "earlier node); set fusion.loops: false")
+        stamps = [t for _, t in sorted(self.smoother.stamps.items())]
+        g, counts = loop_factors(loops, sonar, stamps, self.cfg)
+        self.builder.dropped.update({k: v for k, v in counts.items() if k != "loops used"})
+        self.loops_used += counts["loops used"]
+        if g.size():
+            self.smoother.add(NewFactors(g, gtsam.Values(), {}))
+
+    def finish(self, covariances: bool = True, loops: tuple[list[Motion], list[Motion]] | None = None) -> FusionResult:
+        """The final nodes; ``loops``: (loop closures, the sonar's pairs) to add first (``cfg.loops``)."""
         cfg = self.cfg
         self._commit(self.builder.steps(final=True))
+        if loops is not None and cfg.loops and self.emitter.count:
+            self.add_loops(*loops)
         nodes = self.smoother.finish(covariances=covariances)
         sources_of = [self.emitter.sources.get(nd.key, ("", "", "")) for nd in nodes]
         if self.on_node is not None and cfg.smoother == "fixed-lag":
@@ -145,13 +171,13 @@ class FusionStream:
                             self.builder.dropped, time.perf_counter() - self.t_start, cfg.smoother,
                             getattr(self.smoother, "update_times", []), getattr(self.smoother, "iterations", 0),
                             self.builder.camera_bias, (self.builder.camera_inflation, self.builder.sonar_yaw_inflation),
-                            self.builder.inflation_peaks)
+                            self.builder.inflation_peaks, self.loops_used)
 
 
 def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None = None, nav: NavSeries | None = None,
                 on_node: Callable[[NodeEstimate, tuple[str, str, str]], None] | None = None,
                 progress: Callable[[int, int], None] | None = None, covariances: bool = True,
-                total: int | None = None) -> FusionResult:
+                total: int | None = None, loops: tuple[list[Motion], list[Motion]] | None = None) -> FusionResult:
     """Fuse motions as they arrive: ``arrivals`` yields ("sonar" | "camera", Motion) and may be an
     endless generator.  ``on_node`` (fixed-lag) receives each node as it leaves the window (then the
     result holds no poses: they were streamed).  ``progress(done, total)`` counts motions."""
@@ -161,7 +187,7 @@ def fuse_stream(arrivals: Iterable[tuple[str, Motion]], cfg: FusionConfig | None
         fs.push(kind, m)
         if progress is not None and n % 200 == 0:
             progress(n, total or n)
-    res = fs.finish(covariances)
+    res = fs.finish(covariances, loops)
     if progress is not None:
         progress(n, total or n)
     return res

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from ...core.types import Motion
-from ..geometry import SonarGeometry, near_edge_height
+from ..geometry import SonarGeometry, near_edge_height, predicted_tracks
 from .base import register
 from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, prepare, reject, static_mask
 
@@ -123,7 +123,13 @@ class LKRigid:
     def _edge(self, img: np.ndarray) -> float | None:
         return near_edge_height(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), self.g)
 
-    def estimate(self, img0, img1, t0: float, t1: float, altitude: float) -> Motion:
+    #: ``estimate`` takes ``prior``, a predicted body motion to start the tracks from (loop closures)
+    accepts_prior = True
+
+    def estimate(self, img0, img1, t0: float, t1: float, altitude: float, prior: np.ndarray | None = None) -> Motion:
+        """See :class:`~.base.SonarOdometry`; ``prior`` (4x4 body motion t0 -> t1, e.g. the dead reckoning
+        between two frames of a revisit) starts each track where that motion puts its feature on the ice
+        plane, instead of at zero motion, which LK follows for a few pixels only."""
         p, g = self.p, self.g
         bad = check_pair(g, img0, img1, t0, t1, altitude)
         if bad is not None:
@@ -134,7 +140,12 @@ class LKRigid:
             return reject(t0, t1, f"too few features ({len(pts0)}): no ice returns in view?", len(pts0))
         lk = dict(winSize=(p.win, p.win), maxLevel=p.levels,
                   criteria=(cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01))
-        pts1, st1, err = cv2.calcOpticalFlowPyrLK(b0, b1, pts0, None, **lk)
+        if prior is None:
+            pts1, st1, err = cv2.calcOpticalFlowPyrLK(b0, b1, pts0, None, **lk)
+        else:
+            guess = predicted_tracks(g, pts0.reshape(-1, 2), altitude, prior)
+            guess = np.where(np.isfinite(guess), guess, pts0.reshape(-1, 2)).astype(np.float32).reshape(-1, 1, 2)
+            pts1, st1, err = cv2.calcOpticalFlowPyrLK(b0, b1, pts0, guess, flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         back, st2, _ = cv2.calcOpticalFlowPyrLK(b1, b0, pts1, pts0.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **lk)
         if p.upsample_refine > 1:
             pts1 = refine_across_beams(b0, b1, pts0, pts1, p.win, p.upsample_refine)

@@ -1,0 +1,141 @@
+"""Loop closures for the sonar: a frame registered directly against an earlier frame of the same place.
+
+Odometry errors add up without bound; when the vehicle comes back to where it was (a turn on the spot
+that completes a circle, a hover, a revisited station), the sonar frame there can be registered
+against the earlier one, and that one relative motion constrains everything in between.  Dissertation
+section 9.3 leaves the loop-closure problem open ("not possible in repetitive-texture environments
+with no unique features ... can be easily integrated into the factor graph").  Speckle is what the
+sonar odometry tracks, and it decorrelates once the sonar has moved 0.5-1 m, so here a loop is a
+revisit of the same pose, within ``max_distance`` and ``max_yaw_deg`` of it, found from the sonar's
+own dead reckoning; a revisit from metres away (the 600 m rectangle ends 2.1 m from its start) is not
+registered.
+
+:func:`loop_candidates` finds the pairs of frames, the motion estimator registers each pair as it
+registers consecutive frames, and :func:`check_loop` rejects, with a reason, a registration that the
+odometry between the two frames cannot have drifted into (a wrong match would pull the whole
+trajectory).  No I/O here: ``pipeline.find_sonar_loops`` reads the frames and writes the table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
+from ..core.types import Motion
+
+XY_YAW = [0, 1, 5]  # the sonar's axes in the 6-axis order
+
+
+@dataclass
+class LoopParams:
+    #: the path between the two frames: at least this far (m) or this much turned (deg), so a loop is
+    #: a return, not the odometry's own next pair
+    min_travel: float = 20.0
+    min_turn_deg: float = 270.0
+    min_gap_s: float = 20.0  # s between the two frames, at least
+    #: how near the dead reckoning must put the later frame to the earlier one: LK from zero flow follows
+    #: a few pixels (2 deg is 7 px across the beams at 5 m), and the speckle decorrelates over 0.5-1 m;
+    #: the dead reckoning itself wanders (the yaw-only multi-year spin ends 0.22 m from where it began)
+    max_distance: float = 0.5
+    max_yaw_deg: float = 3.0
+    lever: float = 5.0  # m: a yaw moves the fan's tracks as a translation of this many m per rad (the nearest frame wins)
+    every_s: float = 2.0  # s: later frames of two loops at least this far apart (revisits of one place share their errors)
+    #: the odometry's drift allowed between the two frames, as the sd of the gate: this much per m
+    #: travelled and per deg turned, on top of a floor
+    drift_per_m: float = 0.02
+    drift_per_deg: float = 0.01
+    drift_floor_m: float = 0.05
+    drift_floor_deg: float = 0.5
+    gate: float = 16.27  # chi-square, 3 dof (p 0.999), of the registration against the dead reckoning
+    min_inliers: int = 100
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _yaws(poses: np.ndarray) -> np.ndarray:
+    return np.unwrap([matrix_to_euler_zyx(P[:3, :3])[0] for P in poses])
+
+
+def loop_candidates(stamps: np.ndarray, poses: np.ndarray, p: LoopParams | None = None) -> list[tuple[int, int]]:
+    """Pairs ``(i, j)``, ``i < j``, of frames (``stamps`` (n,), dead-reckoned ``poses`` (n, 4, 4)) where
+    the later frame revisits the earlier one's pose: the path between them is long (``min_travel`` or
+    ``min_turn_deg``, and ``min_gap_s``) and the dead reckoning puts them within ``max_distance`` and
+    ``max_yaw_deg``.  For each later frame the nearest earlier one (distance + ``lever`` x yaw); of those,
+    the nearest pairs, no two of whose later frames are within ``every_s`` of each other; in time order."""
+    from scipy.spatial import cKDTree
+
+    p = p or LoopParams()
+    stamps = np.asarray(stamps, float)
+    poses = np.asarray(poses, float)
+    n = len(stamps)
+    if n < 2:
+        return []
+    xy = poses[:, :2, 3]
+    yaw = _yaws(poses)
+    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
+    turned = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(yaw)))])
+    tree = cKDTree(xy)
+    best: list[tuple[float, int, int]] = []  # (cost, i, j): the nearest earlier frame of each later frame
+    max_yaw = math.radians(p.max_yaw_deg)
+    for j in range(n):
+        near = np.asarray(tree.query_ball_point(xy[j], p.max_distance), int)
+        near = near[near < j]
+        if not len(near):
+            continue
+        far = ((path[j] - path[near] >= p.min_travel) | (turned[j] - turned[near] >= math.radians(p.min_turn_deg)))
+        near = near[far & (stamps[j] - stamps[near] >= p.min_gap_s)]
+        if not len(near):
+            continue
+        dyaw = np.abs(wrap_angle(yaw[j] - yaw[near]))
+        near, dyaw = near[dyaw <= max_yaw], dyaw[dyaw <= max_yaw]
+        if not len(near):
+            continue
+        cost = np.linalg.norm(xy[near] - xy[j], axis=1) + p.lever * dyaw
+        k = int(np.argmin(cost))
+        best.append((float(cost[k]), int(near[k]), j))
+    chosen: list[tuple[int, int]] = []
+    for _, i, j in sorted(best):  # the nearest revisits first, none within every_s of one already taken
+        if all(abs(stamps[j] - stamps[jj]) >= p.every_s for _, jj in chosen):
+            chosen.append((i, j))
+    return sorted(chosen, key=lambda ij: ij[1])
+
+
+def drift_sd(poses: np.ndarray, i: int, j: int, p: LoopParams) -> np.ndarray:
+    """(x, y, yaw) sd the dead reckoning may have drifted between frames ``i`` and ``j`` (the gate's)."""
+    xy, yaw = poses[i:j + 1, :2, 3], _yaws(poses[i:j + 1])
+    travel = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+    turn = math.degrees(float(np.abs(np.diff(yaw)).sum()))
+    s_xy = p.drift_floor_m + p.drift_per_m * travel + math.radians(p.drift_per_deg * turn) * p.lever * 0.1
+    s_yaw = math.radians(p.drift_floor_deg + p.drift_per_deg * turn) + 0.01 * p.drift_per_m * travel
+    return np.array([s_xy, s_xy, s_yaw])
+
+
+def check_loop(m: Motion, predicted: np.ndarray, drift: np.ndarray, p: LoopParams) -> Motion:
+    """``m`` (a registration of frame j against frame i) as it stands, or rejected with the reason:
+    too few inliers, or a motion the dead reckoning (``predicted``, the 4x4 relative pose i -> j) cannot
+    have drifted from by ``drift`` (x, y, yaw sd; chi-square with the registration's own covariance).
+    The chi-square goes into ``extra["loop_chi2"]``."""
+    if not m.valid:
+        return m
+    if m.inliers < p.min_inliers:
+        return _rejected(m, f"too few inliers for a loop ({m.inliers} of {p.min_inliers})")
+    D = se3_inverse(predicted) @ m.T
+    e = np.array([D[0, 3], D[1, 3], matrix_to_euler_zyx(D[:3, :3])[0]])
+    S = np.diag(drift ** 2)
+    if m.covariance is not None:
+        c = np.asarray(m.covariance)[np.ix_(XY_YAW, XY_YAW)]
+        S = S + np.where(np.isfinite(c), c, 0.0)
+    chi2 = float(e @ np.linalg.solve(S, e))
+    m.extra = {**m.extra, "loop_chi2": chi2}
+    if not chi2 <= p.gate:
+        return _rejected(m, f"disagrees with the odometry (chi2 {chi2:.1f} above {p.gate:g}: "
+                            f"{e[0] * 100:+.1f} / {e[1] * 100:+.1f} cm, {math.degrees(e[2]):+.2f} deg)")
+    return m
+
+
+def _rejected(m: Motion, why: str) -> Motion:
+    return replace(m, valid=False, reason=why, extra=dict(m.extra))
