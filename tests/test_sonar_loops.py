@@ -18,8 +18,9 @@ from icenav.io.dataset import Dataset
 from icenav.io.odometry import read_sonar_odometry
 from icenav.pipeline import find_sonar_loops, loops_table, run_fusion, run_sonar_odometry
 from icenav.sim.mission import simulate
-from icenav.sonar.geometry import SonarGeometry, flat_ice_points, predicted_tracks, project_to_polar
-from icenav.sonar.loops import LoopParams, check_loop, drift_sd, loop_candidates
+from icenav.sonar.geometry import SonarGeometry, flat_ice_points, project_to_polar
+from icenav.sonar.odometry.tracks import predicted_tracks
+from icenav.sonar.loops import LoopParams, check_loop, drift_sd, loop_candidates, register
 
 
 def _poses(xy_yaw):
@@ -63,9 +64,34 @@ def test_loop_candidates_find_the_return_of_a_spin_and_nothing_on_a_line():
     x = np.concatenate([np.arange(181) * 0.2, 36.0 - np.arange(1, 181) * 0.2])
     lap = _poses(np.column_stack([x, np.full(n, 0.0), np.zeros(n)]))
     got = loop_candidates(stamps, lap)
-    assert got and all(abs(x[i] - x[j]) <= 0.5 and stamps[j] - stamps[i] >= 20 for i, j in got)
-    assert np.all(np.diff([stamps[j] for _, j in got]) >= 2.0)
+    p = LoopParams()
+    assert got and all(abs(x[i] - x[j]) <= p.max_distance and stamps[j] - stamps[i] >= p.min_gap_s for i, j in got)
+    assert np.all(np.diff([stamps[j] for _, j in got]) >= p.every_s)
+    assert min(abs(x[i] - x[j]) for i, j in got) < 0.01  # the nearest revisit is among them
     assert loop_candidates(stamps[:1], lap[:1]) == []
+
+
+class _Stub:
+    def __init__(self, motion, accepts_prior=True):
+        self.motion, self.accepts_prior, self.priors, self.name = motion, accepts_prior, [], "stub"
+
+    def estimate(self, img0, img1, t0, t1, altitude, prior=None):
+        self.priors.append(prior)
+        return self.motion
+
+
+def test_register_tracks_from_the_coarse_motion_or_else_the_dead_reckoning():
+    coarse_T, pred = se3(rot_z(0.01), [1.2, 0.0, 0.0]), se3(rot_z(0.0), [0.4, 0.0, 0.0])
+    fine = _Stub(Motion(0.0, 9.0, coarse_T, SONAR_AXES.copy()))
+    m = register(fine, _Stub(Motion(0.0, 9.0, coarse_T, SONAR_AXES.copy())), None, None, 0.0, 9.0, 2.0, pred)
+    assert fine.priors[-1] is coarse_T and m.extra["loop_start"] == "stub"
+    m = register(fine, _Stub(Motion.rejected(0.0, 9.0, "weak peak")), None, None, 0.0, 9.0, 2.0, pred)
+    assert fine.priors[-1] is pred and m.extra["loop_start"] == "dead reckoning"
+    register(fine, None, None, None, 0.0, 9.0, 2.0, pred)
+    assert fine.priors[-1] is pred
+    blind = _Stub(Motion(0.0, 9.0, coarse_T, SONAR_AXES.copy()), accepts_prior=False)
+    register(blind, None, None, None, 0.0, 9.0, 2.0, pred)
+    assert blind.priors == [None]
 
 
 def test_check_loop_rejects_weak_and_implausible_registrations():
@@ -78,7 +104,7 @@ def test_check_loop_rejects_weak_and_implausible_registrations():
     near = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.5)), [0.0, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
     ok = check_loop(near, pred, drift, p)
     assert ok.valid and 0 < ok.extra["loop_chi2"] < p.gate
-    far = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.0)), [2.0, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
+    far = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.0)), [0.6, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
     bad = check_loop(far, pred, drift, p)
     assert not bad.valid and "disagrees with the odometry" in bad.reason and near.valid and far.valid
     weak = Motion(0.0, 72.0, pred, SONAR_AXES.copy(), True, 40, cov, True)

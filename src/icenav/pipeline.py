@@ -217,12 +217,12 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
                      altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
     """Loop closures of a run's sonar (:mod:`icenav.sonar.loops`): revisits found on the sonar's own
     trajectory (its odometry table, rejected pairs bridged as ``integrate`` does), each registered by
-    the estimator that made the table (its method and parameters from ``odometry/<sonar>.config.yaml``)
-    and checked against the dead reckoning.  Writes ``loops/<sonar>.csv`` and ``loops/<sonar>.config.yaml``;
+    phase correlation and then the estimator that made the table (its method and parameters from
+    ``odometry/<sonar>.config.yaml``), and checked against the dead reckoning.  Writes ``loops/<sonar>.csv`` and ``loops/<sonar>.config.yaml``;
     returns a summary (candidates, valid, path)."""
     from .io.files import read_yaml
     from .io.odometry import read_sonar_odometry
-    from .sonar.loops import LoopParams, check_loop, drift_sd, loop_candidates
+    from .sonar.loops import LoopParams, check_loop, drift_sd, loop_candidates, register
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
@@ -242,6 +242,7 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
         raise DatasetError(table, f"its stamps are not {s.id}'s frame stamps: made from another dataset?")
     cands = loop_candidates(traj.stamps, traj.poses, p)
     est = sonar_estimator(s, method, given)
+    coarse = sonar_estimator(s, "phase-correlation") if method != "phase-correlation" else None
     alt_at = _altitude_series(ds, altitude)
     lever_z = float(s.T_body_sensor[2, 3])
     out = StreamedFile(loops_table(run, s.id), SONAR_COLUMNS)
@@ -251,8 +252,7 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
     for n, (a, b) in enumerate(cands, 1):
         t0, t1 = float(traj.stamps[a]), float(traj.stamps[b])
         pred = np.linalg.inv(traj.poses[a]) @ traj.poses[b]
-        prior = {"prior": pred} if getattr(est, "accepts_prior", False) else {}
-        m = est.estimate(s.read(idx[a]), s.read(idx[b]), t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z, **prior)
+        m = register(est, coarse, s.read(idx[a]), s.read(idx[b]), t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z, pred)
         m = check_loop(m, pred, drift_sd(traj.poses, a, b, p), p)
         valid += m.valid
         out.writerow(sonar_row(m))

@@ -6,6 +6,10 @@ are made by backward mapping only (each output pixel looks up its range and bear
 
 Sonar frame: x along the boresight, y to starboard; bearing is positive to starboard, elevation
 positive up toward the ice (the boresight is tilted up by ``tilt`` from the body x axis).
+
+The simulator renders through this module, so it is part of the simulator's fingerprint
+(``icenav.sim.provenance``): any change to its code makes every cached dataset stale.  Odometry-only
+geometry belongs in ``sonar.odometry`` (2026-12-25: a helper added here re-simulated a benchmark's data).
 """
 
 from __future__ import annotations
@@ -252,27 +256,6 @@ def polar_to_ground(g: SonarGeometry, rows, cols, altitude: float, roll: float =
     from ``r d_z(e) = -altitude``, ``de/d altitude = -1 / (r d_z'(e))``).  A fit that projects the
     same points at several altitudes makes their :func:`ground_rays` once instead."""
     return ground_rays(g, rows, cols, roll, pitch).on_ice(altitude, altitude_gradient)
-
-
-def predicted_tracks(g: SonarGeometry, cols_rows: np.ndarray, altitude: float, T_body: np.ndarray) -> np.ndarray:
-    """Where features at polar (col, row) ``cols_rows`` (n, 2) of one frame appear in a frame taken after the
-    body moved by ``T_body`` (4x4, its x, y and yaw used), for flat ice ``altitude`` above the sonar:
-    mapped to the ice plane, moved by the inverse of the sonar's own motion (the body's, carried through
-    the sonar's lever arm), projected back.  (n, 2) col, row; NaN where the ice is not seen."""
-    from ..core.geometry import matrix_to_euler_zyx, se2, se2_inverse
-
-    cr = np.asarray(cols_rows, float).reshape(-1, 2)
-    xy, ok = polar_to_ground(g, cr[:, 1], cr[:, 0], altitude)
-    B = se2(float(g.position[0]), float(g.position[1]), 0.0)
-    Tb = se2(float(T_body[0, 3]), float(T_body[1, 3]), float(matrix_to_euler_zyx(T_body[:3, :3])[0]))
-    M = se2_inverse(se2_inverse(B) @ Tb @ B)  # ice points, level sonar frame at t0 -> at t1
-    q = xy @ M[:2, :2].T + M[:2, 2]
-    T = np.eye(4)
-    T[:3, :3] = g.R_body_sonar
-    rows, cols = project_to_polar(g, T, np.column_stack([q, np.full(len(q), -float(altitude))]))
-    out = np.column_stack([cols, rows]).astype(float)
-    out[~ok | (rows < 0) | (cols < 0)] = np.nan
-    return out
 
 
 def near_edge_height(img: np.ndarray, g: SonarGeometry, start_range: float = 2.5, edge_beams: int = 20,

@@ -5,15 +5,15 @@ that completes a circle, a hover, a revisited station), the sonar frame there ca
 against the earlier one, and that one relative motion constrains everything in between.  Dissertation
 section 9.3 leaves the loop-closure problem open ("not possible in repetitive-texture environments
 with no unique features ... can be easily integrated into the factor graph").  Speckle is what the
-sonar odometry tracks, and it decorrelates once the sonar has moved 0.5-1 m, so here a loop is a
-revisit of the same pose, within ``max_distance`` and ``max_yaw_deg`` of it, found from the sonar's
-own dead reckoning; a revisit from metres away (the 600 m rectangle ends 2.1 m from its start) is not
-registered.
+sonar odometry tracks, and it decorrelates as the sonar moves, so here a loop is a revisit of nearly
+the same pose, within ``max_distance`` and ``max_yaw_deg`` of it by the sonar's own dead reckoning.
+The 600 m rectangle's last frames pass 0.23 m from its first: registered against it after 1200 s,
+x / y / yaw 0.2326 / -0.0170 m / -0.011 deg against the truth's 0.229 / -0.018 / 0.
 
-:func:`loop_candidates` finds the pairs of frames, the motion estimator registers each pair as it
-registers consecutive frames, and :func:`check_loop` rejects, with a reason, a registration that the
-odometry between the two frames cannot have drifted into (a wrong match would pull the whole
-trajectory).  No I/O here: ``pipeline.find_sonar_loops`` reads the frames and writes the table.
+:func:`loop_candidates` finds the pairs of frames, :func:`register` registers each (phase
+correlation for the coarse motion, which captures metres, then the odometry's own tracker from there),
+and :func:`check_loop` rejects, with a reason, a registration that the odometry between the two
+frames cannot have drifted into (a wrong match would pull the whole trajectory).  No I/O here: ``pipeline.find_sonar_loops`` reads the frames and writes the table.
 """
 
 from __future__ import annotations
@@ -36,13 +36,15 @@ class LoopParams:
     min_travel: float = 20.0
     min_turn_deg: float = 270.0
     min_gap_s: float = 20.0  # s between the two frames, at least
-    #: how near the dead reckoning must put the later frame to the earlier one: LK from zero flow follows
-    #: a few pixels (2 deg is 7 px across the beams at 5 m), and the speckle decorrelates over 0.5-1 m;
-    #: the dead reckoning itself wanders (the yaw-only multi-year spin ends 0.22 m from where it began)
-    max_distance: float = 0.5
-    max_yaw_deg: float = 3.0
+    #: how near the dead reckoning must put the later frame to the earlier one.  It has drifted by then
+    #: (the 600 m rectangle's sonar is 1.5 m off in x at its end, the yaw-only multi-year spin 0.22 m
+    #: from where it began), and the registration finds the rest: phase correlation captures up to
+    #: ~2.2 m of offset on the simulator's fan (the rectangle's last frames against its first: 2.23 m
+    #: registered, 3.2 m not), and LK then tracks from there
+    max_distance: float = 2.5
+    max_yaw_deg: float = 5.0
     lever: float = 5.0  # m: a yaw moves the fan's tracks as a translation of this many m per rad (the nearest frame wins)
-    every_s: float = 2.0  # s: later frames of two loops at least this far apart (revisits of one place share their errors)
+    every_s: float = 10.0  # s: later frames of two loops at least this far apart (revisits of one place share their errors)
     #: the odometry's drift allowed between the two frames, as the sd of the gate: this much per m
     #: travelled and per deg turned, on top of a floor
     drift_per_m: float = 0.02
@@ -102,6 +104,22 @@ def loop_candidates(stamps: np.ndarray, poses: np.ndarray, p: LoopParams | None 
         if all(abs(stamps[j] - stamps[jj]) >= p.every_s for _, jj in chosen):
             chosen.append((i, j))
     return sorted(chosen, key=lambda ij: ij[1])
+
+
+def register(fine, coarse, img0, img1, t0: float, t1: float, altitude: float, predicted: np.ndarray) -> Motion:
+    """Frame ``img1`` registered against ``img0`` across a loop: ``coarse`` (an estimator that captures
+    large motions, phase correlation; None: none) finds the motion, and ``fine`` (lk-rigid, which
+    takes a ``prior``) tracks its features from there; where the coarse one fails, from the dead
+    reckoning's ``predicted`` motion.  ``extra["loop_start"]`` says which."""
+    start, how = predicted, "dead reckoning"
+    if coarse is not None:
+        c = coarse.estimate(img0, img1, t0, t1, altitude)
+        if c.valid:
+            start, how = c.T, getattr(coarse, "name", "coarse")
+    m = fine.estimate(img0, img1, t0, t1, altitude, prior=start) if getattr(fine, "accepts_prior", False) \
+        else fine.estimate(img0, img1, t0, t1, altitude)
+    m.extra = {**m.extra, "loop_start": how}
+    return m
 
 
 def drift_sd(poses: np.ndarray, i: int, j: int, p: LoopParams) -> np.ndarray:

@@ -14,9 +14,10 @@ import cv2
 import numpy as np
 
 from ...core.types import Motion
-from ..geometry import SonarGeometry, near_edge_height, predicted_tracks
+from ..geometry import SonarGeometry, near_edge_height
 from .base import register
-from .tracks import FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, prepare, reject, static_mask
+from .tracks import (FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, predicted_tracks, prepare,
+                     reject, static_mask)
 
 
 @dataclass

@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 
 from ...core.errors import ConfigError
-from ...core.geometry import rot_z
+from ...core.geometry import matrix_to_euler_zyx, rot_z, se2, se2_inverse
 from ...core.types import SONAR_AXES, Motion
-from ..geometry import GroundRays, SonarGeometry, ground_rays
+from ..geometry import GroundRays, SonarGeometry, ground_rays, polar_to_ground, project_to_polar
 from ..rigid import ransac_rigid
 from .base import body_motion, rigid_fit_covariance
 
@@ -189,6 +189,25 @@ def _divide_range_profile(img: np.ndarray, fixed_mask: np.ndarray, signal_min: f
         return f
     level = float(prof[lit].mean())
     return f / np.maximum(prof / level, floor)[:, None]
+
+
+def predicted_tracks(g: SonarGeometry, cols_rows: np.ndarray, altitude: float, T_body: np.ndarray) -> np.ndarray:
+    """Where features at polar (col, row) ``cols_rows`` (n, 2) of one frame appear in a frame taken after the
+    body moved by ``T_body`` (4x4, its x, y and yaw used), for flat ice ``altitude`` above the sonar:
+    mapped to the ice plane, moved by the inverse of the sonar's own motion (the body's, carried through
+    the sonar's lever arm), projected back.  (n, 2) col, row; NaN where the ice is not seen."""
+    cr = np.asarray(cols_rows, float).reshape(-1, 2)
+    xy, ok = polar_to_ground(g, cr[:, 1], cr[:, 0], altitude)
+    B = se2(float(g.position[0]), float(g.position[1]), 0.0)
+    Tb = se2(float(T_body[0, 3]), float(T_body[1, 3]), float(matrix_to_euler_zyx(T_body[:3, :3])[0]))
+    M = se2_inverse(se2_inverse(B) @ Tb @ B)  # ice points, level sonar frame at t0 -> at t1
+    q = xy @ M[:2, :2].T + M[:2, 2]
+    T = np.eye(4)
+    T[:3, :3] = g.R_body_sonar
+    rows, cols = project_to_polar(g, T, np.column_stack([q, np.full(len(q), -float(altitude))]))
+    out = np.column_stack([cols, rows]).astype(float)
+    out[~ok | (rows < 0) | (cols < 0)] = np.nan
+    return out
 
 
 def check_pair(g: SonarGeometry, img0, img1, t0: float, t1: float, altitude: float) -> Motion | None:
