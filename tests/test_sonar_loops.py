@@ -210,3 +210,22 @@ def test_loops_need_the_odometry_table(rendered_spin, tmp_path):
     assert r.exit_code == 0 and "revisits registered as loops" in r.output, r.output
     r = CliRunner().invoke(app, ["fuse", str(run)])
     assert r.exit_code == 0 and "loop closures" in r.output, r.output
+
+
+def test_icenav_run_fuses_the_dive_again_with_its_loops(rendered_spin, tmp_path):
+    """The streamed (fixed-lag) trajectory cannot take a loop back; the run then fuses the dive in batch
+    with it: trajectories/fused_loops.tum beside fused.tum, and `icenav evaluate` scores both."""
+    from icenav.config import RunConfig
+    from icenav.evaluation.metrics import dissertation_errors
+    from icenav.io.tum import read_tum
+    from icenav.streaming import run_dive
+
+    ds, _ = rendered_spin
+    res = run_dive(ds.path, tmp_path / "run", RunConfig())
+    assert res["loops"]["valid"] >= 1 and res["loops"]["used"] == res["loops"]["valid"]
+    truth = ds.truth_poses()
+    streamed = dissertation_errors(read_tum(tmp_path / "run" / "trajectories" / "fused.tum"), truth)
+    closed = dissertation_errors(read_tum(tmp_path / "run" / "trajectories" / "fused_loops.tum"), truth)
+    assert closed.max_accumulated["yaw"].percent < streamed.max_accumulated["yaw"].percent
+    off = run_dive(ds.path, tmp_path / "off", RunConfig(fusion={"loops": False}))
+    assert "loops" not in off and not (tmp_path / "off" / "trajectories" / "fused_loops.tum").exists()

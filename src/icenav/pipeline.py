@@ -214,11 +214,13 @@ def loops_table(run: str | Path, sensor_id: str) -> Path:
 
 
 def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = None, params=None,
-                     altitude: float | None = None, progress: Callable[[int, int], None] | None = None) -> dict:
+                     altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
+                     method: str | None = None, estimator_params: dict | None = None) -> dict:
     """Loop closures of a run's sonar (:mod:`icenav.sonar.loops`): revisits found on the sonar's own
     trajectory (its odometry table, rejected pairs bridged as ``integrate`` does), each registered by
     phase correlation and then the estimator that made the table (its method and parameters from
-    ``odometry/<sonar>.config.yaml``), and checked against the dead reckoning.  Writes ``loops/<sonar>.csv`` and ``loops/<sonar>.config.yaml``;
+    ``odometry/<sonar>.config.yaml``, or ``method`` and ``estimator_params`` as given), and checked
+    against the dead reckoning.  Writes ``loops/<sonar>.csv`` and ``loops/<sonar>.config.yaml``;
     returns a summary (candidates, valid, path)."""
     from .io.files import read_yaml
     from .io.odometry import read_sonar_odometry
@@ -231,8 +233,9 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
     if not table.is_file():
         raise DatasetError(table, "missing: run `icenav odometry sonar` first (loops are found on its trajectory)")
     made = read_yaml(meta) if meta.is_file() else {}
-    method = made.get("method", "lk-rigid")
-    given = {k: v for k, v in made.items() if k not in ("method", "sensor", "dataset", "altitude", "parameters")}
+    method = method or made.get("method", "lk-rigid")
+    given = estimator_params if estimator_params is not None else {
+        k: v for k, v in made.items() if k not in ("method", "sensor", "dataset", "altitude", "parameters")}
     p = params if isinstance(params, LoopParams) else LoopParams(**(params or {}))
     motions = read_sonar_odometry(table)
     traj = integrate(motions, float(s.stamps[0]))
@@ -246,7 +249,7 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
     alt_at = _altitude_series(ds, altitude)
     lever_z = float(s.T_body_sensor[2, 3])
     out = StreamedFile(loops_table(run, s.id), SONAR_COLUMNS)
-    write_yaml(run / "loops" / f"{s.id}.config.yaml", {"sensor": s.id, "dataset": str(ds.path), "odometry": str(table),
+    write_yaml(run / "loops" / f"{s.id}.config.yaml", {"sensor": s.id, "dataset": str(ds.path), "odometry": str(table.relative_to(run)),
                                                        "method": method, **given, "loops": p.to_dict()})
     valid = 0
     for n, (a, b) in enumerate(cands, 1):

@@ -38,7 +38,7 @@ from .io.dataset import Dataset
 from .io.files import StreamedFile, read_image, write_yaml
 from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, as_written, camera_row, sonar_row
 from .io.tables import read_csv
-from .io.tum import format_tum
+from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder, read_frame
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, fusion_node_row,
                        camera_estimator, odometry_trajectory, sonar_estimator)
@@ -538,6 +538,8 @@ class DiveRun:
                              "valid": sum(m.valid for m in motions), "table": str(path.relative_to(self.out)),
                              "trajectory": str(tum.relative_to(self.out)), "scale_known": scale_known,
                              "rejected": dict(self.reasons[name].most_common())}
+        if 0 in self.tables and self.cfg.fusion.loops:
+            summary["loops"] = self._close_loops()
         if self.recorder is not None:
             self.pending.extend(self.mapping.finish())
             self._georeference(final=True)
@@ -553,6 +555,29 @@ class DiveRun:
         self._write_meta("finished", **summary)
         (self.out / CHECKPOINT).unlink(missing_ok=True)
         return summary
+
+
+    def _close_loops(self) -> dict:
+        """After the stream: the sonar's loop closures (``pipeline.find_sonar_loops`` with the run's sonar
+        estimator) and, when there are some, the whole dive fused again in batch with them:
+        ``trajectories/fused_loops.tum`` beside the streamed ``fused.tum`` (which a fixed-lag window
+        could not correct once its nodes had left it)."""
+        from .fusion import fuse
+        from .io.odometry import read_camera_odometry, read_sonar_odometry
+        from .pipeline import find_sonar_loops
+
+        cfg = self.cfg
+        found = find_sonar_loops(self.ds, self.out, self.son.id, altitude=cfg.altitude, method=cfg.sonar.method,
+                                 estimator_params=cfg.sonar.params())
+        out = {"candidates": found["candidates"], "valid": found["valid"], "table": str(found["csv"].relative_to(self.out))}
+        if not found["valid"]:
+            return out
+        son = read_sonar_odometry(self.out / "odometry" / f"{self.son.id}.csv")
+        cam = read_camera_odometry(self.out / "odometry" / f"{self.cam.id}.csv") if 1 in self.tables else []
+        r = fuse(son, cam, cfg.fusion.model_copy(update={"smoother": "batch"}), _nav_series(self.ds), covariances=False,
+                 loops=read_sonar_odometry(found["csv"]))
+        write_tum(self.out / "trajectories" / "fused_loops.tum", r.trajectory)
+        return {**out, "used": r.loops, "trajectory": "trajectories/fused_loops.tum"}
 
 
 def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None = None, resume: bool = False,
