@@ -229,3 +229,17 @@ def test_icenav_run_fuses_the_dive_again_with_its_loops(rendered_spin, tmp_path)
     assert closed.max_accumulated["yaw"].percent < streamed.max_accumulated["yaw"].percent
     off = run_dive(ds.path, tmp_path / "off", RunConfig(fusion={"loops": False}))
     assert "loops" not in off and not (tmp_path / "off" / "trajectories" / "fused_loops.tum").exists()
+
+
+def test_a_wrong_revisit_is_rejected_not_registered(rendered_spin):
+    """Frames 90 deg apart, the dead reckoning saying they coincide: phase correlation finds no peak, LK
+    from the wrong prior finds no agreement, and the pair is rejected with its reason."""
+    from icenav.pipeline import sonar_estimator
+
+    ds, _ = rendered_spin
+    s = ds.sensors["fls"]
+    fine, coarse = sonar_estimator(s, "lk-rigid"), sonar_estimator(s, "phase-correlation")
+    k = int(round(90.0 / (10.0 / 5.0)))  # 2 deg per frame
+    m = register(fine, coarse, s.read(0), s.read(k), float(s.stamps[0]), float(s.stamps[k]), 2.5, np.eye(4))
+    m = check_loop(m, np.eye(4), np.array([0.1, 0.1, math.radians(1.0)]), LoopParams())
+    assert not m.valid and m.reason
