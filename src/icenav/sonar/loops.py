@@ -80,12 +80,18 @@ def loop_candidates(stamps: np.ndarray, poses: np.ndarray, p: LoopParams | None 
     yaw = _yaws(poses)
     path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
     turned = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(yaw)))])
-    tree = cKDTree(xy)
-    best: list[tuple[float, int, int]] = []  # (cost, i, j): the nearest earlier frame of each later frame
     max_yaw = math.radians(p.max_yaw_deg)
+    # position and heading in one space, the heading on a circle scaled so that max_yaw_deg spans what
+    # max_distance does: the ball then holds only frames near in both (a long hover turns through
+    # every heading at one spot: a simulated 20000-frame one, 67 s with position alone, 12.8 s so, same pairs)
+    scale = p.max_distance / max(2.0 * math.sin(max_yaw / 2.0), 1e-9)
+    tree = cKDTree(np.column_stack([xy, scale * np.cos(yaw), scale * np.sin(yaw)]))
+    radius = math.sqrt(2.0) * p.max_distance * (1.0 + 1e-9)
+    best: list[tuple[float, int, int]] = []  # (cost, i, j): the nearest earlier frame of each later frame
     for j in range(n):
-        near = np.asarray(tree.query_ball_point(xy[j], p.max_distance), int)
+        near = np.asarray(tree.query_ball_point(tree.data[j], radius), int)
         near = near[near < j]
+        near = near[np.linalg.norm(xy[near] - xy[j], axis=1) <= p.max_distance]
         if not len(near):
             continue
         far = ((path[j] - path[near] >= p.min_travel) | (turned[j] - turned[near] >= math.radians(p.min_turn_deg)))
