@@ -104,7 +104,8 @@ def test_check_loop_rejects_weak_and_implausible_registrations():
     near = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.5)), [0.0, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
     ok = check_loop(near, pred, drift, p)
     assert ok.valid and 0 < ok.extra["loop_chi2"] < p.gate
-    far = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.0)), [0.6, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
+    assert drift[0] == pytest.approx(p.drift_floor_m + 360 * p.drift_m_per_deg)
+    far = Motion(0.0, 72.0, se3(rot_z(math.radians(-1.0)), [2.0, 0.0, 0.0]), SONAR_AXES.copy(), True, 300, cov, True)
     bad = check_loop(far, pred, drift, p)
     assert not bad.valid and "disagrees with the odometry" in bad.reason and near.valid and far.valid
     weak = Motion(0.0, 72.0, pred, SONAR_AXES.copy(), True, 40, cov, True)

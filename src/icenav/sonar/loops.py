@@ -45,10 +45,14 @@ class LoopParams:
     max_yaw_deg: float = 5.0
     lever: float = 5.0  # m: a yaw moves the fan's tracks as a translation of this many m per rad (the nearest frame wins)
     every_s: float = 10.0  # s: later frames of two loops at least this far apart (revisits of one place share their errors)
-    #: the odometry's drift allowed between the two frames, as the sd of the gate: this much per m
-    #: travelled and per deg turned, on top of a floor
+    #: the odometry's drift allowed between the two frames, the sd of the gate, on top of a floor:
+    #: position per m travelled and per deg turned, heading per deg turned and per m travelled (about
+    #: three times the worst seen: the 600 m rectangle's sonar 1.6 m and 0.9 deg, the yaw-only
+    #: multi-year spin 0.22 m and 1.35 deg over 360 deg)
     drift_per_m: float = 0.02
+    drift_m_per_deg: float = 0.001
     drift_per_deg: float = 0.01
+    drift_deg_per_m: float = 0.005
     drift_floor_m: float = 0.05
     drift_floor_deg: float = 0.5
     gate: float = 16.27  # chi-square, 3 dof (p 0.999), of the registration against the dead reckoning
@@ -133,8 +137,8 @@ def drift_sd(poses: np.ndarray, i: int, j: int, p: LoopParams) -> np.ndarray:
     xy, yaw = poses[i:j + 1, :2, 3], _yaws(poses[i:j + 1])
     travel = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
     turn = math.degrees(float(np.abs(np.diff(yaw)).sum()))
-    s_xy = p.drift_floor_m + p.drift_per_m * travel + math.radians(p.drift_per_deg * turn) * p.lever * 0.1
-    s_yaw = math.radians(p.drift_floor_deg + p.drift_per_deg * turn) + 0.01 * p.drift_per_m * travel
+    s_xy = p.drift_floor_m + p.drift_per_m * travel + p.drift_m_per_deg * turn
+    s_yaw = math.radians(p.drift_floor_deg + p.drift_per_deg * turn + p.drift_deg_per_m * travel)
     return np.array([s_xy, s_xy, s_yaw])
 
 
