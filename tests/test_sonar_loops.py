@@ -228,6 +228,8 @@ def test_icenav_run_fuses_the_dive_again_with_its_loops(rendered_spin, tmp_path)
     streamed = dissertation_errors(read_tum(tmp_path / "run" / "trajectories" / "fused.tum"), truth)
     closed = dissertation_errors(read_tum(tmp_path / "run" / "trajectories" / "fused_loops.tum"), truth)
     assert closed.max_accumulated["yaw"].percent < streamed.max_accumulated["yaw"].percent
+    r = CliRunner().invoke(app, ["run", str(ds.path), "--out", str(tmp_path / "cli")])
+    assert r.exit_code == 0 and "loop closures" in r.output and "fused_loops.tum" in r.output, r.output
     off = run_dive(ds.path, tmp_path / "off", RunConfig(fusion={"loops": False}))
     assert "loops" not in off and not (tmp_path / "off" / "trajectories" / "fused_loops.tum").exists()
 

@@ -636,6 +636,9 @@ def run_cmd(
             r = res[name]
             parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid")
     parts.append(f"{res['fused_nodes']} fused nodes")
+    if res.get("loops", {}).get("valid"):
+        parts.append(f"{res['loops']['valid']} loop closures (of {res['loops']['candidates']} revisits): "
+                     f"{res['loops']['trajectory']}")
     from .evaluate_run import adaptation_text
 
     if bias := adaptation_text(res):
