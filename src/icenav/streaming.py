@@ -556,7 +556,6 @@ class DiveRun:
         (self.out / CHECKPOINT).unlink(missing_ok=True)
         return summary
 
-
     def _close_loops(self) -> dict:
         """After the stream: the sonar's loop closures (``pipeline.find_sonar_loops`` with the run's sonar
         estimator) and, when there are some, the whole dive fused again in batch with them:

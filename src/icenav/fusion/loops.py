@@ -25,7 +25,7 @@ from ..core.types import SONAR_AXES, Motion
 from .factors import partial_between
 from .steps import _scaled_motion
 
-XY_YAW = [0, 1, 5]
+XY_YAW = np.flatnonzero(SONAR_AXES)  # x, y, yaw in the 6-axis order
 
 
 def _offset(t: float, node_t: float, pairs: dict[float, Motion], starting: dict[float, Motion]) -> np.ndarray | None:

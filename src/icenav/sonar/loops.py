@@ -24,9 +24,9 @@ from dataclasses import asdict, dataclass, replace
 import numpy as np
 
 from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
-from ..core.types import Motion
+from ..core.types import SONAR_AXES, Motion
 
-XY_YAW = [0, 1, 5]  # the sonar's axes in the 6-axis order
+XY_YAW = np.flatnonzero(SONAR_AXES)  # the sonar's axes (x, y, yaw) in the 6-axis order
 
 
 @dataclass
@@ -63,7 +63,15 @@ class LoopParams:
 
 
 def _yaws(poses: np.ndarray) -> np.ndarray:
-    return np.unwrap([matrix_to_euler_zyx(P[:3, :3])[0] for P in poses])
+    """Unwrapped ZYX yaw of each pose (atan2(R10, R00), vectorised)."""
+    return np.unwrap(np.arctan2(poses[:, 1, 0], poses[:, 0, 0]))
+
+
+def _path_and_turn(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(yaw, path length, total turn) along the poses, the last two cumulative from the first pose."""
+    yaw = _yaws(poses)
+    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1))])
+    return yaw, path, np.concatenate([[0.0], np.cumsum(np.abs(np.diff(yaw)))])
 
 
 def loop_candidates(stamps: np.ndarray, poses: np.ndarray, p: LoopParams | None = None) -> list[tuple[int, int]]:
@@ -81,9 +89,7 @@ def loop_candidates(stamps: np.ndarray, poses: np.ndarray, p: LoopParams | None 
     if n < 2:
         return []
     xy = poses[:, :2, 3]
-    yaw = _yaws(poses)
-    path = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(xy, axis=0), axis=1))])
-    turned = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(yaw)))])
+    yaw, path, turned = _path_and_turn(poses)
     max_yaw = math.radians(p.max_yaw_deg)
     # position and heading in one space, the heading on a circle scaled so that max_yaw_deg spans what
     # max_distance does: the ball then holds only frames near in both (a long hover turns through
@@ -134,9 +140,8 @@ def register(fine, coarse, img0, img1, t0: float, t1: float, altitude: float, pr
 
 def drift_sd(poses: np.ndarray, i: int, j: int, p: LoopParams) -> np.ndarray:
     """(x, y, yaw) sd the dead reckoning may have drifted between frames ``i`` and ``j`` (the gate's)."""
-    xy, yaw = poses[i:j + 1, :2, 3], _yaws(poses[i:j + 1])
-    travel = float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
-    turn = math.degrees(float(np.abs(np.diff(yaw)).sum()))
+    _, path, turned = _path_and_turn(poses[i:j + 1])
+    travel, turn = float(path[-1]), math.degrees(float(turned[-1]))
     s_xy = p.drift_floor_m + p.drift_per_m * travel + p.drift_m_per_deg * turn
     s_yaw = math.radians(p.drift_floor_deg + p.drift_per_deg * turn + p.drift_deg_per_m * travel)
     return np.array([s_xy, s_xy, s_yaw])

@@ -26,13 +26,25 @@ class SonarOdometry(Protocol):
         """Every parameter the estimator runs with (what a run records, to be reproduced or compared)."""
 
 
+def _lever(g: SonarGeometry) -> np.ndarray:
+    """The sonar's place in the body, as an SE(2) matrix (T_body_sonar in the level plane)."""
+    return se2(float(g.position[0]), float(g.position[1]), 0.0)
+
+
 def _body_params(g: SonarGeometry, tx: float, ty: float, theta: float) -> np.ndarray:
     """(x, y, yaw) of the body motion for a ground-plane map ``q = R(theta) p + t`` of ice points
     (level sonar frame at t0 -> at t1): the sonar moved by the inverse map, the lever arm carries
-    it to the body."""
+    it to the body.  :func:`ice_map` is the inverse."""
     S = se2_inverse(se2(tx, ty, theta))  # T_s0_s1
-    B = se2(float(g.position[0]), float(g.position[1]), 0.0)
+    B = _lever(g)
     return np.array(se2_params(B @ S @ se2_inverse(B)))
+
+
+def ice_map(g: SonarGeometry, x: float, y: float, yaw: float) -> np.ndarray:
+    """The ground-plane map (3x3 SE(2)) of ice points, level sonar frame at t0 -> at t1, for a body
+    motion (x, y, yaw): the inverse of :func:`_body_params`."""
+    B = _lever(g)
+    return se2_inverse(se2_inverse(B) @ se2(x, y, yaw) @ B)
 
 
 def body_motion(g: SonarGeometry, R: np.ndarray, t: np.ndarray, t0: float, t1: float, cov_map: np.ndarray,

@@ -19,11 +19,11 @@ import cv2
 import numpy as np
 
 from ...core.errors import ConfigError
-from ...core.geometry import matrix_to_euler_zyx, rot_z, se2, se2_inverse
+from ...core.geometry import matrix_to_euler_zyx, rot_z
 from ...core.types import SONAR_AXES, Motion
 from ..geometry import GroundRays, SonarGeometry, ground_rays, polar_to_ground, project_to_polar
 from ..rigid import ransac_rigid
-from .base import body_motion, rigid_fit_covariance
+from .base import body_motion, ice_map, rigid_fit_covariance
 
 
 @dataclass
@@ -198,9 +198,7 @@ def predicted_tracks(g: SonarGeometry, cols_rows: np.ndarray, altitude: float, T
     the sonar's lever arm), projected back.  (n, 2) col, row; NaN where the ice is not seen."""
     cr = np.asarray(cols_rows, float).reshape(-1, 2)
     xy, ok = polar_to_ground(g, cr[:, 1], cr[:, 0], altitude)
-    B = se2(float(g.position[0]), float(g.position[1]), 0.0)
-    Tb = se2(float(T_body[0, 3]), float(T_body[1, 3]), float(matrix_to_euler_zyx(T_body[:3, :3])[0]))
-    M = se2_inverse(se2_inverse(B) @ Tb @ B)  # ice points, level sonar frame at t0 -> at t1
+    M = ice_map(g, float(T_body[0, 3]), float(T_body[1, 3]), float(matrix_to_euler_zyx(T_body[:3, :3])[0]))
     q = xy @ M[:2, :2].T + M[:2, 2]
     T = np.eye(4)
     T[:3, :3] = g.R_body_sonar
