@@ -246,3 +246,25 @@ def test_a_wrong_revisit_is_rejected_not_registered(rendered_spin):
     m = register(fine, coarse, s.read(0), s.read(k), float(s.stamps[0]), float(s.stamps[k]), 2.5, np.eye(4))
     m = check_loop(m, np.eye(4), np.array([0.1, 0.1, math.radians(1.0)]), LoopParams())
     assert not m.valid and m.reason
+
+
+def test_evaluate_and_report_show_the_loops_against_the_truth(rendered_spin, tmp_path):
+    """`icenav evaluate` scores each loop against the true motion between its frames (metrics.json,
+    metrics.md, the terminal) and `icenav report` draws and lists them."""
+    import json
+    import shutil
+
+    ds, run = rendered_spin
+    mine = tmp_path / "run"
+    shutil.copytree(run, mine)
+    find_sonar_loops(ds, mine)
+    r = CliRunner().invoke(app, ["evaluate", str(mine), "--truth", str(ds.path)])
+    assert r.exit_code == 0 and "loops fls:" in r.output and "0 wrong" in r.output, r.output
+    lp = json.loads((mine / "metrics.json").read_text())["loops"]["fls"]
+    assert lp["valid"] >= 1 and lp["wrong"] == 0 and lp["candidates"] == len(lp["loops"])
+    assert lp["position_error_max_m"] < 0.01 and lp["yaw_error_max_deg"] < 0.05  # as the registration test
+    assert "## Loop closures" in (mine / "metrics.md").read_text()
+    r = CliRunner().invoke(app, ["report", str(mine), "--truth", str(ds.path)])
+    assert r.exit_code == 0, r.output
+    html = (mine / "report.html").read_text()
+    assert 'id="loops"' in html and "loop closures (fls)" in html and (mine / "figures" / "loops_fls.png").is_file()

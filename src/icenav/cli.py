@@ -663,7 +663,7 @@ def evaluate_cmd(
     """Errors against the truth: metrics.json and metrics.md (APE/RPE through evo, drift, the
     dissertation's Tables 22-23 figures, odometry rejections, mapping scores)."""
     from .core.errors import IcenavError
-    from .evaluate_run import evaluate_run, trajectory_line
+    from .evaluate_run import evaluate_run, loops_line, trajectory_line
 
     try:
         m = evaluate_run(run, truth)
@@ -671,6 +671,8 @@ def evaluate_cmd(
         _fail(str(e))
     for name, t in m["trajectories"].items():
         typer.echo(trajectory_line(name, t))
+    for name, lp in (m.get("loops") or {}).items():
+        typer.echo(loops_line(name, lp))
     typer.echo(f"wrote {run / 'metrics.json'} and {run / 'metrics.md'}")
 
 

@@ -60,6 +60,19 @@ def _odometry_summary(run: Path, truth=None) -> dict:
     return out
 
 
+def loops_evaluation(run: Path, truth) -> dict:
+    """Per loop-closure table of the run (``loops/<sonar>.csv``): ``evaluation.loops`` checks of every
+    candidate against the ``truth`` trajectory, and their summary (empty without loops)."""
+    from .evaluation.loops import loop_checks, loop_summary
+    from .io.odometry import read_sonar_odometry
+
+    out = {}
+    for p in sorted((run / "loops").glob("*.csv")) if (run / "loops").is_dir() else []:
+        checks = loop_checks(read_sonar_odometry(p), truth)
+        out[p.stem] = {"file": str(p.relative_to(run)), **loop_summary(checks), "loops": [c.as_dict() for c in checks]}
+    return out
+
+
 def _fused_node_consistency(run: Path, truth) -> dict | None:
     """``evaluation.consistency.node_consistency`` of ``fusion/nodes.csv`` (None without one)."""
     import numpy as np
@@ -133,6 +146,9 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
                "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}
+    loops = loops_evaluation(run, truth_traj)
+    if loops:
+        metrics["loops"] = loops
     fused = _fused_node_consistency(run, truth_traj)
     if fused:
         metrics["fused_consistency"] = fused
@@ -191,6 +207,40 @@ def consistency_markdown(odometry: dict, fused: dict | None = None) -> list[str]
     return L
 
 
+def loops_line(name: str, lp: dict) -> str:
+    """One line of a loop table's checks (``loops_evaluation``), for the terminal and metrics.md."""
+    s = f"loops {name}: {lp['candidates']} candidates, {lp['valid']} valid, {lp['wrong']} wrong, {lp['rejected']} rejected"
+    if "position_error_rms_m" in lp:
+        s += (f"; the right ones off by {1e3 * lp['position_error_rms_m']:.1f} mm rms (at most "
+              f"{1e3 * lp['position_error_max_m']:.1f}) and {1e3 * lp['yaw_error_rms_deg']:.1f} mdeg rms (at most "
+              f"{1e3 * lp['yaw_error_max_deg']:.1f}), rms z x / y / yaw "
+              + " / ".join(_n(lp[f"rms_z_{a}"], 2) for a in ("x", "y", "yaw")))
+    return s
+
+
+def loops_markdown(loops: dict) -> list[str]:
+    """The loop closures' checks against the truth (``loops_evaluation``), as markdown lines (none
+    without loops)."""
+    if not loops:
+        return []
+    from .evaluation.loops import WRONG_DEG, WRONG_M
+
+    L = ["", "## Loop closures", "",
+         "Each candidate revisit the sonar's loop search registered (`icenav loops`), against the true motion between "
+         f"its two frames. A valid loop off by more than {WRONG_M:g} m or {WRONG_DEG:g} deg is a wrong match (another "
+         "place taken for this one); for a rejected one, the true separation says whether a real revisit was lost.", ""]
+    for name, lp in loops.items():
+        L += [loops_line(name, lp) + ".", "", "| t0 s | t1 s | true distance m | true turn deg | valid | inliers | error x mm | error y mm | "
+              "error yaw mdeg | wrong | rejected because |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for c in lp["loops"]:
+            e = c["error"] or (None, None, None)
+            f = lambda v, k=1e3: _n(None if v is None else k * v, 1)  # noqa: E731
+            L.append(f"| {c['t0']:.2f} | {c['t1']:.2f} | {_n(c['true_distance_m'], 3)} | {_n(c['true_turn_deg'], 2)} | "
+                     f"{'yes' if c['valid'] else 'no'} | {c['inliers']} | {f(e[0])} | {f(e[1])} | {f(e[2])} | "
+                     f"{'yes' if c['wrong'] else ''} | {c['reason'] or ''} |")
+    return L
+
+
 def metrics_markdown(m: dict, run: Path) -> str:
     L = [f"# {m['dataset']}: navigation and mapping against the truth", "",
          f"Run `{m['run']}`, truth `{m['truth']}`.", "",
@@ -230,6 +280,7 @@ def metrics_markdown(m: dict, run: Path) -> str:
             why = "; ".join(f"{k} ({v})" for k, v in list(o["rejected"].items())[:4]) or "-"
             L.append(f"| {name} | {o['kind']} | {o['pairs']} | {o['valid_pct']:.1f} | {_n(o['median_inliers'], 0)} | {why} |")
         L += consistency_markdown(m["odometry"], m.get("fused_consistency"))
+    L += loops_markdown(m.get("loops") or {})
     md = run / "mapping" / "scores.md"
     if "mapping" in m and md.is_file():
         body = md.read_text().split("\n")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import datetime as _dt
 import json
+import math
 from pathlib import Path
 
 from .core.errors import DatasetError
@@ -64,6 +65,9 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
             cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
     if bias := adaptation_text(summary):
         cards.append(("camera against the sonar (fitted)", bias))
+    for name, lp in ((metrics or {}).get("loops") or {}).items():
+        cards.append((f"loop closures ({name})", f"{lp['valid']} of {lp['candidates']} valid"
+                      + (f", {lp['wrong']} wrong" if lp["wrong"] else "")))
     if "real_time_factor" in summary:
         cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
     mscores = (metrics or {}).get("mapping")
@@ -112,6 +116,11 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
                              _img(figs / "odometry_inliers.png", "inliers") +
                              table_html(["table", "pairs", "valid", "rejected (why)"], rows)))
 
+    # --- loop closures
+    loop_tables = sorted((run / "loops").glob("*.csv")) if (run / "loops").is_dir() else []
+    if loop_tables:
+        sections.append(("loops", "Loop closures", _loops_section(run, loop_tables, trajs, figs, metrics)))
+
     # --- maps
     mf = run / "mapping" / "figures"
     if mf.is_dir():
@@ -159,6 +168,41 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
     out = run / "report.html"
     atomic_write_text(out, page(title, sub, sections))
     return out
+
+
+_ON = {"fused_loops": "fused trajectory with the loops", "fused": "fused trajectory"}
+
+
+def _loops_section(run: Path, tables: list[Path], trajs: dict, figs: Path, metrics: dict | None) -> str:
+    """Each loop table drawn on the trajectory that used it (``fused_loops``, else the fused, else the
+    sonar's own) and listed: what the sonar measured and, with truth, how far off it was."""
+    from .evaluation.figures import loops_figure
+    from .io.odometry import read_sonar_odometry
+
+    html = ""
+    checked = (metrics or {}).get("loops") or {}
+    for p in tables:
+        loops = read_sonar_odometry(p)
+        on = next((k for k in ("fused_loops", "fused", p.stem) if k in trajs), None)
+        if on is not None and loops:
+            fig = figs / f"loops_{p.stem}.png"
+            loops_figure(trajs[on], loops, fig, f"{p.stem} loop closures on the {_ON.get(on, 'sonar dead reckoning')}: "
+                         f"{sum(m.valid for m in loops)} valid of {len(loops)}", trajs.get("truth"))
+            html += _img(fig, f"loop closures {p.stem}")
+        ev = {(round(c["t0"], 6), round(c["t1"], 6)): c for c in checked.get(p.stem, {}).get("loops", [])}
+        rows = []
+        for k, m in enumerate(sorted(loops, key=lambda m: m.t1)):
+            c = ev.get((round(m.t0, 6), round(m.t1, 6)), {})
+            err = c.get("error")
+            rows.append([k + 1, f"{m.t0:.2f}", f"{m.t1:.2f}", "yes" if m.valid else "no", m.inliers,
+                         f"{m.T[0, 3]:.3f}", f"{m.T[1, 3]:.3f}", f"{math.degrees(math.atan2(m.T[1, 0], m.T[0, 0])):.3f}",
+                         "-" if not err else f"{1e3 * math.hypot(err[0], err[1]):.1f} mm, {1e3 * err[2]:.1f} mdeg"
+                         + (" (wrong match)" if c.get("wrong") else ""), m.reason or ""])
+        html += table_html(["#", "t0 s", "t1 s", "valid", "inliers", "dx m", "dy m", "dyaw deg", "error (truth)",
+                            "rejected because"], rows)
+    return html + ("<p>Loops come from <code>icenav loops</code> or the loop pass of <code>icenav run</code>: each "
+                   "registers two sonar frames of one place visited twice; a valid one ties the two nodes of the "
+                   "fused trajectory together (trajectories/fused_loops.tum).</p>")
 
 
 def _kind(name: str, ds) -> str:

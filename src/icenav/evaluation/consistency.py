@@ -50,20 +50,37 @@ class AxisConsistency:
         return asdict(self)
 
 
+def true_motion(truth: Trajectory, t0: float, t1: float) -> np.ndarray | None:
+    """The true body motion from ``t0`` to ``t1`` (4 x 4, in the body frame at ``t0``), or None where
+    the truth does not cover both stamps."""
+    P0, P1 = truth.at(t0), truth.at(t1)
+    if P0 is None or P1 is None:
+        return None
+    return se3_inverse(P0) @ P1
+
+
+def motion_error(m: Motion, truth: Trajectory) -> np.ndarray | None:
+    """A motion's error against the truth over its stamps: (6,) x, y, z (m) and roll, pitch, yaw (rad,
+    Euler ZYX differences), or None where the truth does not cover both stamps."""
+    D = true_motion(truth, m.t0, m.t1)
+    if D is None:
+        return None
+    e = np.empty(6)
+    e[:3] = m.T[:3, 3] - D[:3, 3]
+    ypr_est, ypr_true = matrix_to_euler_zyx(m.T[:3, :3]), matrix_to_euler_zyx(D[:3, :3])
+    e[3:] = wrap_angle(np.asarray(ypr_est[::-1]) - np.asarray(ypr_true[::-1]))  # roll, pitch, yaw
+    return e
+
+
 def pair_errors(motions: list[Motion], truth: Trajectory) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(errors (n, 6), claimed variances (n, 6), measured (n, 6) bool) of the valid motions with a
     covariance and truth at both stamps, in time order; an axis counts as measured when the motion says
     so, its variance is finite and positive, and (translation) its scale is known."""
     err, var, used = [], [], []
     for m in sorted((m for m in motions if m.valid and m.covariance is not None), key=lambda m: m.t0):
-        P0, P1 = truth.at(m.t0), truth.at(m.t1)
-        if P0 is None or P1 is None:
+        e = motion_error(m, truth)
+        if e is None:
             continue
-        D = se3_inverse(P0) @ P1
-        e = np.empty(6)
-        e[:3] = m.T[:3, 3] - D[:3, 3]
-        ypr_est, ypr_true = matrix_to_euler_zyx(m.T[:3, :3]), matrix_to_euler_zyx(D[:3, :3])
-        e[3:] = wrap_angle(np.asarray(ypr_est[::-1]) - np.asarray(ypr_true[::-1]))  # roll, pitch, yaw
         v = np.diag(m.covariance).astype(float)
         ok = np.asarray(m.axes, bool) & np.isfinite(v) & (v > 0)
         if not m.scale_known:

@@ -116,3 +116,49 @@ def odometry_figure(tables: dict[str, list], path: str | Path) -> Path:
     axes[-1, 0].set_xlabel("time (s)")
     fig.tight_layout()
     return save_figure(fig, path)
+
+
+def loops_figure(trajectory: Trajectory, loops: list, path: str | Path, title: str = "",
+                 truth: Trajectory | None = None) -> Path:
+    """Plan view of ``trajectory`` (relative to its first pose) with each loop closure drawn between
+    the places of its two frames (valid ones solid, rejected ones dashed grey; ``loops`` are Motions),
+    beside the same zoomed on the loops' ends (a revisit is metres apart on a mission of hundreds).
+    A loop whose ends fall outside the trajectory is left out."""
+    fig, axes = pyplot().subplots(1, 2, figsize=(12, 5.5))
+    xy, _ = _relative(trajectory)
+    txy = _relative(truth)[0] if truth is not None and len(truth) >= 2 else None
+    T0i = se3_inverse(trajectory.poses[0])
+    ends = []
+    for m in sorted(loops, key=lambda m: m.t1):
+        P0, P1 = trajectory.at(m.t0), trajectory.at(m.t1)
+        if P0 is not None and P1 is not None:
+            ends.append(((T0i @ P0)[:2, 3], (T0i @ P1)[:2, 3], bool(m.valid)))
+    for ax in axes:
+        if txy is not None:
+            ax.plot(txy[:, 1], txy[:, 0], label="truth", **_STYLE["truth"], alpha=0.5)
+        ax.plot(xy[:, 1], xy[:, 0], label="trajectory", color="tab:red", lw=1.2)
+        labelled = set()
+        for k, (a, b, ok) in enumerate(ends):
+            style = (dict(color="tab:green", lw=2.0, marker="o", ms=5) if ok
+                     else dict(color="0.5", lw=1.0, ls="--", marker="x", ms=5))
+            name = "loop" if ok else "rejected candidate"
+            ax.plot([a[1], b[1]], [a[0], b[0]], label=None if name in labelled else name, **style)
+            labelled.add(name)
+            ax.annotate(str(k + 1), (b[1], b[0]), textcoords="offset points", xytext=(4, 4), fontsize=7)
+        ax.set_xlabel("east from start (m)")
+        ax.set_ylabel("north from start (m)")
+        ax.grid(alpha=0.3)
+    axes[0].set_aspect("equal", adjustable="datalim")
+    axes[0].legend(loc="best", fontsize=8)
+    if ends:
+        pts = np.array([p for a, b, _ in ends for p in (a, b)])
+        lo, hi = pts.min(axis=0) - 3.0, pts.max(axis=0) + 3.0
+        c, half = (lo + hi) / 2, max(hi - lo) / 2
+        axes[1].set_xlim(c[1] - half, c[1] + half)
+        axes[1].set_ylim(c[0] - half, c[0] + half)
+        axes[1].set_aspect("equal", adjustable="box")
+        axes[1].set_title("zoomed on the loops' ends", fontsize=9)
+    n_ok = sum(ok for *_, ok in ends)
+    fig.suptitle(title or f"loop closures: {n_ok} valid, {len(ends) - n_ok} rejected", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
