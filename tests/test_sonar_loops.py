@@ -162,6 +162,50 @@ def test_a_loop_factor_takes_a_scale_bias_out_of_a_spin(with_camera):
     assert rb.loops == 0 and rb.dropped["loops rejected by their check"] == 1
 
 
+def test_the_loop_tells_which_sensor_to_believe_on_a_spin():
+    """The sonar reads the first half of the spin 1 % long (relief under its fan) and claims half the
+    camera's yaw sd; the camera is right.  The loop finds the sonar's chain 1.8 deg off against a claimed
+    0.19 deg and the camera's on it: the sonar's yaw variances over the loop are scaled until its miss is
+    one sigma, and the fused heading follows the camera, no longer a weighted mean of the two."""
+    from icenav.fusion.loops import loop_calibration
+
+    son, cam, loop = _spin(0.0)
+    half = son[len(son) // 2].t0
+    son = [Motion(m.t0, m.t1, se3(rot_z(RATE * (m.t1 - m.t0) * (1.01 if m.t1 <= half else 1.0)), [0.0, 0.0, 0.0]),
+                  m.axes, True, m.inliers, m.covariance, True) for m in son]
+    cam = [Motion(m.t0, m.t1, m.T, m.axes, True, m.inliers, m.covariance * [1, 1, 1, 1, 1, 4], True) for m in cam]
+    s2, c2, (cal,) = loop_calibration([loop], son, cam)
+    miss = 0.01 * RATE * (half - son[0].t0)
+    assert cal.sonar_off == pytest.approx(miss, rel=1e-6) and cal.camera_off == pytest.approx(0.0, abs=1e-9)
+    chain_var = sum(m.covariance[5, 5] for m in son)
+    assert cal.sonar_scale == pytest.approx((miss ** 2 - loop.covariance[5, 5]) / chain_var, rel=1e-6)
+    assert cal.sonar_scale > 50 and cal.camera_scale == 1.0 and c2 is cam  # the camera left as it was
+    assert s2[3].covariance[5, 5] == pytest.approx(son[3].covariance[5, 5] * cal.sonar_scale)
+    assert s2[3].covariance[0, 0] == son[3].covariance[0, 0]  # yaw only
+    plain = _yaw_errors(fuse(son, cam, FusionConfig(loop_calibration=False), covariances=False, loops=[loop]).trajectory)
+    r = fuse(son, cam, FusionConfig(), covariances=False, loops=[loop])
+    judged = _yaw_errors(r.trajectory)
+    assert math.degrees(plain.max()) > 0.4 and judged.max() < 0.2 * plain.max()
+    assert r.loop_calibration == [cal] and r.adaptation_summary()["loop_calibration"][0]["sonar_yaw_variance_scale"] > 50
+    isam = fuse(son, cam, FusionConfig(smoother="isam2"), covariances=False, loops=[loop])
+    assert np.abs(isam.trajectory.poses - r.trajectory.poses).max() < 1e-5
+
+
+def test_a_chain_with_holes_is_not_judged_by_the_loop():
+    """Where a sensor's valid pairs do not cover the loop's span, its chain misses the loop by the holes
+    (which the fusion bridges with the other sensor): it is left unjudged."""
+    from icenav.fusion.loops import loop_calibration
+
+    son, cam, loop = _spin(0.005)
+    holed = [m if not 20.0 < m.t0 < 30.0 else Motion.rejected(m.t0, m.t1, "too few inliers") for m in cam]
+    _, c2, (cal,) = loop_calibration([loop], son, holed)
+    assert cal.camera_off is None and cal.camera_scale == 1.0 and c2 is holed
+    assert cal.sonar_off is not None and cal.sonar_scale > 1.0
+    # a rejected loop judges nothing
+    s3, c3, found = loop_calibration([Motion.rejected(loop.t0, loop.t1, "no peak")], son, cam)
+    assert found == [] and s3 is son and c3 is cam
+
+
 def test_loops_need_a_smoother_that_keeps_the_earlier_node():
     son, cam, loop = _spin(0.005, duration=40.0)
     loop = Motion(son[0].t0, son[-1].t1, loop.T, loop.axes, True, 300, loop.covariance, True)

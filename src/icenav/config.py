@@ -217,6 +217,10 @@ class FusionConfig(_Model):
     robust_k: float = Field(1.345, gt=0)
     loops: bool = Field(True, description="use the run's sonar loop closures (loops/<sonar>.csv, `icenav loops`) "
                                           "where there are some; batch and isam2 smoothers")
+    loop_calibration: bool = Field(True, description="covariance mode, batch and isam2 over a whole dive: each "
+                                   "valid loop judges both sensors' yaw claims over its span (a sensor whose own "
+                                   "chain misses the loop's yaw by more than its claimed sd has its yaw variances "
+                                   "there scaled until the miss is one sigma; icenav.fusion.loops.loop_calibration)")
     loop_robust: Literal["none", "huber", "cauchy"] = Field("huber", description="robust kernel on loop-closure "
                                                             "factors, whose matches are already gated against the "
                                                             "dead reckoning (icenav.sonar.loops.check_loop).  Cauchy "

@@ -576,7 +576,8 @@ class DiveRun:
         r = fuse(son, cam, cfg.fusion.model_copy(update={"smoother": "batch"}), _nav_series(self.ds), covariances=False,
                  loops=read_sonar_odometry(found["csv"]))
         write_tum(self.out / "trajectories" / "fused_loops.tum", r.trajectory)
-        return {**out, "used": r.loops, "trajectory": "trajectories/fused_loops.tum"}
+        cal = {"calibration": [c.as_dict() for c in r.loop_calibration]} if r.loop_calibration else {}
+        return {**out, "used": r.loops, "trajectory": "trajectories/fused_loops.tum", **cal}
 
 
 def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None = None, resume: bool = False,

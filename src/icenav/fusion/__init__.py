@@ -48,6 +48,8 @@ class FusionResult:
     inflation: tuple[float, float] = (1.0, 1.0)
     inflation_max: tuple[float, float] = (1.0, 1.0)
     loops: int = 0  # loop-closure factors in the graph
+    #: what each loop said of the sensors' yaw claims (``loop_calibration``; ``fusion.loops.LoopCalibration``)
+    loop_calibration: list = field(default_factory=list)
 
     def adaptation_summary(self) -> dict:
         """The final camera bias estimates and inflation factors in the units people read (summary files)."""
@@ -57,7 +59,8 @@ class FusionResult:
                 "camera_covariance_inflation": round(self.inflation[0], 3),
                 "sonar_spin_yaw_inflation": round(self.inflation[1], 3),
                 "camera_covariance_inflation_max": round(self.inflation_max[0], 3),
-                "sonar_spin_yaw_inflation_max": round(self.inflation_max[1], 3)}
+                "sonar_spin_yaw_inflation_max": round(self.inflation_max[1], 3),
+                **({"loop_calibration": [c.as_dict() for c in self.loop_calibration]} if self.loop_calibration else {})}
 
     @property
     def nodes(self) -> int:
@@ -90,9 +93,20 @@ def fuse(sonar: list[Motion], camera: list[Motion], cfg: FusionConfig | None = N
          progress: Callable[[int, int], None] | None = None, covariances: bool = True,
          loops: list[Motion] | None = None) -> FusionResult:
     """Fuse two complete odometry streams (merged in arrival order); see :func:`fuse_stream`.  ``loops``:
-    the sonar's loop closures (:mod:`icenav.fusion.loops`), added once every node is in (``cfg.loops``)."""
-    return fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera),
-                       loops=(loops, sonar) if loops else None)
+    the sonar's loop closures (:mod:`icenav.fusion.loops`), added once every node is in (``cfg.loops``);
+    with ``cfg.loop_calibration`` each first judges both sensors' yaw variances over its span
+    (:func:`~icenav.fusion.loops.loop_calibration`), which needs the whole dive: batch and isam2 given
+    complete streams, not a live stream."""
+    cfg = cfg or FusionConfig()
+    calibration = []
+    if loops and cfg.loops and cfg.loop_calibration and cfg.noise == "covariance":
+        from .loops import loop_calibration
+
+        sonar, camera, calibration = loop_calibration(loops, sonar, camera)
+    res = fuse_stream(_merged(sonar, camera), cfg, nav, on_node, progress, covariances, total=len(sonar) + len(camera),
+                      loops=(loops, sonar) if loops else None)
+    res.loop_calibration = calibration
+    return res
 
 
 class FusionStream:

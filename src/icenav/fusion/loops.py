@@ -14,7 +14,9 @@ whole trajectory toward it.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import Counter
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -67,3 +69,100 @@ def loop_factors(loops: list[Motion], sonar: list[Motion], node_stamps: list[flo
         g.add(partial_between(ki, kj, SONAR_AXES, meas, c, cfg.loop_robust, cfg.loop_robust_k))
         counts["loops used"] += 1
     return g, counts
+
+
+@dataclass
+class LoopCalibration:
+    """What one loop says of each sensor's yaw claims: how far its own chain of pairs over the loop's
+    span misses the loop's yaw (``*_off``, rad), the standard deviation its pairs claimed for that chain
+    (``*_sd``) and the factor on its yaw variances over the span (1: consistent, or not judged)."""
+
+    t0: float
+    t1: float
+    sonar_off: float | None
+    sonar_sd: float | None
+    sonar_scale: float
+    camera_off: float | None
+    camera_sd: float | None
+    camera_scale: float
+
+    def as_dict(self) -> dict:
+        f = lambda v: None if v is None else round(math.degrees(float(v)), 4)  # noqa: E731
+        return {"t0": round(float(self.t0), 3), "t1": round(float(self.t1), 3), "sonar_off_deg": f(self.sonar_off),
+                "sonar_sd_deg": f(self.sonar_sd), "sonar_yaw_variance_scale": round(float(self.sonar_scale), 3),
+                "camera_off_deg": f(self.camera_off), "camera_sd_deg": f(self.camera_sd),
+                "camera_yaw_variance_scale": round(float(self.camera_scale), 3)}
+
+
+#: a sensor's chain is judged against a loop only when its valid pairs cover this share of the span
+#: (the fusion bridges the rest by the other sensor: a chain with holes misses the loop by its holes)
+CHAIN_COVERAGE = 0.95
+
+
+def _chain(motions: list[Motion], t0: float, t1: float) -> tuple[float, float] | None:
+    """(summed yaw, summed yaw variance) of the valid pairs over [t0, t1] (the pairs at the ends by the
+    share of them inside), or None when they cover less than ``CHAIN_COVERAGE`` of it or lack a yaw
+    variance."""
+    yaw = var = covered = 0.0
+    for m in motions:
+        a, b = max(m.t0, t0), min(m.t1, t1)
+        if b <= a or not m.valid:
+            continue
+        v = None if m.covariance is None else float(np.asarray(m.covariance)[5, 5])
+        if v is None or not np.isfinite(v) or v <= 0:
+            return None
+        f = (b - a) / (m.t1 - m.t0)
+        yaw += f * float(matrix_to_euler_zyx(m.T[:3, :3])[0])
+        var += f * v
+        covered += b - a
+    return (yaw, var) if covered >= CHAIN_COVERAGE * (t1 - t0) else None
+
+
+def _judged(chain: tuple[float, float] | None, loop_yaw: float, loop_var: float):
+    """(off, sd, variance scale) of one sensor's chain against a loop: the scale makes the miss a
+    one-sigma one where it is more (r^2 - loop variance over the chain's variance), never below 1."""
+    if chain is None:
+        return None, None, 1.0
+    off = math.remainder(chain[0] - loop_yaw, 2 * math.pi)
+    return off, math.sqrt(chain[1]), max(1.0, (off * off - loop_var) / chain[1])
+
+
+def _yaw_scaled(motions: list[Motion], spans: list[tuple[float, float, float]]) -> list[Motion]:
+    """``motions`` with the yaw variance (row and column) of each one overlapping a span multiplied by
+    the largest scale of the spans it overlaps."""
+    if not any(s > 1.0 for *_, s in spans):
+        return motions
+    out = []
+    for m in motions:
+        k = max((s for a, b, s in spans if m.t1 > a and m.t0 < b), default=1.0)
+        if k > 1.0 and m.covariance is not None:
+            c = np.array(m.covariance, float)
+            r = math.sqrt(k)
+            c[5, :] *= r
+            c[:, 5] *= r
+            m = replace(m, covariance=c)
+        out.append(m)
+    return out
+
+
+def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Motion]
+                     ) -> tuple[list[Motion], list[Motion], list[LoopCalibration]]:
+    """Each valid loop judges both sensors' yaw claims over its span: a sensor whose own chain of
+    pairs misses the loop's yaw by more than the chain's claimed sd has its yaw variances there scaled
+    up until the miss is one sigma (never down).  A loop's yaw is millidegrees right where the chains
+    are tenths off, so it tells which sensor to believe where the two disagree, which their
+    disagreement alone cannot: turning on the spot over multi-year relief the sonar is the one off
+    (-0.9 deg after 360 deg, claiming 0.2), over first-year ice the camera.  Returns the sonar's and the
+    camera's motions so scaled, and per loop what it found."""
+    found, son_spans, cam_spans = [], [], []
+    for L in loops:
+        if not L.valid or L.covariance is None:
+            continue
+        ly = float(matrix_to_euler_zyx(L.T[:3, :3])[0])
+        lv = float(np.asarray(L.covariance)[5, 5])
+        so, ssd, ss = _judged(_chain(sonar, L.t0, L.t1), ly, lv)
+        co, csd, cs = _judged(_chain(camera, L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
+        found.append(LoopCalibration(L.t0, L.t1, so, ssd, ss, co, csd, cs))
+        son_spans.append((L.t0, L.t1, ss))
+        cam_spans.append((L.t0, L.t1, cs))
+    return _yaw_scaled(sonar, son_spans), _yaw_scaled(camera, cam_spans), found
