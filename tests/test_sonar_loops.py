@@ -196,11 +196,19 @@ def test_a_chain_with_holes_is_not_judged_by_the_loop():
     (which the fusion bridges with the other sensor): it is left unjudged."""
     from icenav.fusion.loops import loop_calibration
 
-    son, cam, loop = _spin(0.005)
+    son, _, loop = _spin(0.005)
+    _, cam, _ = _spin(0.0)
     holed = [m if not 20.0 < m.t0 < 30.0 else Motion.rejected(m.t0, m.t1, "too few inliers") for m in cam]
     _, c2, (cal,) = loop_calibration([loop], son, holed)
     assert cal.camera_off is None and cal.camera_scale == 1.0 and c2 is holed
     assert cal.sonar_off is not None and cal.sonar_scale > 1.0
+    # a wrong loop (both sensors agree, both 2 deg off it) judges nothing: scaling both would hand it the heading
+    son, cam, loop = _spin(0.0)
+    wrong = Motion(loop.t0, loop.t1, loop.T @ se3(rot_z(math.radians(2.0)), [0.0, 0.0, 0.0]), loop.axes, True, 300,
+                   loop.covariance, True)
+    s4, c4, (cw,) = loop_calibration([wrong], son, cam)
+    assert cw.sonar_scale == cw.camera_scale == 1.0 and "against the loop" in cw.note and s4 is son and c4 is cam
+    assert abs(cw.sonar_off) > math.radians(1.0) and abs(cw.camera_off) > math.radians(1.0)
     # a rejected loop judges nothing
     s3, c3, found = loop_calibration([Motion.rejected(loop.t0, loop.t1, "no peak")], son, cam)
     assert found == [] and s3 is son and c3 is cam

@@ -85,18 +85,23 @@ class LoopCalibration:
     camera_off: float | None
     camera_sd: float | None
     camera_scale: float
+    note: str = ""  # why the loop judged nothing, where it did not
 
     def as_dict(self) -> dict:
         f = lambda v: None if v is None else round(math.degrees(float(v)), 4)  # noqa: E731
         return {"t0": round(float(self.t0), 3), "t1": round(float(self.t1), 3), "sonar_off_deg": f(self.sonar_off),
                 "sonar_sd_deg": f(self.sonar_sd), "sonar_yaw_variance_scale": round(float(self.sonar_scale), 3),
                 "camera_off_deg": f(self.camera_off), "camera_sd_deg": f(self.camera_sd),
-                "camera_yaw_variance_scale": round(float(self.camera_scale), 3)}
+                "camera_yaw_variance_scale": round(float(self.camera_scale), 3), **({"note": self.note} if self.note else {})}
 
 
 #: a sensor's chain is judged against a loop only when its valid pairs cover this share of the span
 #: (the fusion bridges the rest by the other sensor: a chain with holes misses the loop by its holes)
 CHAIN_COVERAGE = 0.95
+
+
+#: two chains within this many sd of each other "agree" (and a loop both miss is not trusted to judge them)
+AGREE_SIGMA = 3.0
 
 
 def _chain(motions: list[Motion], t0: float, t1: float) -> tuple[float, float] | None:
@@ -152,8 +157,9 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
     up until the miss is one sigma (never down).  A loop's yaw is millidegrees right where the chains
     are tenths off, so it tells which sensor to believe where the two disagree, which their
     disagreement alone cannot: turning on the spot over multi-year relief the sonar is the one off
-    (-0.9 deg after 360 deg, claiming 0.2), over first-year ice the camera.  Returns the sonar's and the
-    camera's motions so scaled, and per loop what it found."""
+    (-0.9 deg after 360 deg, claiming 0.2), over first-year ice the camera.  Where both chains miss the
+    loop but agree with each other (within ``AGREE_SIGMA``), the loop is the one in doubt and judges
+    nothing.  Returns the sonar's and the camera's motions so scaled, and per loop what it found."""
     found, son_spans, cam_spans = [], [], []
     for L in loops:
         if not L.valid or L.covariance is None:
@@ -162,7 +168,13 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
         lv = float(np.asarray(L.covariance)[5, 5])
         so, ssd, ss = _judged(_chain(sonar, L.t0, L.t1), ly, lv)
         co, csd, cs = _judged(_chain(camera, L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
-        found.append(LoopCalibration(L.t0, L.t1, so, ssd, ss, co, csd, cs))
+        note = ""
+        if so is not None and co is not None and ss > 1.0 and cs > 1.0 and \
+                abs(math.remainder(so - co, 2 * math.pi)) <= AGREE_SIGMA * math.hypot(ssd, csd):
+            # two independent chains that agree with each other and both miss the loop: the loop is the
+            # one to doubt (a wrong match the gate let through); scaling both would hand it the heading
+            note, ss, cs = "the sensors agree with each other against the loop: not judged", 1.0, 1.0
+        found.append(LoopCalibration(L.t0, L.t1, so, ssd, ss, co, csd, cs, note))
         son_spans.append((L.t0, L.t1, ss))
         cam_spans.append((L.t0, L.t1, cs))
     return _yaw_scaled(sonar, son_spans), _yaw_scaled(camera, cam_spans), found
