@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from fusion_data import DATA, DEFAULT, prepare  # noqa: E402
 
 from icenav.config import FusionConfig, parse_assignments  # noqa: E402
+from icenav.evaluation.loops import loop_checks, loop_summary  # noqa: E402
 from icenav.evaluation.metrics import dissertation_errors  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
@@ -79,10 +80,18 @@ def evaluate(name, noises, isam2=False, figures=None, data=DATA, overrides=None,
         r = fuse(son, [], FusionConfig(**(overrides or {})), nav, covariances=False, loops=loop_list)
         out["sonar+loops"] = dissertation_errors(r.trajectory, truth)
         extra["loops"] = sum(m.valid for m in loop_list)
+        checked = loop_summary(loop_checks(loop_list, truth))  # the registrations against the truth
+        extra["loops wrong"] = checked["wrong"]
+        if "position_error_max_m" in checked:
+            extra["loop error max mm"] = 1e3 * checked["position_error_max_m"]
+            extra["loop error max mdeg"] = 1e3 * checked["yaw_error_max_deg"]
     for noise in noises:
         if loops:
             r = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise}), nav, covariances=False, loops=loop_list)
             out[f"fused-{noise}+loops"] = dissertation_errors(r.trajectory, truth)
+            if r.loop_calibration:  # the largest factor each sensor's yaw variances got from a loop
+                extra[f"loop sonar yaw var x {noise}"] = max(c.sonar_scale for c in r.loop_calibration)
+                extra[f"loop camera yaw var x {noise}"] = max(c.camera_scale for c in r.loop_calibration)
             trajs[f"fused {noise} + loops"] = r.trajectory
             if isam2:
                 ri = fuse(son, cam, FusionConfig(**{**(overrides or {}), "noise": noise, "smoother": "isam2"}), nav,
