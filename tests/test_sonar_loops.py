@@ -316,7 +316,10 @@ def test_evaluate_and_report_show_the_loops_against_the_truth(rendered_spin, tmp
     assert lp["valid"] >= 1 and lp["wrong"] == 0 and lp["candidates"] == len(lp["loops"])
     assert lp["position_error_max_m"] < 0.01 and lp["yaw_error_max_deg"] < 0.05  # as the registration test
     assert "## Loop closures" in (mine / "metrics.md").read_text()
+    r = CliRunner().invoke(app, ["fuse", str(mine)])  # fusion/summary.yaml: what the loop said of the sonar
+    assert r.exit_code == 0, r.output
     r = CliRunner().invoke(app, ["report", str(mine), "--truth", str(ds.path)])
     assert r.exit_code == 0, r.output
     html = (mine / "report.html").read_text()
     assert 'id="loops"' in html and "loop closures (fls)" in html and (mine / "figures" / "loops_fls.png").is_file()
+    assert "What the loops said of each sensor" in html and "yaw variance x" in html

@@ -119,7 +119,10 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
     # --- loop closures
     loop_tables = sorted((run / "loops").glob("*.csv")) if (run / "loops").is_dir() else []
     if loop_tables:
-        sections.append(("loops", "Loop closures", _loops_section(run, loop_tables, trajs, figs, metrics)))
+        fsum = run / "fusion" / "summary.yaml"
+        calibration = ((summary.get("loops") or {}).get("calibration")
+                       or ((read_yaml(fsum) or {}).get("loop_calibration") if fsum.is_file() else None) or [])
+        sections.append(("loops", "Loop closures", _loops_section(run, loop_tables, trajs, figs, metrics, calibration)))
 
     # --- maps
     mf = run / "mapping" / "figures"
@@ -173,9 +176,11 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
 _ON = {"fused_loops": "fused trajectory with the loops", "fused": "fused trajectory"}
 
 
-def _loops_section(run: Path, tables: list[Path], trajs: dict, figs: Path, metrics: dict | None) -> str:
+def _loops_section(run: Path, tables: list[Path], trajs: dict, figs: Path, metrics: dict | None,
+                   calibration: list[dict] = ()) -> str:
     """Each loop table drawn on the trajectory that used it (``fused_loops``, else the fused, else the
-    sonar's own) and listed: what the sonar measured and, with truth, how far off it was."""
+    sonar's own) and listed: what the sonar measured and, with truth, how far off it was; and what each
+    loop said of the sensors' yaw claims (``calibration``: ``fusion.loops.LoopCalibration.as_dict()``)."""
     from .evaluation.figures import loops_figure
     from .io.odometry import read_sonar_odometry
 
@@ -200,6 +205,12 @@ def _loops_section(run: Path, tables: list[Path], trajs: dict, figs: Path, metri
                          + (" (wrong match)" if c.get("wrong") else ""), m.reason or ""])
         html += table_html(["#", "t0 s", "t1 s", "valid", "inliers", "dx m", "dy m", "dyaw deg", "error (truth)",
                             "rejected because"], rows)
+    if calibration:
+        f = lambda c, k: "-" if c.get(f"{k}_off_deg") is None else (  # noqa: E731
+            f"{c[f'{k}_off_deg']:+.3f} deg off (claimed sd {c[f'{k}_sd_deg']:.3f}): yaw variance x{c[f'{k}_yaw_variance_scale']:.1f}")
+        html += ("<h3>What the loops said of each sensor's heading</h3>" + table_html(
+            ["loop span s", "sonar's own chain", "camera's own chain", "note"],
+            [[f"{c['t0']:.1f}-{c['t1']:.1f}", f(c, "sonar"), f(c, "camera"), c.get("note", "")] for c in calibration]))
     return html + ("<p>Loops come from <code>icenav loops</code> or the loop pass of <code>icenav run</code>: each "
                    "registers two sonar frames of one place visited twice; a valid one ties the two nodes of the "
                    "fused trajectory together (trajectories/fused_loops.tum).</p>")
