@@ -282,6 +282,7 @@ def test_icenav_run_fuses_the_dive_again_with_its_loops(rendered_spin, tmp_path)
     assert closed.max_accumulated["yaw"].percent < streamed.max_accumulated["yaw"].percent
     r = CliRunner().invoke(app, ["run", str(ds.path), "--out", str(tmp_path / "cli")])
     assert r.exit_code == 0 and "loop closures" in r.output and "fused_loops.tum" in r.output, r.output
+    assert "the loops on each sensor's heading" in r.output and res["loops"]["calibration"][0]["camera_off_deg"] is None
     off = run_dive(ds.path, tmp_path / "off", RunConfig(fusion={"loops": False}))
     assert "loops" not in off and not (tmp_path / "off" / "trajectories" / "fused_loops.tum").exists()
 
@@ -317,7 +318,7 @@ def test_evaluate_and_report_show_the_loops_against_the_truth(rendered_spin, tmp
     assert lp["position_error_max_m"] < 0.01 and lp["yaw_error_max_deg"] < 0.05  # as the registration test
     assert "## Loop closures" in (mine / "metrics.md").read_text()
     r = CliRunner().invoke(app, ["fuse", str(mine)])  # fusion/summary.yaml: what the loop said of the sonar
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 0 and "the loops on each sensor's heading: 0-" in r.output and "sonar " in r.output, r.output
     r = CliRunner().invoke(app, ["report", str(mine), "--truth", str(ds.path)])
     assert r.exit_code == 0, r.output
     html = (mine / "report.html").read_text()

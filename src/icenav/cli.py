@@ -564,10 +564,12 @@ def fuse_cmd(
     loops = f"; {res['loops']} loop closures" if res["loops"] else ""
     typer.echo(f"{res['nodes']} nodes in {res['seconds']:.2f} s ({res['nodes_per_s']:.0f} nodes/s){loops}; wrote {res['tum']} "
                f"and {res['nodes_csv']}{f'; dropped {dropped}' if dropped else ''}")
-    from .evaluate_run import adaptation_text
+    from .evaluate_run import adaptation_text, loop_calibration_text
 
     if bias := adaptation_text(res):
         typer.echo(f"camera against the sonar (fitted): {bias}")
+    if cal := loop_calibration_text(res.get("loop_calibration")):
+        typer.echo(f"the loops on each sensor's heading: {cal}")
     _truth_summary(res["trajectory"], res["dataset"])
 
 
@@ -639,7 +641,10 @@ def run_cmd(
     if res.get("loops", {}).get("valid"):
         parts.append(f"{res['loops']['valid']} loop closures (of {res['loops']['candidates']} revisits): "
                      f"{res['loops']['trajectory']}")
-    from .evaluate_run import adaptation_text
+    from .evaluate_run import adaptation_text, loop_calibration_text
+
+    if cal := loop_calibration_text(res.get("loops", {}).get("calibration")):
+        parts.append(f"the loops on each sensor's heading: {cal}")
 
     if bias := adaptation_text(res):
         parts.append(f"camera against the sonar: {bias}")

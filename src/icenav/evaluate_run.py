@@ -174,6 +174,19 @@ def adaptation_text(summary: dict) -> str | None:
     return text
 
 
+def loop_calibration_text(calibration: list[dict] | None) -> str | None:
+    """One line of what the loops said of each sensor's heading claims (``fusion.loops.LoopCalibration``
+    dicts; None without any)."""
+    if not calibration:
+        return None
+    parts = []
+    for c in calibration:
+        one = [f"{k} {c[f'{k}_off_deg']:+.2f} deg off (sd {c[f'{k}_sd_deg']:.2f}), yaw variance x{c[f'{k}_yaw_variance_scale']:.1f}"
+               for k in ("sonar", "camera") if c.get(f"{k}_off_deg") is not None]
+        parts.append(f"{c['t0']:.0f}-{c['t1']:.0f} s: " + (", ".join(one) or "no chain to judge") + (f" ({c['note']})" if c.get("note") else ""))
+    return "; ".join(parts)
+
+
 def trajectory_line(name: str, t: dict) -> str:
     """One line of a trajectory's evaluation, for the terminal."""
     if "error" in t:
