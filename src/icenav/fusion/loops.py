@@ -104,23 +104,29 @@ CHAIN_COVERAGE = 0.95
 AGREE_SIGMA = 3.0
 
 
-def _chain(motions: list[Motion], t0: float, t1: float) -> tuple[float, float] | None:
-    """(summed yaw, summed yaw variance) of the valid pairs over [t0, t1] (the pairs at the ends by the
-    share of them inside), or None when they cover less than ``CHAIN_COVERAGE`` of it or lack a yaw
-    variance."""
-    yaw = var = covered = 0.0
-    for m in motions:
-        a, b = max(m.t0, t0), min(m.t1, t1)
-        if b <= a or not m.valid:
-            continue
-        v = None if m.covariance is None else float(np.asarray(m.covariance)[5, 5])
-        if v is None or not np.isfinite(v) or v <= 0:
+class _Chains:
+    """One sensor's pairs as arrays (stamps, yaw, yaw variance, valid), for summing over many loops' spans."""
+
+    def __init__(self, motions: list[Motion]):
+        self.t0 = np.array([m.t0 for m in motions], float)
+        self.t1 = np.array([m.t1 for m in motions], float)
+        self.valid = np.array([m.valid for m in motions], bool)
+        self.yaw = np.array([matrix_to_euler_zyx(m.T[:3, :3])[0] if m.valid else 0.0 for m in motions], float)
+        self.var = np.array([float(np.asarray(m.covariance)[5, 5]) if m.valid and m.covariance is not None else np.nan
+                             for m in motions], float)
+
+    def over(self, t0: float, t1: float) -> tuple[float, float] | None:
+        """(summed yaw, summed yaw variance) of the valid pairs over [t0, t1] (the pairs at the ends by
+        the share of them inside), or None when they cover less than ``CHAIN_COVERAGE`` of it or one
+        of them has no yaw variance."""
+        inside = np.clip(np.minimum(self.t1, t1) - np.maximum(self.t0, t0), 0.0, None)
+        use = self.valid & (inside > 0)
+        if not use.any() or not (np.isfinite(self.var[use]) & (self.var[use] > 0)).all():
             return None
-        f = (b - a) / (m.t1 - m.t0)
-        yaw += f * float(matrix_to_euler_zyx(m.T[:3, :3])[0])
-        var += f * v
-        covered += b - a
-    return (yaw, var) if covered >= CHAIN_COVERAGE * (t1 - t0) else None
+        f = inside[use] / (self.t1[use] - self.t0[use])
+        if inside[use].sum() < CHAIN_COVERAGE * (t1 - t0):
+            return None
+        return float(f @ self.yaw[use]), float(f @ self.var[use])
 
 
 def _judged(chain: tuple[float, float] | None, loop_yaw: float, loop_var: float):
@@ -132,21 +138,24 @@ def _judged(chain: tuple[float, float] | None, loop_yaw: float, loop_var: float)
     return off, math.sqrt(chain[1]), max(1.0, (off * off - loop_var) / chain[1])
 
 
-def _yaw_scaled(motions: list[Motion], spans: list[tuple[float, float, float]]) -> list[Motion]:
+def _yaw_scaled(motions: list[Motion], chains: _Chains, spans: list[tuple[float, float, float]]) -> list[Motion]:
     """``motions`` with the yaw variance (row and column) of each one overlapping a span multiplied by
     the largest scale of the spans it overlaps."""
     if not any(s > 1.0 for *_, s in spans):
         return motions
-    out = []
-    for m in motions:
-        k = max((s for a, b, s in spans if m.t1 > a and m.t0 < b), default=1.0)
-        if k > 1.0 and m.covariance is not None:
+    k = np.ones(len(motions))
+    for a, b, s in spans:
+        if s > 1.0:
+            k = np.where((chains.t1 > a) & (chains.t0 < b), np.maximum(k, s), k)
+    out = list(motions)
+    for i in np.flatnonzero(k > 1.0):
+        m = motions[i]
+        if m.covariance is not None:
             c = np.array(m.covariance, float)
-            r = math.sqrt(k)
+            r = math.sqrt(k[i])
             c[5, :] *= r
             c[:, 5] *= r
-            m = replace(m, covariance=c)
-        out.append(m)
+            out[i] = replace(m, covariance=c)
     return out
 
 
@@ -161,13 +170,14 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
     loop but agree with each other (within ``AGREE_SIGMA``), the loop is the one in doubt and judges
     nothing.  Returns the sonar's and the camera's motions so scaled, and per loop what it found."""
     found, son_spans, cam_spans = [], [], []
+    son_chains, cam_chains = _Chains(sonar), _Chains(camera)
     for L in loops:
         if not L.valid or L.covariance is None:
             continue
         ly = float(matrix_to_euler_zyx(L.T[:3, :3])[0])
         lv = float(np.asarray(L.covariance)[5, 5])
-        so, ssd, ss = _judged(_chain(sonar, L.t0, L.t1), ly, lv)
-        co, csd, cs = _judged(_chain(camera, L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
+        so, ssd, ss = _judged(son_chains.over(L.t0, L.t1), ly, lv)
+        co, csd, cs = _judged(cam_chains.over(L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
         note = ""
         if so is not None and co is not None and ss > 1.0 and cs > 1.0 and \
                 abs(math.remainder(so - co, 2 * math.pi)) <= AGREE_SIGMA * math.hypot(ssd, csd):
@@ -177,4 +187,4 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
         found.append(LoopCalibration(L.t0, L.t1, so, ssd, ss, co, csd, cs, note))
         son_spans.append((L.t0, L.t1, ss))
         cam_spans.append((L.t0, L.t1, cs))
-    return _yaw_scaled(sonar, son_spans), _yaw_scaled(camera, cam_spans), found
+    return _yaw_scaled(sonar, son_chains, son_spans), _yaw_scaled(camera, cam_chains, cam_spans), found
