@@ -167,8 +167,8 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
     are tenths off, so it tells which sensor to believe where the two disagree, which their
     disagreement alone cannot: turning on the spot over multi-year relief the sonar is the one off
     (-0.9 deg after 360 deg, claiming 0.2), over first-year ice the camera.  Where both chains miss the
-    loop but agree with each other (within ``AGREE_SIGMA``), the loop is the one in doubt and judges
-    nothing.  Returns the sonar's and the camera's motions so scaled, and per loop what it found."""
+    loop on the same side and agree with each other (within ``AGREE_SIGMA``), the loop is the one in
+    doubt and judges nothing.  Returns the sonar's and the camera's motions so scaled, and per loop what it found."""
     found, son_spans, cam_spans = [], [], []
     son_chains, cam_chains = _Chains(sonar), _Chains(camera)
     for L in loops:
@@ -179,10 +179,11 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
         so, ssd, ss = _judged(son_chains.over(L.t0, L.t1), ly, lv)
         co, csd, cs = _judged(cam_chains.over(L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
         note = ""
-        if so is not None and co is not None and ss > 1.0 and cs > 1.0 and \
+        if so is not None and co is not None and ss > 1.0 and cs > 1.0 and so * co > 0 and \
                 abs(math.remainder(so - co, 2 * math.pi)) <= AGREE_SIGMA * math.hypot(ssd, csd):
-            # two independent chains that agree with each other and both miss the loop: the loop is the
-            # one to doubt (a wrong match the gate let through); scaling both would hand it the heading
+            # two independent chains that agree with each other and both miss the loop on the same side:
+            # the loop is the one to doubt (a wrong match the gate let through); scaling both would hand
+            # it the heading.  On opposite sides the loop lies between them, as a right one would
             note, ss, cs = "the sensors agree with each other against the loop: not judged", 1.0, 1.0
         found.append(LoopCalibration(L.t0, L.t1, so, ssd, ss, co, csd, cs, note))
         son_spans.append((L.t0, L.t1, ss))
