@@ -209,6 +209,11 @@ def test_a_chain_with_holes_is_not_judged_by_the_loop():
     s4, c4, (cw,) = loop_calibration([wrong], son, cam)
     assert cw.sonar_scale == cw.camera_scale == 1.0 and "against the loop" in cw.note and s4 is son and c4 is cam
     assert abs(cw.sonar_off) > math.radians(1.0) and abs(cw.camera_off) > math.radians(1.0)
+    # missing it on opposite sides, the loop lies between them: both judged
+    long_son, _, loop = _spin(0.005)
+    _, short_cam, _ = _spin(-0.005)
+    _, _, (cb,) = loop_calibration([loop], long_son, short_cam)
+    assert cb.sonar_scale > 1.0 and cb.camera_scale > 1.0 and cb.note == "" and cb.sonar_off * cb.camera_off < 0
     # a rejected loop judges nothing
     s3, c3, found = loop_calibration([Motion.rejected(loop.t0, loop.t1, "no peak")], son, cam)
     assert found == [] and s3 is son and c3 is cam
