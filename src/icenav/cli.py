@@ -515,6 +515,15 @@ def _validated(model, values: dict, config: Optional[Path], what: str):
         _fail(format_validation_error(str(config) if config else what, e))
 
 
+def _loop_defaults():
+    from .sonar.loops import LoopParams
+
+    return LoopParams()
+
+
+_LOOP_DEFAULTS = _loop_defaults()
+
+
 @app.command("loops")
 def loops_cmd(
     dataset: Path = typer.Argument(..., help="dataset folder"),
@@ -522,8 +531,8 @@ def loops_cmd(
     sensor: Optional[str] = typer.Option(None, help="sonar id (default: the first)"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
     max_distance: Optional[float] = typer.Option(None, help="m: how near the dead reckoning must bring a frame back "
-                                                            "to an earlier one (default 0.5)"),
-    max_yaw: Optional[float] = typer.Option(None, help="deg: ... and to its heading (default 3)"),
+                                                            f"to an earlier one (default {_LOOP_DEFAULTS.max_distance:g})"),
+    max_yaw: Optional[float] = typer.Option(None, help=f"deg: ... and to its heading (default {_LOOP_DEFAULTS.max_yaw_deg:g})"),
 ) -> None:
     """Sonar loop closures: frames that revisit an earlier frame's pose, registered against it and checked
     against the dead reckoning; loops/<sonar>.csv, which `icenav fuse` then uses."""
