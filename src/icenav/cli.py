@@ -515,13 +515,9 @@ def _validated(model, values: dict, config: Optional[Path], what: str):
         _fail(format_validation_error(str(config) if config else what, e))
 
 
-def _loop_defaults():
-    from .sonar.loops import LoopParams
+from .sonar.loops import LoopParams as _LoopParams  # noqa: E402  (the loops command's help shows its defaults)
 
-    return LoopParams()
-
-
-_LOOP_DEFAULTS = _loop_defaults()
+_LOOP_DEFAULTS = _LoopParams()
 
 
 @app.command("loops")

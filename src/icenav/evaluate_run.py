@@ -174,6 +174,16 @@ def adaptation_text(summary: dict) -> str | None:
     return text
 
 
+def sensor_judgement(c: dict, sensor: str, digits: int = 2) -> str:
+    """What one loop (``fusion.loops.LoopCalibration.as_dict()``) said of one sensor's chain ("sonar" |
+    "camera"): how far off, against what claimed sd, and the factor it gave its yaw variances; "-" when
+    that chain was not judged."""
+    if c.get(f"{sensor}_off_deg") is None:
+        return "-"
+    return (f"{c[f'{sensor}_off_deg']:+.{digits}f} deg off (claimed sd {c[f'{sensor}_sd_deg']:.{digits}f}), "
+            f"yaw variance x{c[f'{sensor}_yaw_variance_scale']:.1f}")
+
+
 def loop_calibration_text(calibration: list[dict] | None) -> str | None:
     """One line of what the loops said of each sensor's heading claims (``fusion.loops.LoopCalibration``
     dicts; None without any)."""
@@ -181,8 +191,7 @@ def loop_calibration_text(calibration: list[dict] | None) -> str | None:
         return None
     parts = []
     for c in calibration:
-        one = [f"{k} {c[f'{k}_off_deg']:+.2f} deg off (sd {c[f'{k}_sd_deg']:.2f}), yaw variance x{c[f'{k}_yaw_variance_scale']:.1f}"
-               for k in ("sonar", "camera") if c.get(f"{k}_off_deg") is not None]
+        one = [f"{k} {sensor_judgement(c, k)}" for k in ("sonar", "camera") if c.get(f"{k}_off_deg") is not None]
         parts.append(f"{c['t0']:.0f}-{c['t1']:.0f} s: " + (", ".join(one) or "no chain to judge") + (f" ({c['note']})" if c.get("note") else ""))
     return "; ".join(parts)
 

@@ -206,11 +206,12 @@ def _loops_section(run: Path, tables: list[Path], trajs: dict, figs: Path, metri
         html += table_html(["#", "t0 s", "t1 s", "valid", "inliers", "dx m", "dy m", "dyaw deg", "error (truth)",
                             "rejected because"], rows)
     if calibration:
-        f = lambda c, k: "-" if c.get(f"{k}_off_deg") is None else (  # noqa: E731
-            f"{c[f'{k}_off_deg']:+.3f} deg off (claimed sd {c[f'{k}_sd_deg']:.3f}): yaw variance x{c[f'{k}_yaw_variance_scale']:.1f}")
+        from .evaluate_run import sensor_judgement
+
         html += ("<h3>What the loops said of each sensor's heading</h3>" + table_html(
             ["loop span s", "sonar's own chain", "camera's own chain", "note"],
-            [[f"{c['t0']:.1f}-{c['t1']:.1f}", f(c, "sonar"), f(c, "camera"), c.get("note", "")] for c in calibration]))
+            [[f"{c['t0']:.1f}-{c['t1']:.1f}", sensor_judgement(c, "sonar", 3), sensor_judgement(c, "camera", 3),
+              c.get("note", "")] for c in calibration]))
     return html + ("<p>Loops come from <code>icenav loops</code> or the loop pass of <code>icenav run</code>: each "
                    "registers two sonar frames of one place visited twice; a valid one ties the two nodes of the "
                    "fused trajectory together (trajectories/fused_loops.tum).</p>")

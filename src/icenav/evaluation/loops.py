@@ -18,14 +18,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..core.geometry import matrix_to_euler_zyx
-from ..core.types import Motion, Trajectory
+from ..core.types import SONAR_AXES, Motion, Trajectory
 from .consistency import motion_error, true_motion
 
 #: a valid loop this far off the truth (m, or deg in yaw) is a wrong match, not an inaccurate one
 WRONG_M = 0.25
 WRONG_DEG = 1.0
 
-_XY_YAW = (0, 1, 5)  # x, y, yaw of a motion error (consistency.motion_error order)
+_XY_YAW = tuple(int(i) for i in np.flatnonzero(SONAR_AXES))  # x, y, yaw in the 6-axis order of motion errors
 
 
 @dataclass

@@ -112,7 +112,8 @@ class _Chains:
         self.t1 = np.array([m.t1 for m in motions], float)
         self.valid = np.array([m.valid for m in motions], bool)
         self.yaw = np.array([matrix_to_euler_zyx(m.T[:3, :3])[0] if m.valid else 0.0 for m in motions], float)
-        self.var = np.array([float(np.asarray(m.covariance)[5, 5]) if m.valid and m.covariance is not None else np.nan
+        yaw = XY_YAW[2]
+        self.var = np.array([float(np.asarray(m.covariance)[yaw, yaw]) if m.valid and m.covariance is not None else np.nan
                              for m in motions], float)
 
     def over(self, t0: float, t1: float) -> tuple[float, float] | None:
@@ -152,9 +153,9 @@ def _yaw_scaled(motions: list[Motion], chains: _Chains, spans: list[tuple[float,
         m = motions[i]
         if m.covariance is not None:
             c = np.array(m.covariance, float)
-            r = math.sqrt(k[i])
-            c[5, :] *= r
-            c[:, 5] *= r
+            r, yaw = math.sqrt(k[i]), XY_YAW[2]
+            c[yaw, :] *= r
+            c[:, yaw] *= r
             out[i] = replace(m, covariance=c)
     return out
 
@@ -175,7 +176,7 @@ def loop_calibration(loops: list[Motion], sonar: list[Motion], camera: list[Moti
         if not L.valid or L.covariance is None:
             continue
         ly = float(matrix_to_euler_zyx(L.T[:3, :3])[0])
-        lv = float(np.asarray(L.covariance)[5, 5])
+        lv = float(np.asarray(L.covariance)[XY_YAW[2], XY_YAW[2]])
         so, ssd, ss = _judged(son_chains.over(L.t0, L.t1), ly, lv)
         co, csd, cs = _judged(cam_chains.over(L.t0, L.t1), ly, lv) if camera else (None, None, 1.0)
         note = ""
