@@ -163,17 +163,6 @@ def test_the_table_records_every_parameter_and_knows_when_it_is_out_of_date(tmp_
         assert make_estimator(name, g).parameters()
 
 
-def test_pipeline_needs_an_altitude(tmp_path, tiny_dataset):
-    import shutil
-
-    d = tmp_path / "noalt"
-    shutil.copytree(tiny_dataset, d)
-    (d / "nav" / "altitude.csv").unlink()
-    with pytest.raises(DatasetError, match="altitude"):
-        run_sonar_odometry(d, tmp_path / "r")
-    assert run_sonar_odometry(d, tmp_path / "r2", altitude=2.5)["pairs"] > 0
-
-
 def test_ice_out_of_view_is_flagged_not_integrated(tmp_path):
     from icenav.config import EventConfig
 

@@ -412,6 +412,12 @@ odometry_app = typer.Typer(no_args_is_help=True, help="Frame-to-frame motion fro
 app.add_typer(odometry_app, name="odometry")
 
 
+def _altitude_from_option():
+    return typer.Option("auto", "--altitude-from",
+                        help="where the altitude comes from: auto (nav/altitude.csv, else --altitude, else the sonar) | "
+                             "nav | sonar (the near edge of the ice in the sonar's frames) | fixed (--altitude)")
+
+
 @odometry_app.command("sonar")
 def odometry_sonar(
     dataset: Path = typer.Argument(..., help="dataset folder"),
@@ -429,6 +435,7 @@ def odometry_sonar(
     ice_slope_sigma: Optional[float] = typer.Option(None, help="prior sd of the ice's slope across the fan, fitted "
                                                                "with each pair that turns less than 1 deg per m (0: "
                                                                "off; default 0.03; not for phase-correlation)"),
+    altitude_from: str = _altitude_from_option(),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
@@ -444,8 +451,8 @@ def odometry_sonar(
     cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
-                                                       params=cfg.params()))
-    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}")
+                                                       params=cfg.params(), altitude_from=altitude_from))
+    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid (altitude: {res['altitude']}); wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
     _truth_summary(res["trajectory"], Dataset(dataset, check_images=False))
@@ -475,6 +482,7 @@ def odometry_camera(
     keyframe_max: int = typer.Option(10, help="frames a keyframe is tracked against (0: frame to frame, as chapter 5)"),
     image_scale: float = typer.Option(1.0, help="track on frames resized by this factor (0.5: twice as fast)"),
     refine: str = typer.Option("ecc", help="ecc: refine each metric fit by aligning the whole frames | none"),
+    altitude_from: str = _altitude_from_option(),
 ) -> None:
     """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
     from .config import CameraOdometryConfig
@@ -485,8 +493,8 @@ def odometry_camera(
                      None, "icenav odometry camera options")
     res = _with_progress(f"camera odometry ({method})",
                          lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb,
-                                                        params=cfg.params()))
-    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid; wrote {res['csv']} and {res['tum']}"
+                                                        params=cfg.params(), altitude_from=altitude_from))
+    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid (altitude: {res['altitude']}); wrote {res['csv']} and {res['tum']}"
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
 
 

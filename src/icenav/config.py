@@ -520,6 +520,10 @@ class RunConfig(_Model):
                                                    "under the ice 20 cm apart, so consecutive mapped frames still "
                                                    "overlap by ~90 % (at 10 Hz every frame overlaps the last by 98 %)")
     altitude: float | None = Field(None, gt=0, description="m to the ice when the dataset has no nav/altitude.csv")
+    altitude_source: Literal["auto", "nav", "sonar", "fixed"] = Field(
+        "auto", description="where the altitude to the ice comes from: nav (nav/altitude.csv), fixed (altitude), sonar "
+                            "(the sonar's near edge of the ice, frame by frame: icenav.sonar.altitude), or auto: nav "
+                            "when the dataset has it, else altitude when given, else the sonar")
     checkpoint_every: float = Field(20.0, gt=0, description="s of mission time between checkpoints (--resume)")
     parallel: bool = Field(True, description="each sensor stream's per-frame work on its own thread, ahead of the "
                                              "main loop (same results as serial)")

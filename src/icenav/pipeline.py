@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from .core.errors import DatasetError
+from .core.errors import ConfigError, DatasetError
 from .core.geometry import euler_zyx_to_matrix, matrix_to_euler_zyx, rot_z, se3, up_to_tilt, wrap_angle
 from .core.types import Motion, Trajectory
 from .io.dataset import Dataset
@@ -79,24 +79,74 @@ def odometry_trajectory(out: Path, sensor_id: str, motions: list[Motion], t_firs
     return traj, tum, scale_known
 
 
-def _altitude_series(ds: Dataset, default: float | None, required: bool = True):
-    """Altitude to the ice at time t: nav/altitude.csv, else ``default``; else an error (or None when
-    not ``required``)."""
+#: where the altitude to the ice comes from (``RunConfig.altitude_source``, ``--altitude-from``)
+ALTITUDE_SOURCES = ("auto", "nav", "sonar", "fixed")
+
+
+def _altitude_series(ds: Dataset, default: float | None, required: bool = True, source: str = "auto",
+                     progress: Callable[..., None] | None = None):
+    """Altitude to the ice at time t, from ``source``: ``nav`` (nav/altitude.csv), ``fixed`` (``default``),
+    ``sonar`` (the sonar's near edge, :mod:`icenav.sonar.altitude`), or ``auto``: nav/altitude.csv when
+    the dataset has one, else ``default`` when given, else the sonar.  An error naming what is missing
+    when there is none (or None when not ``required``).  ``progress(done, total, status)``: the sonar's
+    frames read for it."""
+    if source not in ALTITUDE_SOURCES:
+        raise ConfigError(f"altitude source {source!r}: expected one of {', '.join(ALTITUDE_SOURCES)}")
     nav = ds.nav("altitude")
-    if nav is not None and len(nav["t"]) >= 1:
-        return Series(nav["t"], nav["altitude"])
-    if default is None:
-        if not required:
-            return None
-        raise DatasetError(ds.path / "nav" / "altitude.csv", "missing, and no --altitude given")
-    return Series([0.0], [float(default)])
+    if source in ("auto", "nav") and nav is not None and len(nav["t"]) >= 1:
+        return Series(nav["t"], nav["altitude"], "nav/altitude.csv")
+    if source == "nav":
+        raise DatasetError(ds.path / "nav" / "altitude.csv", "missing (altitude source: nav)")
+    if source in ("auto", "fixed") and default is not None:
+        return Series([0.0], [float(default)], f"fixed {float(default):g} m")
+    if source == "fixed":
+        raise ConfigError("altitude source fixed: no altitude given")
+    sonars = [s for s in ds.sensors.values() if s.type == "fls"]
+    if sonars:
+        return sonar_altitude_series(ds, sonars[0], progress=progress)
+    if not required:
+        return None
+    what = "no sonar to take it from" if source == "sonar" else "no --altitude given and no sonar to take it from"
+    raise DatasetError(ds.path / "nav" / "altitude.csv", f"missing, {what}")
+
+
+_SONAR_ALTITUDES: dict = {}  # (dataset, sensor, frames, params) -> Series: once per process
+
+
+def sonar_altitude_series(ds: Dataset, sensor, params=None, progress: Callable[..., None] | None = None) -> "Series":
+    """The body's altitude below the ice from a sonar stream's near edge (:func:`icenav.sonar.altitude.edge_altitudes`),
+    read once per process and dataset; a DatasetError naming the stream when too few of its frames show the ice."""
+    from .sonar.altitude import EdgeAltitudeParams, edge_altitudes
+
+    p = params or EdgeAltitudeParams()
+    key = (str(ds.path), sensor.id, len(sensor.stamps), repr(p))
+    hit = _SONAR_ALTITUDES.get(key)
+    if hit is None:
+        def frames():
+            n = len(sensor.stamps)
+            for i, t in enumerate(sensor.stamps):
+                try:
+                    yield float(t), sensor.read(i)
+                except DatasetError:
+                    yield float(t), None  # an unreadable frame shows no edge; its pair is rejected anyway
+                if progress is not None and ((i + 1) % 50 == 0 or i + 1 == n):
+                    progress(i + 1, n, "altitude from the sonar's near edge")
+
+        t, alt, n = edge_altitudes(frames(), sensor.geometry, float(sensor.T_body_sensor[2, 3]), p)
+        if len(t) == 0 or len(t) < p.min_share * n:
+            raise DatasetError(ds.path / sensor.id, f"no altitude: nav/altitude.csv missing and only {len(t)} of {n} "
+                                                    "sonar frames show the ice's near edge (give --altitude)")
+        hit = _SONAR_ALTITUDES[key] = Series(t, alt, f"sonar {sensor.id} near edge ({len(t)} of {n} frames)")
+    return hit
 
 
 class Series:
-    """A nav series as a function of time (linear between samples, held beyond); picklable."""
+    """A nav series as a function of time (linear between samples, held beyond); picklable.
+    ``source``: where its values came from (for the run's records)."""
 
-    def __init__(self, t, v):
+    def __init__(self, t, v, source: str = ""):
         self.t, self.v = np.asarray(t, float), np.asarray(v, float)
+        self.source = source
 
     def __call__(self, t: float) -> float:
         return float(np.interp(t, self.t, self.v))
@@ -150,12 +200,12 @@ def camera_estimator(sensor, method: str = "auto", params: dict | None = None):
     return CameraOdometry(sensor.calibration, sensor.T_body_sensor, method, static_mask=mask, **(params or {}))
 
 
-def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, altitude, params, est) -> None:
-    """``odometry/<sensor>.config.yaml``: how the table was made, the parameters as given and
-    (``parameters``) every parameter the estimator ran with, defaults and automatic ones resolved."""
+def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, altitude: str, params, est) -> None:
+    """``odometry/<sensor>.config.yaml``: how the table was made (``altitude``: where the altitude came
+    from), the parameters as given and (``parameters``) every parameter the estimator ran with,
+    defaults and automatic ones resolved."""
     write_yaml(out / "odometry" / f"{sensor_id}.config.yaml",
-               {"method": method, "sensor": sensor_id, "dataset": str(ds.path),
-                "altitude": "nav/altitude.csv" if altitude is None else altitude, **dict(params or {}),
+               {"method": method, "sensor": sensor_id, "dataset": str(ds.path), "altitude": altitude, **dict(params or {}),
                 "parameters": est.parameters()})
 
 
@@ -184,19 +234,20 @@ def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
 
 
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
-                       altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
-                       params: dict | None = None) -> dict:
+                       altitude: float | None = None, progress: Callable[..., None] | None = None,
+                       params: dict | None = None, altitude_from: str = "auto") -> dict:
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
     ``trajectories/<sonar>.tum``.  ``params``: the estimator's own parameters (e.g. ``LKRigidParams``,
-    prep and fit fields included).  Returns a summary (pairs, valid, paths)."""
+    prep and fit fields included); ``altitude_from``: where the altitude comes from (``_altitude_series``).
+    Returns a summary (pairs, valid, paths, the altitude's source)."""
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
     est = sonar_estimator(s, method, params)
-    alt_at = _altitude_series(ds, altitude)
+    alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    _write_odometry_config(out, s.id, method, ds, altitude, params, est)
+    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est)
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
@@ -204,7 +255,8 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     final = out / "odometry" / f"{s.id}.csv"
     traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     valid = sum(m.valid for m in motions)
-    return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj}
+    return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj,
+            "altitude": alt_at.source}
 
 
 def loops_table(run: str | Path, sensor_id: str) -> Path:
@@ -214,8 +266,8 @@ def loops_table(run: str | Path, sensor_id: str) -> Path:
 
 
 def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = None, params=None,
-                     altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
-                     method: str | None = None, estimator_params: dict | None = None) -> dict:
+                     altitude: float | None = None, progress: Callable[..., None] | None = None,
+                     method: str | None = None, estimator_params: dict | None = None, altitude_from: str = "auto") -> dict:
     """Loop closures of a run's sonar (:mod:`icenav.sonar.loops`): revisits found on the sonar's own
     trajectory (its odometry table, rejected pairs bridged as ``integrate`` does), each registered by
     phase correlation and then the estimator that made the table (its method and parameters from
@@ -246,7 +298,7 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
     cands = loop_candidates(traj.stamps, traj.poses, p)
     est = sonar_estimator(s, method, given)
     coarse = sonar_estimator(s, "phase-correlation") if method != "phase-correlation" else None
-    alt_at = _altitude_series(ds, altitude)
+    alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
     lever_z = float(s.T_body_sensor[2, 3])
     out = StreamedFile(loops_table(run, s.id), SONAR_COLUMNS)
     write_yaml(run / "loops" / f"{s.id}.config.yaml", {"sensor": s.id, "dataset": str(ds.path), "odometry": str(table.relative_to(run)),
@@ -266,19 +318,20 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
 
 
 def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None = None, method: str = "auto",
-                        altitude: float | None = None, progress: Callable[[int, int], None] | None = None,
-                        params: dict | None = None) -> dict:
+                        altitude: float | None = None, progress: Callable[..., None] | None = None,
+                        params: dict | None = None, altitude_from: str = "auto") -> dict:
     """Camera odometry over a dataset: ``odometry/<camera>.csv`` and a trajectory.  When any accepted
     step has no metric scale (essential matrix), the trajectory is ``<camera>.unscaled.tum``: its
     translations are directions, never metres.  ``params`` are ``CameraOdometryParams`` (as
-    ``CameraOdometryConfig.params()`` gives them), so this and ``icenav run`` estimate alike."""
+    ``CameraOdometryConfig.params()`` gives them), so this and ``icenav run`` estimate alike;
+    ``altitude_from``: where the altitude comes from (``_altitude_series``; the essential matrix needs none)."""
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     s = _pick_sensor(ds, "camera", camera, "camera")
     est = camera_estimator(s, method, params)
-    alt_at = _altitude_series(ds, altitude) if method != "essential" else (lambda t: float("nan"))
+    alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress) if method != "essential" else Series([0.0], [np.nan], "none")
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    _write_odometry_config(out, s.id, method, ds, altitude, params, est)
+    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est)
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)), index=i),
@@ -286,7 +339,7 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     final = out / "odometry" / f"{s.id}.csv"
     traj, tum, scale_known = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     return {"pairs": len(motions), "valid": sum(m.valid for m in motions), "csv": final, "tum": tum,
-            "scale_known": scale_known, "trajectory": traj, "sensor": s.id}
+            "scale_known": scale_known, "trajectory": traj, "sensor": s.id, "altitude": alt_at.source}
 
 
 FUSION_NODE_COLUMNS = ["t", "x", "y", "z", "roll", "pitch", "yaw", "sd_x", "sd_y", "sd_z", "sd_roll", "sd_pitch",

@@ -191,7 +191,7 @@ class PairEstimator:
 
     def __init__(self, ds: Dataset, kind: int, sensor, cfg: RunConfig):
         self.kind, self.sensor, self.cfg = kind, sensor, cfg
-        self.alt_at = _altitude_series(ds, cfg.altitude)
+        self.alt_at = _altitude_series(ds, cfg.altitude, source=cfg.altitude_source)
         if kind == 0:
             self.est = sonar_estimator(sensor, cfg.sonar.method, cfg.sonar.params())
             self.lever_z = float(sensor.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
@@ -271,7 +271,7 @@ class DiveRun:
         if cfg.map and cam is not None:
             from .mapping.frame import FrameMapper, MappingStream
 
-            alt = _altitude_series(ds, cfg.altitude, required=False)
+            alt = _altitude_series(ds, cfg.altitude, required=False, source=cfg.altitude_source)
             self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", self.map_every, alt, alt is not None)
             mask = read_image(cam.static_mask, 0) if cam.static_mask is not None else None
             self.mapping = MappingStream(FrameMapper(cfg.mapping, (cam.calibration.height, cam.calibration.width), mask))
@@ -288,6 +288,7 @@ class DiveRun:
         odometry estimator runs with (``parameters()``: defaults and automatic ones resolved)."""
         write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
                                            "state": state, **fields,
+                                           "altitude": next((pe.alt_at.source for pe in self.pairs.values()), None),
                                            "estimators": {(self.sonar_id, self.camera_id)[k]: pe.est.parameters()
                                                           for k, pe in self.pairs.items()}})
 
@@ -567,7 +568,7 @@ class DiveRun:
 
         cfg = self.cfg
         found = find_sonar_loops(self.ds, self.out, self.son.id, altitude=cfg.altitude, method=cfg.sonar.method,
-                                 estimator_params=cfg.sonar.params())
+                                 estimator_params=cfg.sonar.params(), altitude_from=cfg.altitude_source)
         out = {"candidates": found["candidates"], "valid": found["valid"], "table": str(found["csv"].relative_to(self.out))}
         if not found["valid"]:
             return out

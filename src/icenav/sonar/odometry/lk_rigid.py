@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from ...core.types import Motion
+from ..altitude import EDGE_BIAS
 from ..geometry import SonarGeometry, near_edge_height
 from .base import register
 from .tracks import (FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, predicted_tracks, prepare,
@@ -65,7 +66,7 @@ class LKRigidParams:
     #: s-curve, surge, rectangle and the s-curve with dropouts unchanged (none of their pairs turns 20
     #: deg per m).
     edge_min_turn: float = 20.0
-    edge_bias: float = 0.08  # m the near edge reads short on level ice (the simulator's; calibrate a real sonar)
+    edge_bias: float = EDGE_BIAS  # m the near edge reads short on level ice (the simulator's; calibrate a real sonar)
     prep: PrepParams = field(default_factory=PrepParams)
     fit: FitParams = field(default_factory=FitParams)
 
