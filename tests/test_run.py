@@ -276,6 +276,25 @@ def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
     assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
 
 
+def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_path):
+    """nav/altitude.csv removed: `icenav run` takes the altitude from the sonar's near edge (run.yaml says
+    so; the run with the altimeter says nav/altitude.csv), both streams estimate, and the fused track
+    stays within 2 % of the dive's length of the altimeter run's."""
+    ds = tmp_path / "ds"
+    shutil.copytree(dive, ds)
+    (ds / "nav" / "altitude.csv").unlink()
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["run", str(ds), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert yaml.safe_load((ran / "run.yaml").read_text())["altitude"] == "nav/altitude.csv"
+    assert yaml.safe_load((out / "run.yaml").read_text())["altitude"].startswith("sonar fls near edge")
+    assert sum(m.valid for m in read_camera_odometry(out / "odometry" / "cam_up.csv")) > 10
+    assert sum(m.valid for m in read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
+    a, b = read_tum(ran / "trajectories" / "fused.tum"), read_tum(out / "trajectories" / "fused.tum")
+    gap = np.linalg.norm(a.poses[-1][:2, 3] - b.poses[-1][:2, 3])
+    assert gap < 0.02 * 3.0, gap
+
+
 def test_config_typo_is_one_line(dive, tmp_path):
     cfgf = tmp_path / "bad.yaml"
     cfgf.write_text("fusion:\n  smoothr: batch\n")

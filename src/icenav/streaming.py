@@ -584,7 +584,13 @@ class DiveRun:
 def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None = None, resume: bool = False,
              progress: Callable[[int, int, str], None] | None = None, odometry: dict | None = None) -> dict:
     """``icenav run``: the whole dive (or the rest of it, with ``resume``); returns the run summary.
-    ``progress(done, total, status)`` after every frame; status: mission time and current position."""
+    ``progress(done, total, status)`` after every frame; status: mission time and current position.
+    A dive whose altitude comes from the sonar (no altimeter) first reads the sonar's frames for it,
+    under the same progress callback."""
+    if not resume and dataset is not None:
+        c = cfg or RunConfig()
+        _altitude_series(Dataset(dataset, check_images=False), c.altitude, required=False, source=c.altitude_source,
+                         progress=progress)  # kept for the estimators made next (one pass per process)
     run = DiveRun.resume(out) if resume else DiveRun(dataset, out, cfg, odometry)
     n = len(run.events)
     t_wall = time.perf_counter()
