@@ -408,6 +408,7 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
     for section in ("summary", "trajectories", "errors", "odometry", "maps", "anomalies", "metrics"):
         assert f'<section id="{section}">' in html, section
     assert "camera against the sonar (fitted)" in html and "step scale" in html
+    assert "altitude to the ice from" in html and "nav/altitude.csv" in html
     assert "Do the claimed covariances hold?" in html and "<td>fls</td><td>yaw</td>" in html
     srcs = re.findall(r'src="([^"]*)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing to fetch

@@ -651,6 +651,8 @@ def run_cmd(
             r = res[name]
             parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid")
     parts.append(f"{res['fused_nodes']} fused nodes")
+    if res.get("altitude"):
+        parts.append(f"altitude from {res['altitude']}")
     if res.get("loops", {}).get("valid"):
         parts.append(f"{res['loops']['valid']} loop closures (of {res['loops']['candidates']} revisits): "
                      f"{res['loops']['trajectory']}")

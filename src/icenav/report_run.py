@@ -68,6 +68,8 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
     for name, lp in ((metrics or {}).get("loops") or {}).items():
         cards.append((f"loop closures ({name})", f"{lp['valid']} of {lp['candidates']} valid"
                       + (f", {lp['wrong']} wrong" if lp["wrong"] else "")))
+    if summary.get("altitude"):
+        cards.append(("altitude to the ice from", str(summary["altitude"])))
     if "real_time_factor" in summary:
         cards.append(("processing speed", f"{summary['real_time_factor']:.1f}x real time"))
     mscores = (metrics or {}).get("mapping")

@@ -283,12 +283,16 @@ class DiveRun:
         self._live(ds, self._precomputed)
         self._write_meta("running", frames=len(self.events), map_every=self.map_every)
 
+    def _altitude_source(self) -> str | None:
+        """Where the run's altitude to the ice comes from (``Series.source``), the same for every stream."""
+        return next((pe.alt_at.source for pe in self.pairs.values()), None)
+
     def _write_meta(self, state: str, **fields) -> None:
         """``run.yaml``: the dataset, the streams, the state, ``fields``, and every parameter each
         odometry estimator runs with (``parameters()``: defaults and automatic ones resolved)."""
         write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
                                            "state": state, **fields,
-                                           "altitude": next((pe.alt_at.source for pe in self.pairs.values()), None),
+                                           "altitude": self._altitude_source(),
                                            "estimators": {(self.sonar_id, self.camera_id)[k]: pe.est.parameters()
                                                           for k, pe in self.pairs.items()}})
 
@@ -553,6 +557,7 @@ class DiveRun:
         mission = self.events[-1][0] - self.events[0][0] if self.events else 0.0
         summary["mission_s"] = round(mission, 3)
         summary["real_time_factor"] = round(mission / max(self.wall, 1e-9), 2)
+        summary["altitude"] = self._altitude_source()
         self._write_meta("finished", **summary)
         (self.out / CHECKPOINT).unlink(missing_ok=True)
         return summary
