@@ -278,8 +278,9 @@ def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
 
 def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_path):
     """nav/altitude.csv removed: `icenav run` takes the altitude from the sonar's near edge (run.yaml says
-    so; the run with the altimeter says nav/altitude.csv), both streams estimate, and the fused track
-    stays within 2 % of the dive's length of the altimeter run's."""
+    so; the run with the altimeter says nav/altitude.csv), both streams estimate, the fused track stays
+    within 2 % of the dive's length of the altimeter run's, and the run keeps the altitude it used
+    (altitude.csv), which the report draws."""
     ds = tmp_path / "ds"
     shutil.copytree(dive, ds)
     (ds / "nav" / "altitude.csv").unlink()
@@ -293,6 +294,13 @@ def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_
     a, b = read_tum(ran / "trajectories" / "fused.tum"), read_tum(out / "trajectories" / "fused.tum")
     gap = np.linalg.norm(a.poses[-1][:2, 3] - b.poses[-1][:2, 3])
     assert gap < 0.02 * 3.0, gap
+    header, rows = read_csv(out / "altitude.csv")  # the altitude used, frame by frame, for the report
+    assert header == ["t", "altitude", "source"] and len(rows) > 20 and rows[0][2].startswith("sonar")
+    assert all(2.3 < float(r[1]) < 2.7 for r in rows)
+    from icenav.report_run import write_report
+
+    html = write_report(out).read_text()
+    assert '<section id="altitude">' in html and "sonar fls near edge" in html
 
 
 def test_config_typo_is_one_line(dive, tmp_path):
@@ -405,7 +413,7 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
     r = runner.invoke(app, args)
     assert r.exit_code == 0, r.output
     html = (ran / "report.html").read_text()
-    for section in ("summary", "trajectories", "errors", "odometry", "maps", "anomalies", "metrics"):
+    for section in ("summary", "trajectories", "errors", "odometry", "altitude", "maps", "anomalies", "metrics"):
         assert f'<section id="{section}">' in html, section
     assert "camera against the sonar (fitted)" in html and "step scale" in html
     assert "altitude to the ice from" in html and "nav/altitude.csv" in html

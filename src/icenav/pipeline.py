@@ -140,6 +140,21 @@ def sonar_altitude_series(ds: Dataset, sensor, params=None, progress: Callable[.
     return hit
 
 
+#: the run folder's record of the altitude its odometry used (``write_altitude``)
+ALTITUDE_TABLE = "altitude.csv"
+
+
+def write_altitude(out: str | Path, series: "Series") -> Path:
+    """``<out>/altitude.csv`` (t, altitude, source): the altitude to the ice the run's odometry used,
+    whatever its source, for the report and for whoever checks the run later."""
+    from .io.tables import write_csv
+
+    path = Path(out) / ALTITUDE_TABLE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_csv(path, ["t", "altitude", "source"], ([t, v, series.source] for t, v in zip(series.t, series.v)))
+    return path
+
+
 class Series:
     """A nav series as a function of time (linear between samples, held beyond); picklable.
     ``source``: where its values came from (for the run's records)."""
@@ -248,6 +263,7 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est)
+    write_altitude(out, alt_at)
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
@@ -332,6 +348,8 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est)
+    if method != "essential":
+        write_altitude(out, alt_at)
 
     motions = _stream_pairs(s, out, CAMERA_COLUMNS,
                             lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)), index=i),

@@ -14,6 +14,8 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
+
 from .core.errors import DatasetError
 from .evaluation.report_html import esc, markdown_html, page, png_data_uri, table_html
 from .io.files import atomic_write_text, read_yaml
@@ -29,12 +31,35 @@ def _cards(items: list[tuple[str, str]]) -> str:
                                            for k, v in items) + "</div>"
 
 
+def _altitude_section(run: Path, ds, figs: Path) -> str:
+    """The altitude to the ice the odometry used over the dive (``altitude.csv``), with the dataset's
+    altimeter beside it when the run took its altitude from elsewhere (the sonar's near edge)."""
+    from .evaluation.figures import altitude_figure
+    from .io.tables import read_csv
+    from .pipeline import ALTITUDE_TABLE
+
+    header, rows = read_csv(run / ALTITUDE_TABLE)
+    if not rows:
+        return "<p>No altitude was used.</p>"
+    t = np.array([float(r[0]) for r in rows])
+    v = np.array([float(r[1]) for r in rows])
+    source = rows[0][header.index("source")] if "source" in header else "used"
+    series = {f"used: {source}": (t, v)}
+    nav = ds.nav("altitude") if ds is not None else None
+    if nav is not None and source != "nav/altitude.csv" and len(nav["t"]):
+        series["altimeter (nav/altitude.csv)"] = (nav["t"], nav["altitude"])
+    altitude_figure(series, figs / "altitude.png")
+    text = (f"<p>Source: {esc(source)}; {len(v)} value{'s' if len(v) != 1 else ''}, "
+            f"{v.min():.2f}-{v.max():.2f} m (median {np.median(v):.2f} m).</p>")
+    return _img(figs / "altitude.png", "altitude to the ice") + text
+
+
 def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnails: int = 60) -> Path:
     from .evaluate_run import _dataset_of, adaptation_text, evaluate_run
     from .evaluation.figures import error_figure, odometry_figure, trajectory_figure
     from .io.dataset import Dataset
     from .io.odometry import read_camera_odometry, read_sonar_odometry
-    from .pipeline import _odometry_tables
+    from .pipeline import ALTITUDE_TABLE, _odometry_tables
 
     run = Path(run)
     if not (run / "trajectories").is_dir() and not (run / "mapping").is_dir():
@@ -117,6 +142,10 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
             sections.append(("odometry", "Odometry: inliers and rejected stretches",
                              _img(figs / "odometry_inliers.png", "inliers") +
                              table_html(["table", "pairs", "valid", "rejected (why)"], rows)))
+
+    # --- the altitude the odometry used
+    if (run / ALTITUDE_TABLE).is_file():
+        sections.append(("altitude", "Altitude to the ice", _altitude_section(run, ds, figs)))
 
     # --- loop closures
     loop_tables = sorted((run / "loops").glob("*.csv")) if (run / "loops").is_dir() else []

@@ -40,7 +40,7 @@ from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, as_written, camera_row, 
 from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder, read_frame
-from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, fusion_node_row,
+from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, write_altitude, _nav_series, _pick_sensor, fusion_node_row,
                        camera_estimator, odometry_trajectory, sonar_estimator)
 
 CHECKPOINT = "checkpoint.pkl"
@@ -281,6 +281,8 @@ class DiveRun:
         self.stage_s: Counter = Counter()  # s per stage (workers' stages overlap the main loop's)
         write_yaml(self.out / "config.yaml", cfg.model_dump(mode="json"))
         self._live(ds, self._precomputed)
+        if self.pairs:
+            write_altitude(self.out, next(iter(self.pairs.values())).alt_at)
         self._write_meta("running", frames=len(self.events), map_every=self.map_every)
 
     def _altitude_source(self) -> str | None:

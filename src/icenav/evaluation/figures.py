@@ -83,6 +83,29 @@ def error_figure(series: dict[str, dict], path: str | Path, title: str = "") -> 
     return save_figure(fig, path)
 
 
+def altitude_figure(series: dict[str, tuple[np.ndarray, np.ndarray]], path: str | Path, title: str = "") -> Path:
+    """The altitude to the ice over the dive: one line per source, the first (the one the odometry
+    used) drawn on top of the others (the altimeter's, when there is one, in grey)."""
+    fig, ax = pyplot().subplots(figsize=(9, 3.2))
+    t0 = min(float(np.min(t)) for t, _ in series.values() if len(t) > 1) if any(len(t) > 1 for t, _ in series.values()) else 0.0
+    for k, (name, (t, v)) in enumerate(series.items()):
+        t, v = np.asarray(t, float), np.asarray(v, float)
+        style = dict(lw=1.4, zorder=3, color="C0") if k == 0 else dict(lw=0.8, zorder=2, color="0.6")
+        if len(t) == 1:  # a fixed altitude
+            ax.axhline(v[0], label=name, ls="--", **style)
+        else:
+            ax.plot(t - t0, v, label=name, **style)
+    ax.set_xlabel("time (s from the start)")
+    ax.set_ylabel("altitude below the ice (m)")
+    ax.invert_yaxis()  # the ice on top
+    ax.grid(alpha=0.3)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.22), ncol=len(series), fontsize=8, frameon=False)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
 def _kind(name: str) -> str:
     return "fused" if name == "fused" else ("sonar" if name.startswith(("fls", "sonar")) else "camera")
 
