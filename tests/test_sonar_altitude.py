@@ -76,7 +76,7 @@ def test_a_dive_without_an_altimeter_takes_its_altitude_from_the_sonar(tmp_path,
     black = _without_altitude(tiny_dataset, tmp_path / "black")
     for f in sorted((black / "fls").glob("*.png")):
         cv2.imwrite(str(f), np.zeros_like(cv2.imread(str(f), cv2.IMREAD_UNCHANGED)))
-    with pytest.raises(DatasetError, match="sonar frames show the ice's near edge") as e:
+    with pytest.raises(DatasetError, match="frames show the ice.s near edge") as e:
         _altitude_series(Dataset(black), None)
     assert "fls" in str(e.value)
 

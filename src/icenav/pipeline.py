@@ -110,7 +110,10 @@ def _altitude_series(ds: Dataset, default: float | None, required: bool = True, 
     raise DatasetError(ds.path / "nav" / "altitude.csv", f"missing, {what}")
 
 
-_SONAR_ALTITUDES: dict = {}  # (dataset, sensor, frames, params) -> Series: once per process
+#: (dataset, sensor, frames, params) -> Series: each dive's sonar read once per process (the last few
+#: dives: a Dask worker runs many)
+_SONAR_ALTITUDES: dict = {}
+_SONAR_ALTITUDES_KEPT = 4
 
 
 def sonar_altitude_series(ds: Dataset, sensor, params=None, progress: Callable[..., None] | None = None) -> "Series":
@@ -134,9 +137,11 @@ def sonar_altitude_series(ds: Dataset, sensor, params=None, progress: Callable[.
 
         t, alt, n = edge_altitudes(frames(), sensor.geometry, float(sensor.T_body_sensor[2, 3]), p)
         if len(t) == 0 or len(t) < p.min_share * n:
-            raise DatasetError(ds.path / sensor.id, f"no altitude: nav/altitude.csv missing and only {len(t)} of {n} "
-                                                    "sonar frames show the ice's near edge (give --altitude)")
+            raise DatasetError(ds.path / sensor.id, f"no altitude from the sonar: only {len(t)} of {n} frames show the "
+                                                    "ice's near edge (give --altitude, or an altimeter's nav/altitude.csv)")
         hit = _SONAR_ALTITUDES[key] = Series(t, alt, f"sonar {sensor.id} near edge ({len(t)} of {n} frames)")
+        while len(_SONAR_ALTITUDES) > _SONAR_ALTITUDES_KEPT:
+            _SONAR_ALTITUDES.pop(next(iter(_SONAR_ALTITUDES)))
     return hit
 
 
