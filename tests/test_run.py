@@ -279,8 +279,8 @@ def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
 def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_path):
     """nav/altitude.csv removed: `icenav run` takes the altitude from the sonar's near edge (run.yaml says
     so; the run with the altimeter says nav/altitude.csv), both streams estimate, the fused track stays
-    within 2 % of the dive's length of the altimeter run's, and the run keeps the altitude it used
-    (altitude.csv), which the report draws."""
+    within 2 % of the dive's length of the altimeter run's, the run keeps the altitude it used
+    (altitude.csv), which the report draws, and a run stopped and resumed gives the same files."""
     ds = tmp_path / "ds"
     shutil.copytree(dive, ds)
     (ds / "nav" / "altitude.csv").unlink()
@@ -301,6 +301,19 @@ def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_
 
     html = write_report(out).read_text()
     assert '<section id="altitude">' in html and "sonar fls near edge" in html
+
+    from icenav.streaming import run_dive
+
+    whole, stopped = tmp_path / "whole", tmp_path / "stopped"
+    run_dive(ds, whole, RunConfig(checkpoint_every=1.0))
+    _checkpointed(ds, stopped, 2)
+    from icenav import pipeline
+
+    pipeline._SONAR_ALTITUDES.clear()  # a resume is a new process: the sonar's altitude is read again
+    said = []
+    run_dive(None, stopped, resume=True, progress=lambda done, total, status="": said.append(status))
+    assert _files(stopped) == _files(whole)
+    assert "altitude from the sonar's near edge" in said  # the resumed run's altitude pass is on the bar
 
 
 def test_config_typo_is_one_line(dive, tmp_path):

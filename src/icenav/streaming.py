@@ -184,6 +184,13 @@ class FinalPoses:
         return Trajectory(self.t, self.T) if self.t else None
 
 
+def run_altitude(ds: Dataset, cfg: RunConfig, required: bool = True, progress=None):
+    """The run's altitude series (``_altitude_series`` with the config's altitude and source; a
+    checkpoint written before ``altitude_source`` existed resumes with ``auto``, what it ran with)."""
+    return _altitude_series(ds, cfg.altitude, required=required, source=getattr(cfg, "altitude_source", "auto"),
+                            progress=progress)
+
+
 class PairEstimator:
     """One stream's frame-pair motion, as ``icenav run`` computes it: the estimator the config names,
     the altitude from nav (the sonar's lever arm added), an unreadable frame a rejected pair.  Shared
@@ -191,7 +198,7 @@ class PairEstimator:
 
     def __init__(self, ds: Dataset, kind: int, sensor, cfg: RunConfig):
         self.kind, self.sensor, self.cfg = kind, sensor, cfg
-        self.alt_at = _altitude_series(ds, cfg.altitude, source=cfg.altitude_source)
+        self.alt_at = run_altitude(ds, cfg)
         if kind == 0:
             self.est = sonar_estimator(sensor, cfg.sonar.method, cfg.sonar.params())
             self.lever_z = float(sensor.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
@@ -271,7 +278,7 @@ class DiveRun:
         if cfg.map and cam is not None:
             from .mapping.frame import FrameMapper, MappingStream
 
-            alt = _altitude_series(ds, cfg.altitude, required=False, source=cfg.altitude_source)
+            alt = run_altitude(ds, cfg, required=False)
             self.recorder = MapRecorder(self.out, ds, cam, cfg.mapping, "fused (streamed)", self.map_every, alt, alt is not None)
             mask = read_image(cam.static_mask, 0) if cam.static_mask is not None else None
             self.mapping = MappingStream(FrameMapper(cfg.mapping, (cam.calibration.height, cam.calibration.width), mask))
@@ -474,7 +481,9 @@ class DiveRun:
         os.replace(tmp, self.out / CHECKPOINT)
 
     @classmethod
-    def resume(cls, out: str | Path) -> "DiveRun":
+    def resume(cls, out: str | Path, progress=None) -> "DiveRun":
+        """The run at its last checkpoint, its live objects rebuilt (``progress``: for the sonar's
+        altitude pass, when the run takes its altitude from the sonar)."""
         out = Path(out)
         p = out / CHECKPOINT
         if not p.is_file():
@@ -487,6 +496,7 @@ class DiveRun:
             raise
         except Exception as e:  # a checkpoint from another icenav version, or damaged
             raise DatasetError(p, f"cannot be read ({type(e).__name__}): run again without --resume") from None
+        run_altitude(Dataset(run.ds_path, check_images=False), run.cfg, required=False, progress=progress)
         run._live()
         run._replay()
         return run
@@ -594,11 +604,9 @@ def run_dive(dataset: str | Path | None, out: str | Path, cfg: RunConfig | None 
     ``progress(done, total, status)`` after every frame; status: mission time and current position.
     A dive whose altitude comes from the sonar (no altimeter) first reads the sonar's frames for it,
     under the same progress callback."""
-    if not resume and dataset is not None:
-        c = cfg or RunConfig()
-        _altitude_series(Dataset(dataset, check_images=False), c.altitude, required=False, source=c.altitude_source,
-                         progress=progress)  # kept for the estimators made next (one pass per process)
-    run = DiveRun.resume(out) if resume else DiveRun(dataset, out, cfg, odometry)
+    if not resume and dataset is not None:  # kept for the estimators made next (one pass per process)
+        run_altitude(Dataset(dataset, check_images=False), cfg or RunConfig(), required=False, progress=progress)
+    run = DiveRun.resume(out, progress) if resume else DiveRun(dataset, out, cfg, odometry)
     n = len(run.events)
     t_wall = time.perf_counter()
     while run.k < n:
