@@ -40,8 +40,8 @@ from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, as_written, camera_row, 
 from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder, read_frame
-from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, write_altitude, _nav_series, _pick_sensor, fusion_node_row,
-                       camera_estimator, odometry_trajectory, sonar_estimator)
+from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, camera_estimator, fusion_node_row,
+                       odometry_trajectory, sonar_estimator, write_altitude)
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first

@@ -50,6 +50,13 @@ def body_altitude(edge_height: float, lever_z: float, bias: float = EDGE_BIAS) -
     return edge_height + bias - lever_z
 
 
+def frame_edge_height(img: np.ndarray, g: SonarGeometry) -> float | None:
+    """A polar frame's near-edge height of the ice above the sonar (m, before the bias), grey or
+    colour; None where the fan shows no edge."""
+    h = near_edge_height(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), g)
+    return h if h is not None and np.isfinite(h) else None
+
+
 def edge_altitudes(frames: Iterable[tuple[float, np.ndarray | None]], g: SonarGeometry, lever_z: float,
                    p: EdgeAltitudeParams | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     """(times, body altitudes, frames seen) from ``(t, polar frame)`` in time order: one value per
@@ -62,9 +69,8 @@ def edge_altitudes(frames: Iterable[tuple[float, np.ndarray | None]], g: SonarGe
         n += 1
         if img is None:
             continue
-        grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        h = near_edge_height(grey, g)
-        if h is None or not np.isfinite(h):
+        h = frame_edge_height(img, g)
+        if h is None:
             continue
         last.append(body_altitude(h, lever_z, p.bias))
         ts.append(float(t))

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from ...core.types import Motion
-from ..altitude import EDGE_BIAS
-from ..geometry import SonarGeometry, near_edge_height
+from ..altitude import EDGE_BIAS, frame_edge_height
+from ..geometry import SonarGeometry
 from .base import register
 from .tracks import (FitParams, PrepParams, PreparedCache, check_pair, motion_from_tracks, pair_rng, predicted_tracks, prepare,
                      reject, static_mask)
@@ -123,7 +123,7 @@ class LKRigid:
         return flat, mask, pts
 
     def _edge(self, img: np.ndarray) -> float | None:
-        return near_edge_height(img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), self.g)
+        return frame_edge_height(img, self.g)
 
     #: ``estimate`` takes ``prior``, a predicted body motion to start the tracks from (loop closures)
     accepts_prior = True
