@@ -18,9 +18,11 @@ from conftest import tiny_config
 from icenav.cli import app
 from icenav.config import RunConfig, load_yaml_config, parse_assignments
 from icenav.core.errors import ConfigError
+from icenav.io.dataset import Dataset
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry
 from icenav.io.tables import read_csv
 from icenav.io.tum import read_tum
+from icenav.sonar.odometry.base import frames_at_most
 from icenav.streaming import merged_events, reason_kind
 
 runner = CliRunner()
@@ -273,7 +275,8 @@ def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
     header, rows = read_csv(out / "mapping" / "frames.csv")
     row8 = [r for r in rows if r[0] == "8"][0]  # a mapped frame (every 2nd at 5 Hz)
     assert row8[header.index("valid")] == "0" and row8[header.index("reason")]
-    assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
+    taken = frames_at_most(Dataset(ds, check_images=False).sensors["fls"].stamps, RunConfig().sonar.max_rate)  # every 2nd at 5 Hz
+    assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) == len(taken) - 1 > 10
 
 
 def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_path):
@@ -290,7 +293,7 @@ def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_
     assert yaml.safe_load((ran / "run.yaml").read_text())["altitude"] == "nav/altitude.csv"
     assert yaml.safe_load((out / "run.yaml").read_text())["altitude"].startswith("sonar fls near edge")
     assert sum(m.valid for m in read_camera_odometry(out / "odometry" / "cam_up.csv")) > 10
-    assert sum(m.valid for m in read_sonar_odometry(out / "odometry" / "fls.csv")) > 20
+    assert sum(m.valid for m in read_sonar_odometry(out / "odometry" / "fls.csv")) > 10  # of 14 (every 2nd frame at 5 Hz)
     a, b = read_tum(ran / "trajectories" / "fused.tum"), read_tum(out / "trajectories" / "fused.tum")
     gap = np.linalg.norm(a.poses[-1][:2, 3] - b.poses[-1][:2, 3])
     assert gap < 0.02 * 3.0, gap

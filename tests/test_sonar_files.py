@@ -52,8 +52,8 @@ def test_import_and_odometry_on_real_samples(tmp_path):
         res = runner.invoke(app, ["import-sonar", str(REAL / name), "--out", str(tmp_path / name), "--altitude", "0.01"])
         assert res.exit_code == 0, res.output
         ds = Dataset(tmp_path / name)
-        out = run_sonar_odometry(ds, tmp_path / f"run-{name}")
-        assert out["valid"] == out["pairs"] > 0  # near-static scenes: every pair valid ...
+        out = run_sonar_odometry(ds, tmp_path / f"run-{name}", max_rate=0)  # every frame, however close
+        assert out["valid"] == out["pairs"] == len(next(iter(ds.sensors.values()))) - 1  # near-static: all valid ...
         # ... and near-zero motion of what the sonar sees: the point at the middle of the fan moves
         # < 3 cm per frame (measured 0.5-2.0 cm on the ARIS sample, 0.01-0.03 cm on the Oculus pings).
         # The body's own step is looser: the ARIS fan is narrow, so a sway and a yaw about the fan's
@@ -63,6 +63,14 @@ def test_import_and_odometry_on_real_samples(tmp_path):
         for m in read_sonar_odometry(out["csv"]):
             assert np.linalg.norm((se3_inverse(m.T) @ mid - mid)[:3]) < 0.03
             assert np.linalg.norm(m.T[:3, 3]) < 0.10
+    # by default frames are paired at most 2.5 Hz: the ARIS sample's 6.5 frames/s every 3rd frame (0.46 s),
+    # the Oculus pings (10 Hz) not at all, and the command says why
+    aris = run_sonar_odometry(Dataset(tmp_path / "aris-sample.aris"), tmp_path / "run-aris-default")
+    assert aris["frames"] == (2, 6) and aris["valid"] == aris["pairs"] == 1
+    m = read_sonar_odometry(aris["csv"])[0]
+    assert 0.45 < m.t1 - m.t0 < 0.47 and np.linalg.norm(m.T[:3, 3]) < 0.10
+    res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / "oculus-three-pings-8bit.raw"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0 and "0 of 0 frame pairs valid (1 of 3 frames, at most 2.5 Hz; --max-rate 0" in res.output, res.output
 
 
 def test_readers_reject_other_files(tmp_path):

@@ -665,3 +665,54 @@ def test_a_turn_on_the_spot_under_a_keel_is_fitted_at_the_height_the_fan_sees():
     assert abs(ratio["on"] - 1.0) < 0.003, ratio  # measured 1.0013
     with pytest.raises(ValueError, match="edge_min_turn"):
         SonarOdometryConfig(method="farneback", edge_min_turn=20)
+
+
+def test_frames_at_most_takes_a_fast_sonars_frames_at_the_rate_the_estimators_are_tuned_for():
+    from icenav.sonar.odometry.base import frames_at_most
+
+    rng = np.random.default_rng(3)
+    t10 = 0.041 + 0.1 * np.arange(200) + rng.uniform(-0.004, 0.004, 200)  # 10 Hz with jitter
+    k = frames_at_most(t10, 2.5)
+    assert k[0] == 0 and np.all(np.diff(k) == 4) and np.all(np.diff(t10[k]) >= 0.38)
+    t2 = 0.041 + 0.5 * np.arange(50) + rng.uniform(-0.004, 0.004, 50)  # a 2 Hz sonar keeps every frame
+    assert np.array_equal(frames_at_most(t2, 2.5), np.arange(50))
+    for off in (0, None):
+        assert np.array_equal(frames_at_most(t10, off), np.arange(200))
+    gap = np.r_[t10[:10], t10[10:] + 3.0]  # 3 s without frames: the first one after the gap is taken
+    assert 10 in frames_at_most(gap, 2.5)
+    # a function of the stamps so far: a longer stream takes the same frames at its start
+    assert np.array_equal(frames_at_most(t10[:101], 2.5), k[k <= 100])
+    assert len(frames_at_most(t10[:1], 2.5)) == 1 and len(frames_at_most([], 2.5)) == 0
+
+
+def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
+    """Sonar odometry, batch and the run's chunks, on a 10 Hz sonar: pairs 0.4 s apart by default (the
+    table, config.yaml and the trajectory say so), every frame with max_rate 0; a chunk of the stream
+    gives the rows of the whole; a corrupt frame that is taken makes rejected pairs naming it, one
+    that is not taken is never read."""
+    from icenav.config import RunConfig
+    from icenav.io.files import read_yaml
+    from icenav.io.odometry import read_sonar_odometry
+    from icenav.io.tables import read_csv
+    from icenav.streaming import odometry_rows
+
+    cfg = tiny_config(distance=2.0, sonar_rate=10.0, seed=4)
+    cfg.cameras = []
+    ds = simulate(cfg, tmp_path / "ds")
+    n = len(Dataset(ds).sensors["fls"])
+    res = run_sonar_odometry(ds, tmp_path / "run")
+    rows = read_sonar_odometry(res["csv"])
+    dt = np.array([m.t1 - m.t0 for m in rows])
+    assert res["frames"] == (len(rows) + 1, n) and np.all((dt > 0.38) & (dt < 0.5)) and all(m.valid for m in rows)
+    assert read_yaml(tmp_path / "run" / "odometry" / "fls.config.yaml")["frames"] == {"max_rate": 2.5, "taken": len(rows) + 1, "of": n}
+    assert len(read_tum(res["tum"])) == len(rows) + 1
+    every = run_sonar_odometry(ds, tmp_path / "every", max_rate=0)
+    assert every["pairs"] == n - 1 and every["frames"] == (n, n)
+    whole = read_csv(res["csv"])[1]
+    for first in (1, 2, len(whole)):
+        assert odometry_rows(ds, RunConfig(), 0, "fls", first, first + 1) == [whole[first - 1]]
+    (ds / "fls" / "000008.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")  # taken (every 4th frame)
+    (ds / "fls" / "000009.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")  # not taken
+    broken = read_sonar_odometry(run_sonar_odometry(Dataset(ds, check_images=False), tmp_path / "broken")["csv"])
+    bad = [m for m in broken if not m.valid]
+    assert len(broken) == len(rows) and len(bad) == 2 and all(m.reason.startswith("frame 8: ") for m in bad)

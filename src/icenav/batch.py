@@ -48,7 +48,7 @@ def _chunks(n_frames: int, chunk: int) -> list[tuple[int, int]]:
 def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = None, scheduler: str | None = None,
               workers: int = 2, chunk: int = 600, progress: Callable[[int, int], None] | None = None) -> dict:
     from .io.dataset import Dataset
-    from .streaming import odometry_rows, run_sensors
+    from .streaming import odometry_rows, run_sensors, run_stream
 
     Client, LocalCluster, as_completed = _dask()
     cfg = cfg or RunConfig()
@@ -99,7 +99,7 @@ def run_batch(dives: list[str | Path], out: str | Path, cfg: RunConfig | None = 
             for kind, sid in enumerate(sids):
                 if sid is None:
                     continue
-                n = len(ds.sensors[sid])
+                n = len(run_stream(ds, cfg, kind, sid))
                 if split and n - 1 > chunk:
                     parts = [client.submit(odometry_rows, str(ds.path), cfg, kind, sid, a, b, pure=False)
                              for a, b in _chunks(n, chunk)]

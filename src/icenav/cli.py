@@ -436,6 +436,9 @@ def odometry_sonar(
                                                                "with each pair that turns less than 1 deg per m (0: "
                                                                "off; default 0.03; not for phase-correlation)"),
     altitude_from: str = _altitude_from_option(),
+    max_rate: Optional[float] = typer.Option(None, "--max-rate", help="Hz: pair frames at most this often (default "
+                                                                      "2.5: a 10 Hz sonar is paired 4 frames apart; "
+                                                                      "0: every frame)"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
@@ -448,11 +451,17 @@ def odometry_sonar(
         given["relief_sigma"] = relief_sigma
     if ice_slope_sigma is not None:
         given["ice_slope_sigma"] = ice_slope_sigma
-    cfg = _validated(SonarOdometryConfig, {"method": method, **given}, None, "icenav odometry sonar options")
+    opts = {"method": method, **({"max_rate": max_rate} if max_rate is not None else {})}
+    cfg = _validated(SonarOdometryConfig, {**opts, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
-                                                       params=cfg.params(), altitude_from=altitude_from))
-    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid (altitude: {res['altitude']}); wrote {res['csv']} and {res['tum']}")
+                                                       params=cfg.params(), altitude_from=altitude_from,
+                                                       max_rate=cfg.max_rate))
+    taken, of = res["frames"]
+    frames = "" if taken == of else (f" ({taken} of {of} frames, at most {cfg.max_rate:g} Hz"
+                                     f"{'; --max-rate 0 pairs every frame' if res['pairs'] == 0 else ''})")
+    typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid{frames} (altitude: {res['altitude']}); "
+               f"wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
     _truth_summary(res["trajectory"], Dataset(dataset, check_images=False))
@@ -649,7 +658,9 @@ def run_cmd(
     for name in ("sonar", "camera"):
         if name in res:
             r = res[name]
-            parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid")
+            f = r.get("frames") or {}
+            every = f" ({f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz)" if f and f["taken"] < f["of"] else ""
+            parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid{every}")
     parts.append(f"{res['fused_nodes']} fused nodes")
     if res.get("altitude"):
         parts.append(f"altitude from {res['altitude']}")

@@ -400,6 +400,10 @@ class SonarOdometryConfig(_Model):
     method: Literal["lk-rigid", "farneback", "ecc", "phase-correlation"] = Field(
         "lk-rigid", description="sonar motion estimator (chapter 7; phase-correlation: Hurtos et al. 2015)")
     sensor: str | None = Field(None, description="sonar id (default: the dataset's first)")
+    max_rate: float = Field(2.5, ge=0, description="Hz: frame pairs are taken at most this often, each frame at least "
+                                                   "0.95 / max_rate s after the last one taken (the estimators are tuned "
+                                                   "on 2 Hz pairs; consecutive frames of a 10 Hz sonar, 5 cm apart, read "
+                                                   "a surge 0.56 % short); 0: every frame")
     range_blur_sigma: float = Field(1.3, ge=0, description="px, Gaussian sigma along range before tracking (0.5 across "
                                                            "beams): range speckle is critically sampled and lighter blur "
                                                            "misreads sub-bin range motion, which the fit turns into yaw")

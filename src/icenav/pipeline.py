@@ -179,25 +179,82 @@ def _pick_sensor(ds: Dataset, kind: str, sensor_id: str | None, what: str):
     return found[0]
 
 
+class _FrameSubset:
+    """Frames ``indices`` of a stream, numbered 0.. (a :class:`SensorStream` ``source``): reading frame
+    ``j`` reads the stream's frame ``indices[j]``, and an error names that frame's file."""
+
+    def __init__(self, stream, indices: np.ndarray):
+        self.stream, self.indices = stream, np.asarray(indices)
+
+    def path(self, j: int) -> Path:
+        return self.stream.frame_path(int(self.indices[j]))
+
+    def read(self, j: int) -> np.ndarray:
+        return self.stream.read(int(self.indices[j]))
+
+
+def sonar_odometry_frames(sensor, max_rate: float | None):
+    """The sonar stream as its odometry pairs it: the frames taken at most ``max_rate`` Hz
+    (:func:`~icenav.sonar.odometry.base.frames_at_most`), a stream of its own with those frames' stamps
+    (the sensor itself when every frame is taken)."""
+    from dataclasses import replace
+
+    from .sonar.odometry.base import frames_at_most
+
+    keep = frames_at_most(sensor.stamps, max_rate)
+    if len(keep) == len(sensor.stamps):
+        return sensor
+    return replace(sensor, stamps=np.asarray(sensor.stamps)[keep], source=_FrameSubset(sensor, keep))
+
+
+def frame_number(stream, i: int) -> int:
+    """The dataset's number of frame ``i`` of ``stream`` (a stream of the frames an odometry takes,
+    :func:`sonar_odometry_frames`, numbers them anew)."""
+    return int(stream.source.indices[i]) if isinstance(stream.source, _FrameSubset) else int(i)
+
+
+def unreadable_pair(stream, t0: float, t1: float, why: str) -> Motion:
+    """The rejected motion of a frame pair of ``stream`` whose frame could not be read (``why``)."""
+    if stream.type == "fls":
+        from .sonar.odometry.tracks import reject
+
+        return reject(t0, t1, why)
+    from .camera.odometry import rejected
+
+    return rejected(t0, t1, why)
+
+
 def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress) -> list[Motion]:
     """Estimate every consecutive frame pair of ``stream`` and stream one CSV row per pair to
     ``odometry/<sensor>.csv.partial`` (renamed when done).  ``estimate(img0, img1, t0, t1, index of img0)`` -> Motion,
-    ``row(t0, t1, motion)`` -> the CSV fields."""
+    ``row(t0, t1, motion)`` -> the CSV fields.  A frame that cannot be read makes its pairs rejected
+    ones, "frame N: why" (N the dataset's frame number)."""
+    from .core.errors import FileFormatError
+
+    def read(i):
+        try:
+            return stream.read(i), ""
+        except FileFormatError as e:
+            return None, f"frame {frame_number(stream, i)}: {e.problem}"
+
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
     table = StreamedFile(out / "odometry" / f"{stream.id}.csv", columns)
     motions: list[Motion] = []
     n = len(stream)
-    prev = stream.read(0)
+    prev, prev_why = read(0) if n else (None, "")
     for i in range(1, n):
-        cur = stream.read(i)
+        cur, why = read(i)
         t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
-        m = estimate(prev, cur, t0, t1, i - 1)
+        if prev is None or cur is None:
+            m = unreadable_pair(stream, t0, t1, prev_why if prev is None else why)
+        else:
+            m = estimate(prev, cur, t0, t1, i - 1)
         motions.append(m)
         table.writerow(row(t0, t1, m))
         if i % 50 == 0:
             table.flush()
-        prev = cur
+        prev, prev_why = cur, why
         if progress is not None:
             progress(i, n - 1)
     table.close()
@@ -220,13 +277,14 @@ def camera_estimator(sensor, method: str = "auto", params: dict | None = None):
     return CameraOdometry(sensor.calibration, sensor.T_body_sensor, method, static_mask=mask, **(params or {}))
 
 
-def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, altitude: str, params, est) -> None:
+def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, altitude: str, params, est,
+                           frames: dict | None = None) -> None:
     """``odometry/<sensor>.config.yaml``: how the table was made (``altitude``: where the altitude came
-    from), the parameters as given and (``parameters``) every parameter the estimator ran with,
-    defaults and automatic ones resolved."""
+    from; ``frames``: which of the stream's frames were paired), the parameters as given and
+    (``parameters``) every parameter the estimator ran with, defaults and automatic ones resolved."""
     write_yaml(out / "odometry" / f"{sensor_id}.config.yaml",
-               {"method": method, "sensor": sensor_id, "dataset": str(ds.path), "altitude": altitude, **dict(params or {}),
-                "parameters": est.parameters()})
+               {"method": method, "sensor": sensor_id, "dataset": str(ds.path), "altitude": altitude,
+                **({"frames": frames} if frames else {}), **dict(params or {}), "parameters": est.parameters()})
 
 
 def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
@@ -255,19 +313,26 @@ def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
 
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
                        altitude: float | None = None, progress: Callable[..., None] | None = None,
-                       params: dict | None = None, altitude_from: str = "auto") -> dict:
+                       params: dict | None = None, altitude_from: str = "auto", max_rate: float | None = None) -> dict:
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
     ``trajectories/<sonar>.tum``.  ``params``: the estimator's own parameters (e.g. ``LKRigidParams``,
-    prep and fit fields included); ``altitude_from``: where the altitude comes from (``_altitude_series``).
-    Returns a summary (pairs, valid, paths, the altitude's source)."""
+    prep and fit fields included); ``altitude_from``: where the altitude comes from (``_altitude_series``);
+    ``max_rate``: Hz, frames are paired at most this often (:func:`sonar_odometry_frames`; None: the
+    run config's default, 0: every frame).  Returns a summary (pairs, valid, paths, the altitude's
+    source, frames taken of the stream's)."""
+    from .config import SonarOdometryConfig
+
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    s = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
+    full = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
+    max_rate = SonarOdometryConfig().max_rate if max_rate is None else max_rate
+    s = sonar_odometry_frames(full, max_rate)
     est = sonar_estimator(s, method, params)
     alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est)
+    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est,
+                           frames={"max_rate": max_rate, "taken": len(s), "of": len(full)})
     write_altitude(out, alt_at)
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
@@ -277,7 +342,7 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     valid = sum(m.valid for m in motions)
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj,
-            "altitude": alt_at.source}
+            "altitude": alt_at.source, "frames": (len(s), len(full))}
 
 
 def loops_table(run: str | Path, sensor_id: str) -> Path:
@@ -308,7 +373,7 @@ def find_sonar_loops(dataset: str | Path, run: str | Path, sensor: str | None = 
     made = read_yaml(meta) if meta.is_file() else {}
     method = method or made.get("method", "lk-rigid")
     given = estimator_params if estimator_params is not None else {
-        k: v for k, v in made.items() if k not in ("method", "sensor", "dataset", "altitude", "parameters")}
+        k: v for k, v in made.items() if k not in ("method", "sensor", "dataset", "altitude", "frames", "parameters")}
     p = params if isinstance(params, LoopParams) else LoopParams(**(params or {}))
     motions = read_sonar_odometry(table)
     traj = integrate(motions, float(s.stamps[0]))

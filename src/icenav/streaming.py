@@ -41,7 +41,8 @@ from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder, read_frame
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, camera_estimator, fusion_node_row,
-                       odometry_trajectory, sonar_estimator, write_altitude)
+                       frame_number, odometry_trajectory, sonar_estimator, sonar_odometry_frames, unreadable_pair,
+                       write_altitude)
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
@@ -184,6 +185,14 @@ class FinalPoses:
         return Trajectory(self.t, self.T) if self.t else None
 
 
+def run_stream(ds: Dataset, cfg: RunConfig, kind: int, sensor_id: str):
+    """Stream ``kind`` (0 sonar, 1 camera) of a run as the run pairs its frames: the sonar's frames
+    taken at most ``cfg.sonar.max_rate`` Hz (``pipeline.sonar_odometry_frames``; a checkpoint from
+    before that setting goes on with every frame, as it began)."""
+    s = ds.sensors[sensor_id]
+    return sonar_odometry_frames(s, getattr(cfg.sonar, "max_rate", 0.0)) if kind == 0 else s
+
+
 def run_altitude(ds: Dataset, cfg: RunConfig, required: bool = True, progress=None):
     """The run's altitude series (``_altitude_series`` with the config's altitude and source; a
     checkpoint written before ``altitude_source`` existed resumes with ``auto``, what it ran with)."""
@@ -207,14 +216,8 @@ class PairEstimator:
 
     def motion(self, a: FrameWork, b: FrameWork) -> Motion:
         if a.image is None or b.image is None:
-            why = f"frame {a.index}: {a.why}" if a.image is None else f"frame {b.index}: {b.why}"
-            if self.kind == 0:
-                from .sonar.odometry.tracks import reject
-
-                return reject(a.t, b.t, why)
-            from .camera.odometry import rejected
-
-            return rejected(a.t, b.t, why)
+            bad = a if a.image is None else b
+            return unreadable_pair(self.sensor, a.t, b.t, f"frame {frame_number(self.sensor, bad.index)}: {bad.why}")
         alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
         if self.kind == 0:
             return self.est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
@@ -239,7 +242,7 @@ def odometry_rows(dataset: str | Path, cfg: RunConfig, kind: int, sensor_id: str
     """Rows of the frame pairs (i-1, i) for i in [first, last) of one stream: a chunk of a long dive's
     odometry, computed anywhere (a Dask worker), equal to the rows the one-pass run would write."""
     ds = Dataset(dataset, check_images=False)
-    sensor = ds.sensors[sensor_id]
+    sensor = run_stream(ds, cfg, kind, sensor_id)
     pe = PairEstimator(ds, kind, sensor, cfg)
     pe.warm_up(first - 1)
     return [pe.row(pe.motion(prev, cur)) for prev, cur in stream_frames(sensor, range(first, last))]
@@ -260,8 +263,11 @@ class DiveRun:
         ds = Dataset(dataset, check_images=False)
         self.ds_path = ds.path
         self.sonar_id, self.camera_id = run_sensors(ds, cfg)
-        son = ds.sensors[self.sonar_id] if self.sonar_id else None
+        son = run_stream(ds, cfg, 0, self.sonar_id) if self.sonar_id else None
         cam = ds.sensors[self.camera_id] if self.camera_id else None
+        # the sonar frames its odometry pairs, of the stream's (cfg.sonar.max_rate)
+        self.sonar_frames = {"taken": len(son), "of": len(ds.sensors[self.sonar_id]),
+                             "max_rate": cfg.sonar.max_rate} if son else None
         self.events = merged_events(son.stamps if son else [], cam.stamps if cam else [])
         self.k = 0
         self.prev: dict[int, int | None] = {0: None, 1: None}  # index of each stream's previous frame
@@ -302,6 +308,7 @@ class DiveRun:
         write_yaml(self.out / "run.yaml", {"dataset": str(self.ds_path), "sonar": self.sonar_id, "camera": self.camera_id,
                                            "state": state, **fields,
                                            "altitude": self._altitude_source(),
+                                           "sonar_frames": getattr(self, "sonar_frames", None),
                                            "estimators": {(self.sonar_id, self.camera_id)[k]: pe.est.parameters()
                                                           for k, pe in self.pairs.items()}})
 
@@ -316,7 +323,7 @@ class DiveRun:
         cfg = self.cfg
         self._precomputed = precomputed or {}  # a resumed run estimates its pairs itself
         self.ds = ds = ds or Dataset(self.ds_path, check_images=False)
-        self.son = ds.sensors[self.sonar_id] if self.sonar_id else None
+        self.son = run_stream(ds, cfg, 0, self.sonar_id) if self.sonar_id else None
         self.cam = ds.sensors[self.camera_id] if self.camera_id else None
         self.pairs = {k: PairEstimator(ds, k, s, cfg) for k, s in ((0, self.son), (1, self.cam)) if s is not None}
         self.cam_est = self.pairs[1].est if 1 in self.pairs else None
@@ -555,6 +562,8 @@ class DiveRun:
                              "valid": sum(m.valid for m in motions), "table": str(path.relative_to(self.out)),
                              "trajectory": str(tum.relative_to(self.out)), "scale_known": scale_known,
                              "rejected": dict(self.reasons[name].most_common())}
+            if kind == 0 and getattr(self, "sonar_frames", None):
+                summary[name]["frames"] = self.sonar_frames
         if 0 in self.tables and self.cfg.fusion.loops:
             summary["loops"] = self._close_loops()
         if self.recorder is not None:

@@ -83,6 +83,32 @@ def rigid_fit_covariance(q0: np.ndarray, R: np.ndarray, w: np.ndarray, sigma2: f
     return sigma2 * np.linalg.inv(H + 1e-12 * np.eye(3))
 
 
+def frames_at_most(stamps, max_rate: float | None, tolerance: float = 0.05) -> np.ndarray:
+    """Indices of the frames (stamps in s, increasing) an odometry pairs when it takes frames at most
+    ``max_rate`` Hz: the first frame, then each frame at least ``(1 - tolerance) / max_rate`` s after
+    the last one taken (the tolerance keeps every frame of a stream at ``max_rate`` with timing jitter).
+    None or 0: every frame.  A function of the whole stamp sequence only, so a chunk of a dive or a
+    resumed run takes the same frames.
+
+    Why: the estimators are tuned on 2 Hz pairs (0.25 m apart at 0.5 m/s), and consecutive frames of a
+    10 Hz sonar are 5 cm apart, where speckle that has not yet decorrelated holds tracks back (real FLS
+    speckle is frozen while nothing moves).  On the 40 m surge at 10 Hz (benchmarks/bench_run.py's dive),
+    lk-rigid on pairs 1 / 2 / 3 / 5 frames apart: surge bias -5.6 / -0.2 / +1.0 / +1.1 mm per m, yaw random
+    walk 25.0 / 17.7 / 17.3 / 16.2 mdeg per sqrt(m), yaw bias -4.1 / +1.4 / +3.1 / +2.7 mdeg per m."""
+    t = np.asarray(stamps, float)
+    if not max_rate or len(t) < 2:
+        return np.arange(len(t))
+    gap = (1.0 - tolerance) / float(max_rate)
+    if np.min(np.diff(t)) >= gap:
+        return np.arange(len(t))
+    keep, last = [0], t[0]
+    for k in range(1, len(t)):
+        if t[k] - last >= gap:
+            keep.append(k)
+            last = t[k]
+    return np.asarray(keep)
+
+
 ESTIMATORS: dict[str, type] = {}
 
 
