@@ -3,6 +3,7 @@ machine), with its peak memory and where the time goes.  Each configuration runs
 (peak RSS is per process); the dataset is simulated once and cached.
 
     .venv/bin/python benchmarks/bench_run.py [--distance 40] [--dataset PATH] [--variants] [--serial-too] [--no-map-too]
+        [--sonar-every-frame-too]
 """
 
 import argparse
@@ -45,6 +46,8 @@ def main():
     ap.add_argument("--dataset", help="use this dataset instead")
     ap.add_argument("--serial-too", action="store_true", help="also without the stream threads")
     ap.add_argument("--no-map-too", action="store_true", help="also without mapping")
+    ap.add_argument("--sonar-every-frame-too", action="store_true",
+                    help="also with every sonar frame paired (sonar.max_rate 0; the default pairs at most 2.5 Hz)")
     ap.add_argument("--variants", action="store_true", help="also: mapping every frame, camera on half-size frames")
     args = ap.parse_args()
     ds = dataset(args.distance, args.dataset)
@@ -55,6 +58,8 @@ def main():
         runs.append(("serial", {"parallel": False}))
     if args.no_map_too:
         runs.append(("no mapping", {"map": False}))
+    if args.sonar_every_frame_too:
+        runs.append(("sonar every frame", {"sonar": {"max_rate": 0}}))
     rows = []
     for label, cfg in runs:
         with tempfile.TemporaryDirectory() as tmp:
@@ -64,10 +69,12 @@ def main():
                 sys.exit(out.stderr)
             rows.append((label, json.loads(out.stdout.strip().splitlines()[-1])))
     print(f"\ndataset {ds}; {machine_line()}")
-    print("| run | frames | mission s | wall s | x real time | frames/s | peak RSS MB | budget 3x |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| run | frames | sonar frames paired | mission s | wall s | x real time | frames/s | peak RSS MB | budget 3x |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for label, r in rows:
-        print(f"| {label} | {r['frames']} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
+        f = r.get("sonar", {}).get("frames") or {}
+        paired = f"{f['taken']} of {f['of']}" if f else "-"
+        print(f"| {label} | {r['frames']} | {paired} | {r['mission_s']:.1f} | {r['wall_s']:.1f} | {r['real_time_factor']:.2f} | "
               f"{r['frames'] / r['wall_s']:.1f} | {r['peak_rss_mb']:.0f} | {'ok' if r['real_time_factor'] >= 3 else 'MISSED'} |")
     print("\nseconds per stage (stream threads overlap the main loop; budget: 3x real time = "
           f"{rows[0][1]['mission_s'] / 3:.1f} s wall)")
