@@ -66,7 +66,7 @@ def test_import_and_odometry_on_real_samples(tmp_path):
     # by default frames are paired at most 2.5 Hz: the ARIS sample's 6.5 frames/s every 3rd frame (0.46 s),
     # the Oculus pings (10 Hz) not at all, and the command says why
     aris = run_sonar_odometry(Dataset(tmp_path / "aris-sample.aris"), tmp_path / "run-aris-default")
-    assert aris["frames"] == (2, 6) and aris["valid"] == aris["pairs"] == 1
+    assert (aris["frames"]["taken"], aris["frames"]["of"]) == (2, 6) and aris["valid"] == aris["pairs"] == 1
     m = read_sonar_odometry(aris["csv"])[0]
     assert 0.45 < m.t1 - m.t0 < 0.47 and np.linalg.norm(m.T[:3, 3]) < 0.10
     res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / "oculus-three-pings-8bit.raw"), "--out", str(tmp_path / "o")])

@@ -703,11 +703,11 @@ def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
     res = run_sonar_odometry(ds, tmp_path / "run")
     rows = read_sonar_odometry(res["csv"])
     dt = np.array([m.t1 - m.t0 for m in rows])
-    assert res["frames"] == (len(rows) + 1, n) and np.all((dt > 0.38) & (dt < 0.5)) and all(m.valid for m in rows)
+    assert res["frames"] == {"max_rate": 2.5, "taken": len(rows) + 1, "of": n} and np.all((dt > 0.38) & (dt < 0.5)) and all(m.valid for m in rows)
     assert read_yaml(tmp_path / "run" / "odometry" / "fls.config.yaml")["frames"] == {"max_rate": 2.5, "taken": len(rows) + 1, "of": n}
     assert len(read_tum(res["tum"])) == len(rows) + 1
     every = run_sonar_odometry(ds, tmp_path / "every", max_rate=0)
-    assert every["pairs"] == n - 1 and every["frames"] == (n, n)
+    assert every["pairs"] == n - 1 and every["frames"]["taken"] == n
     whole = read_csv(res["csv"])[1]
     for first in (1, 2, len(whole)):
         assert odometry_rows(ds, RunConfig(), 0, "fls", first, first + 1) == [whole[first - 1]]

@@ -457,14 +457,18 @@ def odometry_sonar(
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
                                                        params=cfg.params(), altitude_from=altitude_from,
                                                        max_rate=cfg.max_rate))
-    taken, of = res["frames"]
-    frames = "" if taken == of else (f" ({taken} of {of} frames, at most {cfg.max_rate:g} Hz"
-                                     f"{'; --max-rate 0 pairs every frame' if res['pairs'] == 0 else ''})")
+    f = res["frames"]
+    frames = "" if f["taken"] == f["of"] else (f" ({_frames_taken(f)}{'; --max-rate 0 pairs every frame' if res['pairs'] == 0 else ''})")
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid{frames} (altitude: {res['altitude']}); "
                f"wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
     _truth_summary(res["trajectory"], Dataset(dataset, check_images=False))
+
+
+def _frames_taken(f: dict) -> str:
+    """How many of a sonar stream's frames its odometry paired (``frames`` of a run or odometry summary)."""
+    return f"{f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz"
 
 
 def _truth_summary(traj, ds) -> None:
@@ -659,7 +663,7 @@ def run_cmd(
         if name in res:
             r = res[name]
             f = r.get("frames") or {}
-            every = f" ({f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz)" if f and f["taken"] < f["of"] else ""
+            every = f" ({_frames_taken(f)})" if f and f["taken"] < f["of"] else ""
             parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid{every}")
     parts.append(f"{res['fused_nodes']} fused nodes")
     if res.get("altitude"):

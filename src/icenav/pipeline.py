@@ -319,7 +319,7 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     prep and fit fields included); ``altitude_from``: where the altitude comes from (``_altitude_series``);
     ``max_rate``: Hz, frames are paired at most this often (:func:`sonar_odometry_frames`; None: the
     run config's default, 0: every frame).  Returns a summary (pairs, valid, paths, the altitude's
-    source, frames taken of the stream's)."""
+    source, ``frames``: max_rate, taken, of the stream's)."""
     from .config import SonarOdometryConfig
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
@@ -331,8 +331,8 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est,
-                           frames={"max_rate": max_rate, "taken": len(s), "of": len(full)})
+    frames = {"max_rate": max_rate, "taken": len(s), "of": len(full)}
+    _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est, frames=frames)
     write_altitude(out, alt_at)
 
     motions = _stream_pairs(s, out, SONAR_COLUMNS,
@@ -342,7 +342,7 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     valid = sum(m.valid for m in motions)
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj,
-            "altitude": alt_at.source, "frames": (len(s), len(full))}
+            "altitude": alt_at.source, "frames": frames}
 
 
 def loops_table(run: str | Path, sensor_id: str) -> Path:
