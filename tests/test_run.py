@@ -433,6 +433,7 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
         assert f'<section id="{section}">' in html, section
     assert "camera against the sonar (fitted)" in html and "step scale" in html
     assert "altitude to the ice from" in html and "nav/altitude.csv" in html
+    assert re.search(r"sonar pairs valid \(fls, lk-rigid; \d+ of \d+ frames, at most 2.5 Hz\)", html)  # 5 Hz: every 2nd
     assert "Do the claimed covariances hold?" in html and "<td>fls</td><td>yaw</td>" in html
     srcs = re.findall(r'src="([^"]*)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing to fetch

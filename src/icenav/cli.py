@@ -457,18 +457,15 @@ def odometry_sonar(
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,
                                                        params=cfg.params(), altitude_from=altitude_from,
                                                        max_rate=cfg.max_rate))
-    f = res["frames"]
-    frames = "" if f["taken"] == f["of"] else (f" ({_frames_taken(f)}{'; --max-rate 0 pairs every frame' if res['pairs'] == 0 else ''})")
+    from .evaluate_run import frames_paired_text
+
+    paired = frames_paired_text(res)
+    frames = f" ({paired}{'; --max-rate 0 pairs every frame' if res['pairs'] == 0 else ''})" if paired else ""
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid{frames} (altitude: {res['altitude']}); "
                f"wrote {res['csv']} and {res['tum']}")
     from .io.dataset import Dataset
 
     _truth_summary(res["trajectory"], Dataset(dataset, check_images=False))
-
-
-def _frames_taken(f: dict) -> str:
-    """How many of a sonar stream's frames its odometry paired (``frames`` of a run or odometry summary)."""
-    return f"{f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz"
 
 
 def _truth_summary(traj, ds) -> None:
@@ -657,13 +654,14 @@ def run_cmd(
             cfg = load_yaml_config(config, RunConfig) if config else RunConfig()
     except IcenavError as e:
         _fail(str(e))
+    from .evaluate_run import adaptation_text, frames_paired_text, loop_calibration_text
+
     res = _with_progress("resuming" if resume else "run", lambda cb: run_dive(dataset, out, cfg, resume, progress=cb))
     parts = [f"{res['frames']} frames in {res['wall_s']:.1f} s ({res['real_time_factor']:.1f}x real time)"]
     for name in ("sonar", "camera"):
         if name in res:
             r = res[name]
-            f = r.get("frames") or {}
-            every = f" ({_frames_taken(f)})" if f and f["taken"] < f["of"] else ""
+            every = f" ({paired})" if (paired := frames_paired_text(r)) else ""
             parts.append(f"{name} {r['sensor']}: {r['valid']} of {r['pairs']} pairs valid{every}")
     parts.append(f"{res['fused_nodes']} fused nodes")
     if res.get("altitude"):
@@ -671,8 +669,6 @@ def run_cmd(
     if res.get("loops", {}).get("valid"):
         parts.append(f"{res['loops']['valid']} loop closures (of {res['loops']['candidates']} revisits): "
                      f"{res['loops']['trajectory']}")
-    from .evaluate_run import adaptation_text, loop_calibration_text
-
     if cal := loop_calibration_text(res.get("loops", {}).get("calibration")):
         parts.append(f"the loops on each sensor's heading: {cal}")
 

@@ -160,6 +160,16 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
     return metrics
 
 
+def frames_paired_text(summary: dict) -> str | None:
+    """How many of the sonar stream's frames its odometry paired, from a sonar summary holding
+    ``frames`` (max_rate, taken, of; ``icenav run`` and ``icenav odometry sonar``); None when every
+    frame was paired or the summary does not say."""
+    f = summary.get("frames") or {}
+    if not f or f["taken"] >= f["of"]:
+        return None
+    return f"{f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz"
+
+
 def adaptation_text(summary: dict) -> str | None:
     """One line of the camera biases fitted against the sonar and the inflation of each sensor's
     covariance, from a summary holding ``FusionResult.adaptation_summary()`` (None when it does not)."""

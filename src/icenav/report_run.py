@@ -55,7 +55,7 @@ def _altitude_section(run: Path, ds, figs: Path) -> str:
 
 
 def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnails: int = 60) -> Path:
-    from .evaluate_run import _dataset_of, adaptation_text, evaluate_run
+    from .evaluate_run import _dataset_of, adaptation_text, evaluate_run, frames_paired_text
     from .evaluation.figures import error_figure, odometry_figure, trajectory_figure
     from .io.dataset import Dataset
     from .io.odometry import read_camera_odometry, read_sonar_odometry
@@ -87,7 +87,9 @@ def write_report(run: str | Path, truth: str | Path | None = None, max_thumbnail
     for name in ("sonar", "camera"):
         if name in summary:
             s = summary[name]
-            cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']})", f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
+            paired = frames_paired_text(s) if name == "sonar" else None
+            cards.append((f"{name} pairs valid ({s['sensor']}, {s['method']}{f'; {paired}' if paired else ''})",
+                          f"{100 * s['valid'] / max(s['pairs'], 1):.1f} %"))
     if bias := adaptation_text(summary):
         cards.append(("camera against the sonar (fitted)", bias))
     for name, lp in ((metrics or {}).get("loops") or {}).items():
