@@ -275,8 +275,10 @@ def test_corrupt_frame_is_a_rejected_row(dive, tmp_path):
     header, rows = read_csv(out / "mapping" / "frames.csv")
     row8 = [r for r in rows if r[0] == "8"][0]  # a mapped frame (every 2nd at 5 Hz)
     assert row8[header.index("valid")] == "0" and row8[header.index("reason")]
-    taken = frames_at_most(Dataset(ds, check_images=False).sensors["fls"].stamps, RunConfig().sonar.max_rate)  # every 2nd at 5 Hz
-    assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) == len(taken) - 1 > 10
+    paired = yaml.safe_load((out / "run.yaml").read_text())["sonar_frames"]  # "auto": every 2nd frame at 5 Hz, 0.5 m/s
+    taken = frames_at_most(Dataset(ds, check_images=False).sensors["fls"].stamps, paired["max_rate"])
+    assert len(read_sonar_odometry(out / "odometry" / "fls.csv")) == len(taken) - 1 == paired["taken"] - 1 > 10
+    assert 2 * paired["taken"] - 2 <= paired["of"] <= 2 * paired["taken"]
 
 
 def test_a_dive_without_an_altimeter_runs_on_the_sonars_altitude(ran, dive, tmp_path):
@@ -433,7 +435,7 @@ def test_report_is_self_contained_and_renders(ran, dive, tmp_path):
         assert f'<section id="{section}">' in html, section
     assert "camera against the sonar (fitted)" in html and "step scale" in html
     assert "altitude to the ice from" in html and "nav/altitude.csv" in html
-    assert re.search(r"sonar pairs valid \(fls, lk-rigid; \d+ of \d+ frames, at most 2.5 Hz\)", html)  # 5 Hz: every 2nd
+    assert re.search(r"sonar pairs valid \(fls, lk-rigid; \d+ of \d+ frames, at most [\d.]+ Hz \(auto\)\)", html)  # every 2nd
     assert "Do the claimed covariances hold?" in html and "<td>fls</td><td>yaw</td>" in html
     srcs = re.findall(r'src="([^"]*)"', html)
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing to fetch

@@ -1,5 +1,6 @@
 """Vendor sonar readers on the real samples in ../shared/data/real-sonar, and their error messages."""
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -63,14 +64,18 @@ def test_import_and_odometry_on_real_samples(tmp_path):
         for m in read_sonar_odometry(out["csv"]):
             assert np.linalg.norm((se3_inverse(m.T) @ mid - mid)[:3]) < 0.03
             assert np.linalg.norm(m.T[:3, 3]) < 0.10
-    # by default frames are paired at most 2.5 Hz: the ARIS sample's 6.5 frames/s every 3rd frame (0.46 s),
-    # the Oculus pings (10 Hz) not at all, and the command says why
-    aris = run_sonar_odometry(Dataset(tmp_path / "aris-sample.aris"), tmp_path / "run-aris-default")
-    assert (aris["frames"]["taken"], aris["frames"]["of"]) == (2, 6) and aris["valid"] == aris["pairs"] == 1
-    m = read_sonar_odometry(aris["csv"])[0]
-    assert 0.45 < m.t1 - m.t0 < 0.47 and np.linalg.norm(m.T[:3, 3]) < 0.10
-    res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / "oculus-three-pings-8bit.raw"), "--out", str(tmp_path / "o")])
-    assert res.exit_code == 0 and "0 of 0 frame pairs valid (1 of 3 frames, at most 2.5 Hz; --max-rate 0" in res.output, res.output
+    # by default ("auto") frames are paired where the dive's pairs move 0.2 m or turn 0.8 deg, at least
+    # every 2 s: a still sonar's 0.8 s (ARIS) or 0.2 s (Oculus) is one frame, and the command says so
+    for name, n in (("aris-sample.aris", 6), ("oculus-three-pings-8bit.raw", 3)):
+        res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / name), "--out", str(tmp_path / f"default-{name}")])
+        assert res.exit_code == 0 and re.search(rf"0 of 0 frame pairs valid \(1 of {n} frames, at most [\d.]+ Hz \(auto\); "
+                                                r"--max-rate 0 pairs every frame\)", res.output), res.output
+    res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / "aris-sample.aris"), "--out", str(tmp_path / "a"),
+                              "--max-rate", "2.5"])
+    assert res.exit_code == 0 and "1 of 1 frame pairs valid (2 of 6 frames, at most 2.5 Hz)" in res.output, res.output
+    res = runner.invoke(app, ["odometry", "sonar", str(tmp_path / "aris-sample.aris"), "--out", str(tmp_path / "b"),
+                              "--max-rate", "fast"])
+    assert res.exit_code != 0 and "max_rate" in res.output, res.output
 
 
 def test_readers_reject_other_files(tmp_path):

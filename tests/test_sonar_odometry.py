@@ -686,10 +686,11 @@ def test_frames_at_most_takes_a_fast_sonars_frames_at_the_rate_the_estimators_ar
 
 
 def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
-    """Sonar odometry, batch and the run's chunks, on a 10 Hz sonar: pairs 0.4 s apart by default (the
-    table, config.yaml and the trajectory say so), every frame with max_rate 0; a chunk of the stream
-    gives the rows of the whole; a corrupt frame that is taken makes rejected pairs naming it, one
-    that is not taken is never read."""
+    """Sonar odometry, batch and the run's chunks, on a 10 Hz sonar at 0.5 m/s: pairs 0.4 s apart by
+    default ("auto": 0.2 m steps; the table, config.yaml and the trajectory say so), every frame with
+    max_rate 0; a chunk of the stream gives the rows of the whole; a corrupt frame that is taken makes
+    rejected pairs naming it, one that is not taken is never read.  A 2 Hz sonar at 0.1 m/s is paired
+    2 s apart."""
     from icenav.config import RunConfig
     from icenav.io.files import read_yaml
     from icenav.io.odometry import read_sonar_odometry
@@ -703,8 +704,10 @@ def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
     res = run_sonar_odometry(ds, tmp_path / "run")
     rows = read_sonar_odometry(res["csv"])
     dt = np.array([m.t1 - m.t0 for m in rows])
-    assert res["frames"] == {"max_rate": 2.5, "taken": len(rows) + 1, "of": n} and np.all((dt > 0.38) & (dt < 0.5)) and all(m.valid for m in rows)
-    assert read_yaml(tmp_path / "run" / "odometry" / "fls.config.yaml")["frames"] == {"max_rate": 2.5, "taken": len(rows) + 1, "of": n}
+    f = res["frames"]
+    assert f["auto"] and 2.3 < f["max_rate"] < 2.7 and (f["taken"], f["of"]) == (len(rows) + 1, n), f
+    assert np.all((dt > 0.38) & (dt < 0.5)) and all(m.valid for m in rows)
+    assert read_yaml(tmp_path / "run" / "odometry" / "fls.config.yaml")["frames"] == f
     assert len(read_tum(res["tum"])) == len(rows) + 1
     every = run_sonar_odometry(ds, tmp_path / "every", max_rate=0)
     assert every["pairs"] == n - 1 and every["frames"]["taken"] == n
@@ -716,3 +719,8 @@ def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
     broken = read_sonar_odometry(run_sonar_odometry(Dataset(ds, check_images=False), tmp_path / "broken")["csv"])
     bad = [m for m in broken if not m.valid]
     assert len(broken) == len(rows) and len(bad) == 2 and all(m.reason.startswith("frame 8: ") for m in bad)
+    slow = tiny_config(distance=1.0, sonar_rate=2.0, seed=4)
+    slow.cameras, slow.trajectory.speed = [], 0.1
+    res = run_sonar_odometry(simulate(slow, tmp_path / "slow"), tmp_path / "slow-run")
+    dt = np.array([m.t1 - m.t0 for m in read_sonar_odometry(res["csv"])])
+    assert 0.45 < res["frames"]["max_rate"] < 0.6 and len(dt) >= 3 and np.all((dt > 1.6) & (dt < 2.1)), (res["frames"], dt)

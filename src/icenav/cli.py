@@ -436,9 +436,9 @@ def odometry_sonar(
                                                                "with each pair that turns less than 1 deg per m (0: "
                                                                "off; default 0.03; not for phase-correlation)"),
     altitude_from: str = _altitude_from_option(),
-    max_rate: Optional[float] = typer.Option(None, "--max-rate", help="Hz: pair frames at most this often (default "
-                                                                      "2.5: a 10 Hz sonar is paired 4 frames apart; "
-                                                                      "0: every frame)"),
+    max_rate: Optional[str] = typer.Option(None, "--max-rate", help="Hz: pair frames at most this often; auto "
+                                                                    "(default): where the dive's median pair moves "
+                                                                    "0.2 m or turns 0.8 deg; 0: every frame"),
 ) -> None:
     """Sonar odometry (x, y, yaw): odometry/<sonar>.csv and trajectories/<sonar>.tum."""
     from .config import SonarOdometryConfig
@@ -451,7 +451,7 @@ def odometry_sonar(
         given["relief_sigma"] = relief_sigma
     if ice_slope_sigma is not None:
         given["ice_slope_sigma"] = ice_slope_sigma
-    opts = {"method": method, **({"max_rate": max_rate} if max_rate is not None else {})}
+    opts = {"method": method, **({"max_rate": max_rate} if max_rate is not None else {})}  # pydantic reads "2.5" as 2.5
     cfg = _validated(SonarOdometryConfig, {**opts, **given}, None, "icenav odometry sonar options")
     res = _with_progress(f"sonar odometry ({method})",
                          lambda cb: run_sonar_odometry(dataset, out, method, sensor, altitude, progress=cb,

@@ -400,10 +400,12 @@ class SonarOdometryConfig(_Model):
     method: Literal["lk-rigid", "farneback", "ecc", "phase-correlation"] = Field(
         "lk-rigid", description="sonar motion estimator (chapter 7; phase-correlation: Hurtos et al. 2015)")
     sensor: str | None = Field(None, description="sonar id (default: the dataset's first)")
-    max_rate: float = Field(2.5, ge=0, description="Hz: frame pairs are taken at most this often, each frame at least "
-                                                   "0.95 / max_rate s after the last one taken (the estimators are tuned "
-                                                   "on 2 Hz pairs; consecutive frames of a 10 Hz sonar, 5 cm apart, read "
-                                                   "a surge 0.56 % short); 0: every frame")
+    max_rate: Annotated[float, Field(ge=0)] | Literal["auto"] = Field(
+        "auto", description="Hz: frame pairs are taken at most this often, each frame at least 0.95 / max_rate s after "
+                            "the last one taken (the estimators are tuned on 0.25 m steps; 5 cm steps, a 10 Hz sonar at "
+                            "0.5 m/s or a 2 Hz one at 0.1 m/s, read a surge 0.6-0.8 % short); auto: the rate at which the "
+                            "dive's median pair (24 sampled) moves 0.2 m or turns 0.8 deg, at least 0.5 Hz; 0: every "
+                            "frame")
     range_blur_sigma: float = Field(1.3, ge=0, description="px, Gaussian sigma along range before tracking (0.5 across "
                                                            "beams): range speckle is critically sampled and lighter blur "
                                                            "misreads sub-bin range motion, which the fit turns into yaw")

@@ -167,7 +167,7 @@ def frames_paired_text(summary: dict) -> str | None:
     f = summary.get("frames") or {}
     if not f or f["taken"] >= f["of"]:
         return None
-    return f"{f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz"
+    return f"{f['taken']} of {f['of']} frames, at most {f['max_rate']:g} Hz{' (auto)' if f.get('auto') else ''}"
 
 
 def adaptation_text(summary: dict) -> str | None:

@@ -193,6 +193,35 @@ class _FrameSubset:
         return self.stream.read(int(self.indices[j]))
 
 
+#: what a sonar pair is spaced for when the pairing rate is "auto": the steps the estimators are tuned on,
+#: with margin (the reference missions pair 0.25 m at 0.5 m/s and 2 Hz, and turn 1 deg per pair at 5 deg/s
+#: and 5 Hz: both keep every frame)
+PAIR_STEP_M, PAIR_TURN_DEG = 0.2, 0.8
+#: Hz: "auto" never pairs frames further apart than 1 / this (a hovering or still vehicle)
+PAIR_MIN_RATE = 0.5
+
+
+def auto_pair_rate(sensor, motion: Callable[[int, int], Motion], samples: int = 24) -> float | None:
+    """Hz at which this dive's pairs move ``PAIR_STEP_M`` or turn ``PAIR_TURN_DEG``, whichever needs the
+    higher rate, and at least ``PAIR_MIN_RATE``: the median speed and turn rate of ``samples`` pairs of
+    consecutive frames spread evenly over the stream (``motion(i, i + 1)``); None when fewer than 5 of
+    them are valid.  One rate for the whole dive (a dive that hovers half the time and cruises the other
+    half gets the one its median pair asks for)."""
+    n = len(sensor.stamps)
+    if n < 2:
+        return None
+    speed, turn = [], []
+    for i in sorted(set(np.linspace(0, n - 2, min(samples, n - 1)).round().astype(int))):
+        m = motion(int(i), int(i) + 1)
+        dt = float(sensor.stamps[i + 1] - sensor.stamps[i])
+        if m.valid and dt > 0:
+            speed.append(np.hypot(m.T[0, 3], m.T[1, 3]) / dt)
+            turn.append(abs(np.degrees(np.arctan2(m.T[1, 0], m.T[0, 0]))) / dt)
+    if len(speed) < 5:
+        return None
+    return float(max(np.median(speed) / PAIR_STEP_M, np.median(turn) / PAIR_TURN_DEG, PAIR_MIN_RATE))
+
+
 def sonar_odometry_frames(sensor, max_rate: float | None):
     """The sonar stream as its odometry pairs it: the frames taken at most ``max_rate`` Hz
     (:func:`~icenav.sonar.odometry.base.frames_at_most`), a stream of its own with those frames' stamps
@@ -205,6 +234,14 @@ def sonar_odometry_frames(sensor, max_rate: float | None):
     if len(keep) == len(sensor.stamps):
         return sensor
     return replace(sensor, stamps=np.asarray(sensor.stamps)[keep], source=_FrameSubset(sensor, keep))
+
+
+def pair_rate(sensor, max_rate, motion: Callable[[int, int], Motion]) -> float:
+    """``max_rate`` as a number: "auto" is :func:`auto_pair_rate` (2.5 Hz when it cannot tell)."""
+    if max_rate != "auto":
+        return float(max_rate or 0.0)
+    rate = auto_pair_rate(sensor, motion)
+    return round(rate, 3) if rate is not None else 2.5
 
 
 def frame_number(stream, i: int) -> int:
@@ -317,21 +354,33 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     """Sonar odometry over a dataset: ``odometry/<sonar>.csv`` (one row per frame pair) and
     ``trajectories/<sonar>.tum``.  ``params``: the estimator's own parameters (e.g. ``LKRigidParams``,
     prep and fit fields included); ``altitude_from``: where the altitude comes from (``_altitude_series``);
-    ``max_rate``: Hz, frames are paired at most this often (:func:`sonar_odometry_frames`; None: the
-    run config's default, 0: every frame).  Returns a summary (pairs, valid, paths, the altitude's
+    ``max_rate``: Hz, frames are paired at most this often (:func:`sonar_odometry_frames`; "auto": from
+    the dive's own speed, :func:`auto_pair_rate`; None: the run config's default; 0: every frame).  Returns a summary (pairs, valid, paths, the altitude's
     source, ``frames``: max_rate, taken, of the stream's)."""
     from .config import SonarOdometryConfig
 
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
     full = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
-    max_rate = SonarOdometryConfig().max_rate if max_rate is None else max_rate
-    s = sonar_odometry_frames(full, max_rate)
-    est = sonar_estimator(s, method, params)
+    est = sonar_estimator(full, method, params)
     alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
-    lever_z = float(s.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+    lever_z = float(full.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+
+    def motion(i: int, j: int) -> Motion:
+        from .core.errors import FileFormatError
+
+        t0, t1 = float(full.stamps[i]), float(full.stamps[j])
+        try:
+            a, b = full.read(i), full.read(j)
+        except FileFormatError as e:
+            return unreadable_pair(full, t0, t1, e.problem)
+        return est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z)
+
+    asked = SonarOdometryConfig().max_rate if max_rate is None else max_rate
+    max_rate = pair_rate(full, asked, motion)
+    s = sonar_odometry_frames(full, max_rate)
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    frames = {"max_rate": max_rate, "taken": len(s), "of": len(full)}
+    frames = {"max_rate": max_rate, "auto": asked == "auto", "taken": len(s), "of": len(full)}
     _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est, frames=frames)
     write_altitude(out, alt_at)
 

@@ -41,8 +41,8 @@ from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder, read_frame
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, camera_estimator, fusion_node_row,
-                       frame_number, odometry_trajectory, sonar_estimator, sonar_odometry_frames, unreadable_pair,
-                       write_altitude)
+                       frame_number, odometry_trajectory, pair_rate, sonar_estimator, sonar_odometry_frames,
+                       unreadable_pair, write_altitude)
 
 CHECKPOINT = "checkpoint.pkl"
 ORDER = {"sonar": 0, "camera": 1}  # a sonar and a camera frame with one stamp: the sonar's first
@@ -185,12 +185,23 @@ class FinalPoses:
         return Trajectory(self.t, self.T) if self.t else None
 
 
-def run_stream(ds: Dataset, cfg: RunConfig, kind: int, sensor_id: str):
-    """Stream ``kind`` (0 sonar, 1 camera) of a run as the run pairs its frames: the sonar's frames
-    taken at most ``cfg.sonar.max_rate`` Hz (``pipeline.sonar_odometry_frames``; a checkpoint from
-    before that setting goes on with every frame, as it began)."""
+def sonar_pair_rate(ds: Dataset, cfg: RunConfig, sensor_id: str) -> float:
+    """Hz at which a run pairs its sonar's frames: ``cfg.sonar.max_rate``, "auto" resolved from the
+    dive (``pipeline.pair_rate``; a checkpoint from before that setting: 0, every frame, as it began)."""
     s = ds.sensors[sensor_id]
-    return sonar_odometry_frames(s, getattr(cfg.sonar, "max_rate", 0.0)) if kind == 0 else s
+    asked = getattr(cfg.sonar, "max_rate", 0.0)
+    pe = PairEstimator(ds, 0, s, cfg) if asked == "auto" else None
+    frame = lambda i: FrameWork(i, float(s.stamps[i]), *read_frame(s, i))  # noqa: E731
+    return pair_rate(s, asked, lambda i, j: pe.motion(frame(i), frame(j)))
+
+
+def run_stream(ds: Dataset, cfg: RunConfig, kind: int, sensor_id: str, rate: float | None = None):
+    """Stream ``kind`` (0 sonar, 1 camera) of a run as the run pairs its frames: the sonar's frames
+    taken at most ``rate`` Hz (default: :func:`sonar_pair_rate`; ``pipeline.sonar_odometry_frames``)."""
+    s = ds.sensors[sensor_id]
+    if kind != 0:
+        return s
+    return sonar_odometry_frames(s, sonar_pair_rate(ds, cfg, sensor_id) if rate is None else rate)
 
 
 def run_altitude(ds: Dataset, cfg: RunConfig, required: bool = True, progress=None):
@@ -263,11 +274,12 @@ class DiveRun:
         ds = Dataset(dataset, check_images=False)
         self.ds_path = ds.path
         self.sonar_id, self.camera_id = run_sensors(ds, cfg)
-        son = run_stream(ds, cfg, 0, self.sonar_id) if self.sonar_id else None
+        rate = sonar_pair_rate(ds, cfg, self.sonar_id) if self.sonar_id else None
+        son = run_stream(ds, cfg, 0, self.sonar_id, rate) if self.sonar_id else None
         cam = ds.sensors[self.camera_id] if self.camera_id else None
-        # the sonar frames its odometry pairs, of the stream's (cfg.sonar.max_rate)
-        self.sonar_frames = {"taken": len(son), "of": len(ds.sensors[self.sonar_id]),
-                             "max_rate": cfg.sonar.max_rate} if son else None
+        # the sonar frames its odometry pairs, of the stream's (cfg.sonar.max_rate, "auto" resolved once)
+        self.sonar_frames = {"max_rate": rate, "auto": cfg.sonar.max_rate == "auto", "taken": len(son),
+                             "of": len(ds.sensors[self.sonar_id])} if son else None
         self.events = merged_events(son.stamps if son else [], cam.stamps if cam else [])
         self.k = 0
         self.prev: dict[int, int | None] = {0: None, 1: None}  # index of each stream's previous frame
@@ -323,7 +335,8 @@ class DiveRun:
         cfg = self.cfg
         self._precomputed = precomputed or {}  # a resumed run estimates its pairs itself
         self.ds = ds = ds or Dataset(self.ds_path, check_images=False)
-        self.son = run_stream(ds, cfg, 0, self.sonar_id) if self.sonar_id else None
+        frames = getattr(self, "sonar_frames", None) or {}  # a checkpoint from before it: every frame
+        self.son = run_stream(ds, cfg, 0, self.sonar_id, frames.get("max_rate", 0.0)) if self.sonar_id else None
         self.cam = ds.sensors[self.camera_id] if self.camera_id else None
         self.pairs = {k: PairEstimator(ds, k, s, cfg) for k, s in ((0, self.son), (1, self.cam)) if s is not None}
         self.cam_est = self.pairs[1].est if 1 in self.pairs else None
