@@ -25,7 +25,7 @@ def dives(tmp_path_factory):
     d = tmp_path_factory.mktemp("dives")
     out = []
     for k in range(2):
-        cfg = tiny_config(distance=2.0, camera_rate=5.0, sonar_rate=5.0, seed=20 + k)
+        cfg = tiny_config(distance=3.0, camera_rate=5.0, sonar_rate=10.0, seed=20 + k)
         cfg.name = f"dive{k}"
         out.append(simulate(cfg, d / f"dive{k}"))
     return out
@@ -36,7 +36,8 @@ def test_batch_equals_runs_alone(dives, tmp_path):
     bad = tmp_path / "not-a-dive"
     bad.mkdir()
     out = tmp_path / "batch"
-    # fewer dives than workers: the idle worker takes chunks of the dives' odometry
+    # fewer dives than workers: the idle worker takes chunks of the dives' odometry (the sonar's too: "auto"
+    # pairs 15 of its 60 frames at 10 Hz and 0.5 m/s, 14 pairs in chunks of 10)
     r = runner.invoke(app, ["batch", *map(str, dives), str(bad), "--out", str(out), "--workers", "3", "--chunk", "10"])
     assert r.exit_code == 1, r.output  # one dive failed, and says so
     summary = yaml.safe_load((out / "batch.yaml").read_text())
@@ -45,6 +46,8 @@ def test_batch_equals_runs_alone(dives, tmp_path):
     for ds in dives:
         name = ds.name
         assert summary["dives"][name]["state"] == "finished"
+        paired = yaml.safe_load((out / name / "run.yaml").read_text())["sonar_frames"]
+        assert paired["taken"] - 1 > 10 and 3 * paired["taken"] < paired["of"], paired  # sonar pairs in 2 chunks
         alone = tmp_path / f"alone-{name}"
         r = runner.invoke(app, ["run", str(ds), "--out", str(alone)])
         assert r.exit_code == 0, r.output
