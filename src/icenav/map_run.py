@@ -14,11 +14,11 @@ from typing import Callable
 
 import numpy as np
 
-from .core.errors import DatasetError, FileFormatError
+from .core.errors import DatasetError
 from .core.types import Trajectory
 from .io.dataset import Dataset, frame_name
 from .io.files import StreamedFile, read_image, write_yaml
-from .pipeline import _altitude_series, _pick_sensor
+from .pipeline import _altitude_series, _pick_sensor, read_frame
 
 FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_sigma", "relief_ice", "non_blue_pct", "features",
                  "features_det", "local_max_det", "blue_threshold_det", "fused_det", "fused_evidence", "x", "y"]
@@ -185,14 +185,6 @@ class MapRecorder:
         s = _pick_sensor(ds, "camera", self.sensor_id, "camera")
         return write_products(self.out, ds, s, self.cfg, self.mapped, self.coco_images, self.coco_anns, self.per_frame,
                               traj, self.traj_name, self.scorer, self.warnings, self.counts, self.labels)
-
-
-def read_frame(sensor, i: int):
-    """(image, "") or (None, why): a frame that cannot be read is a rejected frame, not a failed run."""
-    try:
-        return sensor.read(i), ""
-    except FileFormatError as e:
-        return None, e.problem
 
 
 def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", cfg=None, camera: str | None = None,

@@ -250,8 +250,24 @@ def frame_number(stream, i: int) -> int:
     return int(stream.source.indices[i]) if isinstance(stream.source, _FrameSubset) else int(i)
 
 
-def unreadable_pair(stream, t0: float, t1: float, why: str) -> Motion:
-    """The rejected motion of a frame pair of ``stream`` whose frame could not be read (``why``)."""
+def read_frame(sensor, i: int):
+    """(image, "") or (None, why): a frame that cannot be read is a rejected frame, not a failed run."""
+    from .core.errors import FileFormatError
+
+    try:
+        return sensor.read(i), ""
+    except FileFormatError as e:
+        return None, e.problem
+
+
+def unreadable_pair(stream, t0: float, t1: float, frames) -> Motion | None:
+    """The rejected motion of a frame pair of ``stream`` when one of its ``frames`` ((index, image, why)
+    twice, as ``read_frame`` gives them) could not be read, "frame N: why" (N the dataset's frame
+    number); None when both were read."""
+    bad = next(((i, why) for i, img, why in frames if img is None), None)
+    if bad is None:
+        return None
+    why = f"frame {frame_number(stream, bad[0])}: {bad[1]}"
     if stream.type == "fls":
         from .sonar.odometry.tracks import reject
 
@@ -266,32 +282,23 @@ def _stream_pairs(stream, out: Path, columns: list[str], estimate, row, progress
     ``odometry/<sensor>.csv.partial`` (renamed when done).  ``estimate(img0, img1, t0, t1, index of img0)`` -> Motion,
     ``row(t0, t1, motion)`` -> the CSV fields.  A frame that cannot be read makes its pairs rejected
     ones, "frame N: why" (N the dataset's frame number)."""
-    from .core.errors import FileFormatError
-
-    def read(i):
-        try:
-            return stream.read(i), ""
-        except FileFormatError as e:
-            return None, f"frame {frame_number(stream, i)}: {e.problem}"
-
     (out / "odometry").mkdir(parents=True, exist_ok=True)
     (out / "trajectories").mkdir(parents=True, exist_ok=True)
     table = StreamedFile(out / "odometry" / f"{stream.id}.csv", columns)
     motions: list[Motion] = []
     n = len(stream)
-    prev, prev_why = read(0) if n else (None, "")
+    prev = (0, *read_frame(stream, 0)) if n else None
     for i in range(1, n):
-        cur, why = read(i)
+        cur = (i, *read_frame(stream, i))
         t0, t1 = float(stream.stamps[i - 1]), float(stream.stamps[i])
-        if prev is None or cur is None:
-            m = unreadable_pair(stream, t0, t1, prev_why if prev is None else why)
-        else:
-            m = estimate(prev, cur, t0, t1, i - 1)
+        m = unreadable_pair(stream, t0, t1, (prev, cur))
+        if m is None:
+            m = estimate(prev[1], cur[1], t0, t1, i - 1)
         motions.append(m)
         table.writerow(row(t0, t1, m))
         if i % 50 == 0:
             table.flush()
-        prev, prev_why = cur, why
+        prev = cur
         if progress is not None:
             progress(i, n - 1)
     table.close()
@@ -366,14 +373,10 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     lever_z = float(full.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
 
     def motion(i: int, j: int) -> Motion:
-        from .core.errors import FileFormatError
-
         t0, t1 = float(full.stamps[i]), float(full.stamps[j])
-        try:
-            a, b = full.read(i), full.read(j)
-        except FileFormatError as e:
-            return unreadable_pair(full, t0, t1, e.problem)
-        return est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z)
+        a, b = (i, *read_frame(full, i)), (j, *read_frame(full, j))
+        bad = unreadable_pair(full, t0, t1, (a, b))
+        return bad if bad is not None else est.estimate(a[1], b[1], t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z)
 
     asked = SonarOdometryConfig().max_rate if max_rate is None else max_rate
     max_rate = pair_rate(full, asked, motion)

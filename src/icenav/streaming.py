@@ -39,9 +39,9 @@ from .io.files import StreamedFile, read_image, write_yaml
 from .io.odometry import CAMERA_COLUMNS, SONAR_COLUMNS, as_written, camera_row, sonar_row
 from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
-from .map_run import MapRecorder, read_frame
+from .map_run import MapRecorder
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, camera_estimator, fusion_node_row,
-                       frame_number, odometry_trajectory, pair_rate, sonar_estimator, sonar_odometry_frames,
+                       odometry_trajectory, pair_rate, read_frame, sonar_estimator, sonar_odometry_frames,
                        unreadable_pair, write_altitude)
 
 CHECKPOINT = "checkpoint.pkl"
@@ -226,9 +226,9 @@ class PairEstimator:
             self.est = camera_estimator(sensor, cfg.camera.method, cfg.camera.params())
 
     def motion(self, a: FrameWork, b: FrameWork) -> Motion:
-        if a.image is None or b.image is None:
-            bad = a if a.image is None else b
-            return unreadable_pair(self.sensor, a.t, b.t, f"frame {frame_number(self.sensor, bad.index)}: {bad.why}")
+        bad = unreadable_pair(self.sensor, a.t, b.t, ((a.index, a.image, a.why), (b.index, b.image, b.why)))
+        if bad is not None:
+            return bad
         alt = 0.5 * (self.alt_at(a.t) + self.alt_at(b.t))
         if self.kind == 0:
             return self.est.estimate(a.image, b.image, a.t, b.t, alt + self.lever_z)
