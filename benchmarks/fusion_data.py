@@ -26,7 +26,7 @@ import cv2  # noqa: E402
 from icenav.config import EventConfig, RunConfig  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.pipeline import (camera_estimator, odometry_out_of_date, run_camera_odometry, run_sonar_odometry,  # noqa: E402
-                             sonar_estimator)
+                             sonar_estimator, sonar_pairing)
 from icenav.sim.mission import build, simulate_unless_current  # noqa: E402
 from icenav.sim.scenarios import scenario  # noqa: E402
 
@@ -90,7 +90,7 @@ def _prepare(name: str, tag: str, data: Path, distance_scale: float, log) -> tup
         log(f"{tag}: simulated ({why}) in {time.perf_counter() - t:.0f} s")
     ds = Dataset(ds_path)
     son = next(s for s in ds.sensors.values() if s.type == "fls")
-    stale = odometry_out_of_date(run, son.id, sonar_estimator(son, "lk-rigid"))
+    stale = odometry_out_of_date(run, son.id, sonar_estimator(son, "lk-rigid"), sonar_pairing(ds, "lk-rigid", son.id))
     if stale:  # missing, or made by other parameters than the current defaults
         t = time.perf_counter()
         r = run_sonar_odometry(ds, run, "lk-rigid")

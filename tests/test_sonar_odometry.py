@@ -691,10 +691,13 @@ def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
     max_rate 0; a chunk of the stream gives the rows of the whole; a corrupt frame that is taken makes
     rejected pairs naming it, one that is not taken is never read.  A 2 Hz sonar at 0.1 m/s is paired
     2 s apart."""
+    import yaml
+
     from icenav.config import RunConfig
     from icenav.io.files import read_yaml
     from icenav.io.odometry import read_sonar_odometry
     from icenav.io.tables import read_csv
+    from icenav.pipeline import odometry_out_of_date, sonar_pairing
     from icenav.streaming import odometry_rows
 
     cfg = tiny_config(distance=2.0, sonar_rate=10.0, seed=4)
@@ -711,6 +714,21 @@ def test_a_10hz_sonar_is_paired_four_frames_apart(tmp_path):
     assert len(read_tum(res["tum"])) == len(rows) + 1
     every = run_sonar_odometry(ds, tmp_path / "every", max_rate=0)
     assert every["pairs"] == n - 1 and every["frames"]["taken"] == n
+    # a cached table of other paired frames is out of date (sonar_pairing: what a run would pair now)
+    est = make_estimator("lk-rigid", Dataset(ds).sensors["fls"].geometry)
+    auto, all_ = sonar_pairing(ds), sonar_pairing(ds, max_rate=0)
+    assert auto == f and all_["taken"] == n
+    assert odometry_out_of_date(tmp_path / "run", "fls", est, auto) is None
+    assert odometry_out_of_date(tmp_path / "run", "fls", est) is None  # frames not asked about
+    why = odometry_out_of_date(tmp_path / "every", "fls", est, auto)
+    assert why == f"frames paired changed: {n} frames (every frame), now {f['taken']} frames at most {f['max_rate']:g} Hz", why
+    meta = tmp_path / "every" / "odometry" / "fls.config.yaml"
+    saved = read_yaml(meta)
+    del saved["frames"]  # a table from before the frames were recorded paired all its rows' frames
+    meta.write_text(yaml.safe_dump(saved))
+    assert odometry_out_of_date(tmp_path / "every", "fls", est, all_) is None
+    assert odometry_out_of_date(tmp_path / "every", "fls", est, auto) == \
+        f"frames paired changed: {n} frames, now {f['taken']} frames at most {f['max_rate']:g} Hz"
     whole = read_csv(res["csv"])[1]
     for first in (1, 2, len(whole)):
         assert odometry_rows(ds, RunConfig(), 0, "fls", first, first + 1) == [whole[first - 1]]

@@ -331,17 +331,19 @@ def _write_odometry_config(out: Path, sensor_id: str, method: str, ds: Dataset, 
                 **({"frames": frames} if frames else {}), **dict(params or {}), "parameters": est.parameters()})
 
 
-def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
+def odometry_out_of_date(out: str | Path, sensor_id: str, est, frames: dict | None = None) -> str | None:
     """Why ``out``'s odometry table of ``sensor_id`` is not what ``est`` would write now (missing, no
-    recorded parameters, or which parameters differ), or None when it is: a cached table made by an
-    older default is not mistaken for the current one."""
+    recorded parameters, which parameters differ, or, given ``frames`` (:func:`sonar_pairing`), other
+    frames paired), or None when it is: a cached table made by an older default is not mistaken for the
+    current one.  A table from before the frames were recorded paired every frame it has rows for."""
     from .io.files import plain, read_yaml
 
     out = Path(out)
     table, meta = out / "odometry" / f"{sensor_id}.csv", out / "odometry" / f"{sensor_id}.config.yaml"
     if not table.is_file() or not meta.is_file():
         return "no table"
-    saved = read_yaml(meta).get("parameters")
+    recorded = read_yaml(meta)
+    saved = recorded.get("parameters")
     if saved is None:
         return "made before its parameters were recorded"
     def flat(d: dict, prefix: str = "") -> dict:  # nested groups (the sonar's prep, fit) as "prep.blur_sigma"
@@ -352,7 +354,17 @@ def odometry_out_of_date(out: str | Path, sensor_id: str, est) -> str | None:
 
     a, b = flat(saved), flat(plain(est.parameters()))
     diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
-    return f"parameters changed: {', '.join(diff)}" if diff else None
+    if diff:
+        return f"parameters changed: {', '.join(diff)}"
+    if frames is not None:
+        had = recorded.get("frames") or {}
+        with open(table) as f:
+            taken = had.get("taken", sum(1 for _ in f))  # rows + 1 header line = pairs + 1 = frames
+        if taken != frames["taken"] or ("max_rate" in had and not np.isclose(had["max_rate"], frames["max_rate"])):
+            def what(n, r=None):
+                return f"{n} frames" + ("" if r is None else f" at most {r:g} Hz" if r else " (every frame)")
+            return f"frames paired changed: {what(taken, had.get('max_rate'))}, now {what(frames['taken'], frames['max_rate'])}"
+    return None
 
 
 def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-rigid", sensor: str | None = None,
@@ -364,37 +376,63 @@ def run_sonar_odometry(dataset: str | Path, out: str | Path, method: str = "lk-r
     ``max_rate``: Hz, frames are paired at most this often (:func:`sonar_odometry_frames`; "auto": from
     the dive's own speed, :func:`auto_pair_rate`; None: the run config's default; 0: every frame).  Returns a summary (pairs, valid, paths, the altitude's
     source, ``frames``: max_rate, taken, of the stream's)."""
-    from .config import SonarOdometryConfig
-
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    full = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
-    est = sonar_estimator(full, method, params)
-    alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
-    lever_z = float(full.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
-
-    def motion(i: int, j: int) -> Motion:
-        t0, t1 = float(full.stamps[i]), float(full.stamps[j])
-        a, b = (i, *read_frame(full, i)), (j, *read_frame(full, j))
-        bad = unreadable_pair(full, t0, t1, (a, b))
-        return bad if bad is not None else est.estimate(a[1], b[1], t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z)
-
-    asked = SonarOdometryConfig().max_rate if max_rate is None else max_rate
-    max_rate = pair_rate(full, asked, motion)
-    s = sonar_odometry_frames(full, max_rate)
+    full, est, alt_at, estimate = _sonar_setup(ds, method, sensor, altitude, params, altitude_from, progress)
+    frames, s = _sonar_pairing(full, max_rate, estimate)
     out = Path(out)
     (out / "odometry").mkdir(parents=True, exist_ok=True)
-    frames = {"max_rate": max_rate, "auto": asked == "auto", "taken": len(s), "of": len(full)}
     _write_odometry_config(out, s.id, method, ds, alt_at.source, params, est, frames=frames)
     write_altitude(out, alt_at)
 
-    motions = _stream_pairs(s, out, SONAR_COLUMNS,
-                            lambda a, b, t0, t1, i: est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z),
+    motions = _stream_pairs(s, out, SONAR_COLUMNS, lambda a, b, t0, t1, i: estimate(a, b, t0, t1),
                             lambda t0, t1, m: sonar_row(m), progress)
     final = out / "odometry" / f"{s.id}.csv"
     traj, tum, _ = odometry_trajectory(out, s.id, motions, float(s.stamps[0]))
     valid = sum(m.valid for m in motions)
     return {"pairs": len(motions), "valid": valid, "csv": final, "tum": tum, "sensor": s.id, "trajectory": traj,
             "altitude": alt_at.source, "frames": frames}
+
+
+def _sonar_setup(ds: Dataset, method: str, sensor: str | None, altitude: float | None, params: dict | None,
+                 altitude_from: str, progress=None):
+    """The sonar stream, its estimator, the altitude series and ``estimate(img0, img1, t0, t1)`` at the
+    pair's altitude (the sonar's own height, its lever arm added)."""
+    full = _pick_sensor(ds, "fls", sensor, "forward-looking sonar")
+    est = sonar_estimator(full, method, params)
+    alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress)
+    lever_z = float(full.T_body_sensor[2, 3])  # the sonar sits this far below (+) the body origin
+
+    def estimate(a, b, t0: float, t1: float) -> Motion:
+        return est.estimate(a, b, t0, t1, 0.5 * (alt_at(t0) + alt_at(t1)) + lever_z)
+
+    return full, est, alt_at, estimate
+
+
+def _sonar_pairing(full, max_rate, estimate) -> tuple[dict, object]:
+    """``frames`` (max_rate, auto, taken, of) and the stream of the frames taken, for ``max_rate`` as
+    :func:`run_sonar_odometry` takes it (None: the run config's default)."""
+    from .config import SonarOdometryConfig
+
+    def motion(i: int, j: int) -> Motion:
+        t0, t1 = float(full.stamps[i]), float(full.stamps[j])
+        a, b = (i, *read_frame(full, i)), (j, *read_frame(full, j))
+        bad = unreadable_pair(full, t0, t1, (a, b))
+        return bad if bad is not None else estimate(a[1], b[1], t0, t1)
+
+    asked = SonarOdometryConfig().max_rate if max_rate is None else max_rate
+    rate = pair_rate(full, asked, motion)
+    s = sonar_odometry_frames(full, rate)
+    return {"max_rate": rate, "auto": asked == "auto", "taken": len(s), "of": len(full)}, s
+
+
+def sonar_pairing(dataset: str | Path | Dataset, method: str = "lk-rigid", sensor: str | None = None,
+                  altitude: float | None = None, params: dict | None = None, altitude_from: str = "auto",
+                  max_rate: float | str | None = None) -> dict:
+    """The frames :func:`run_sonar_odometry` would pair with these arguments (max_rate, auto, taken,
+    of), without running it: "auto" estimates its ~24 sample pairs (about a second)."""
+    ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
+    full, _, _, estimate = _sonar_setup(ds, method, sensor, altitude, params, altitude_from)
+    return _sonar_pairing(full, max_rate, estimate)[0]
 
 
 def loops_table(run: str | Path, sensor_id: str) -> Path:
