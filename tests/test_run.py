@@ -109,6 +109,13 @@ def test_camera_odometry_command_takes_the_run_configs_camera_options(dive, tmp_
     assert yaml.safe_load((out / "odometry" / "cam_up.config.yaml").read_text())["keyframe_max"] == 0
     r = runner.invoke(app, ["odometry", "camera", str(dive), "--out", str(tmp_path / "bad"), "--image-scale", "2"])
     assert r.exit_code != 0 and "image_scale" in r.output and len(r.output.strip().splitlines()) == 1, r.output
+    # what is not given is the run config's default (the method and every parameter), as icenav run does
+    r = runner.invoke(app, ["odometry", "camera", str(dive), "--out", str(tmp_path / "plain"), "--camera", "cam_up"])
+    assert r.exit_code == 0, r.output
+    saved = yaml.safe_load((tmp_path / "plain" / "odometry" / "cam_up.config.yaml").read_text())
+    c = RunConfig().camera
+    assert saved["method"] == c.method and saved["parameters"]["keyframe_max"] == c.keyframe_max
+    assert {k: saved[k] for k in ("image_scale", "refine", "faint")} == {"image_scale": c.image_scale, "refine": c.refine, "faint": c.faint}
 
 
 def test_map_every_changes_nothing_else(ran, dive, tmp_path):

@@ -487,22 +487,27 @@ def odometry_camera(
     dataset: Path = typer.Argument(..., help="dataset folder"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder"),
     camera: Optional[str] = typer.Option(None, help="camera id (default: the first)"),
-    method: str = typer.Option("auto", help="auto | homography | essential"),
+    method: Optional[str] = typer.Option(None, help="auto | homography | essential (default: the run config's, "
+                                                    "`icenav config dump`: homography)"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),
-    keyframe_max: int = typer.Option(10, help="frames a keyframe is tracked against (0: frame to frame, as chapter 5)"),
-    image_scale: float = typer.Option(1.0, help="track on frames resized by this factor (0.5: twice as fast)"),
-    refine: str = typer.Option("ecc", help="ecc: refine each metric fit by aligning the whole frames | none"),
+    keyframe_max: Optional[int] = typer.Option(None, help="frames a keyframe is tracked against (0: frame to frame, "
+                                                          "as chapter 5; default 10)"),
+    image_scale: Optional[float] = typer.Option(None, help="track on frames resized by this factor (0.5: twice as "
+                                                           "fast; default 1)"),
+    refine: Optional[str] = typer.Option(None, help="ecc (default): refine each metric fit by aligning the whole "
+                                                    "frames | none"),
     altitude_from: str = _altitude_from_option(),
 ) -> None:
-    """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled)."""
+    """Camera odometry (6-DOF): odometry/<camera>.csv and a trajectory (metric, or marked .unscaled).
+    What is not given is the run config's default, as ``icenav run`` does."""
     from .config import CameraOdometryConfig
     from .pipeline import run_camera_odometry
 
-    cfg = _validated(CameraOdometryConfig, {"method": method, "keyframe_max": keyframe_max, "image_scale": image_scale,
-                                            "refine": refine},
+    given = {"method": method, "keyframe_max": keyframe_max, "image_scale": image_scale, "refine": refine}
+    cfg = _validated(CameraOdometryConfig, {k: v for k, v in given.items() if v is not None},
                      None, "icenav odometry camera options")
-    res = _with_progress(f"camera odometry ({method})",
-                         lambda cb: run_camera_odometry(dataset, out, camera, method, altitude, progress=cb,
+    res = _with_progress(f"camera odometry ({cfg.method})",
+                         lambda cb: run_camera_odometry(dataset, out, camera, cfg.method, altitude, progress=cb,
                                                         params=cfg.params(), altitude_from=altitude_from))
     typer.echo(f"{res['valid']} of {res['pairs']} frame pairs valid (altitude: {res['altitude']}); wrote {res['csv']} and {res['tum']}"
                f"{'' if res['scale_known'] else ' (unit-scale translations: directions, not metres)'}")
