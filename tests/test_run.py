@@ -489,3 +489,24 @@ def test_missing_extra_gives_the_install_command(monkeypatch, ran, tmp_path):
 
     with pytest.raises(IcenavError, match=r"pip install 'icenav\[rerun\]'"):
         write_recording(ran, tmp_path / "x.rrd")
+
+
+def test_the_camera_taken_when_none_is_named_is_the_first_up_looking_one():
+    """``icenav run``, ``icenav odometry camera`` and ``icenav map`` take one camera by one rule: the
+    named one, else the first up-looking, else the first; a dataset without it says so, naming its file."""
+    from types import SimpleNamespace
+
+    from icenav.core.errors import DatasetError
+    from icenav.core.geometry import se3
+    from icenav.pipeline import pick_camera
+
+    fwd = SimpleNamespace(id="cam_fwd", type="camera", T_body_sensor=se3(np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0.0]]), [0.4, 0, 0]))
+    up = SimpleNamespace(id="cam_up", type="camera", T_body_sensor=se3(np.array([[0, 1, 0], [-1, 0, 0], [0, 0, -1.0]]), [0.4, 0, 0]))
+    sonar = SimpleNamespace(id="fls", type="fls", T_body_sensor=np.eye(4))
+    ds = SimpleNamespace(path=Path("/data/dive"), sensors={"cam_fwd": fwd, "fls": sonar, "cam_up": up})
+    assert pick_camera(ds).id == "cam_up" and pick_camera(ds, "cam_fwd").id == "cam_fwd"
+    assert pick_camera(SimpleNamespace(path=ds.path, sensors={"cam_fwd": fwd})).id == "cam_fwd"
+    with pytest.raises(DatasetError, match="dataset.yaml.*no camera 'cam_x'"):
+        pick_camera(ds, "cam_x")
+    with pytest.raises(DatasetError, match="no camera in this dataset"):
+        pick_camera(SimpleNamespace(path=ds.path, sensors={"fls": sonar}))

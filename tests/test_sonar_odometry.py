@@ -191,6 +191,23 @@ def test_dissertation_metrics_on_known_drift():
     assert np.isclose(e.max_accumulated["y"].percent, 1.0)
     assert np.isclose(e.max_accumulated["yaw"].metres_or_deg, 0.5) and e.max_accumulated["yaw"].percent is None
     assert np.isclose(e.frame_to_frame["x"].metres_or_deg, 0.01, atol=1e-4)
+    assert e.outside_truth == 0 and e.as_dict()["poses_outside_truth"] == 0
+
+
+def test_dissertation_metrics_judge_only_where_the_truth_is():
+    """A spin's estimate that starts before the truth and ends after it (a truth sampled at another
+    sensor's stamps) is judged from its first covered pose to its last, not against the truth held
+    at its ends; with no overlap the error says what covers what."""
+    from icenav.core.errors import EvaluationError
+
+    t = np.arange(0.0, 72.05, 0.1)  # 5 deg/s spin, exact
+    spin = lambda ts: Trajectory(ts, [se3(euler_zyx_to_matrix(np.radians(5.0 * s), 0, 0), [0, 0, 5.0]) for s in ts])  # noqa: E731
+    truth = spin(np.arange(0.15, 71.9, 0.2))  # another sensor's stamps, 0.15-71.75 s
+    e = dissertation_errors(spin(t), truth)
+    assert e.outside_truth == 5 and e.max_accumulated["yaw"].metres_or_deg < 1e-6, e  # 0, 0.1 and 71.8-72.0 s
+    assert np.isclose(e.rotation_deg, 5.0 * (71.7 - 0.2), atol=1e-6)  # judged from 0.2 to 71.7 s
+    with pytest.raises(EvaluationError, match="covers 0 of the estimate's"):
+        dissertation_errors(spin(t + 100.0), truth)
 
 
 @pytest.mark.parametrize("method", ["farneback", "ecc", "phase-correlation"])

@@ -486,7 +486,7 @@ def _truth_summary(traj, ds) -> None:
 def odometry_camera(
     dataset: Path = typer.Argument(..., help="dataset folder"),
     out: Path = typer.Option(..., "--out", "-o", help="run folder"),
-    camera: Optional[str] = typer.Option(None, help="camera id (default: the first)"),
+    camera: Optional[str] = typer.Option(None, help="camera id (default: the first up-looking camera, else the first, as icenav run)"),
     method: Optional[str] = typer.Option(None, help="auto | homography | essential (default: the run config's, "
                                                     "`icenav config dump`: homography)"),
     altitude: Optional[float] = typer.Option(None, help="m below the ice, when the dataset has no nav/altitude.csv"),

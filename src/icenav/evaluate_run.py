@@ -132,6 +132,8 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         try:
             tm = evo_trajectory_metrics(truth_tum, p, name, scale_known)
             m = tm.as_dict()
+            if scale_known:
+                m["dissertation"] = dissertation_errors(read_tum(p), truth_traj).as_dict()
             if series is not None and scale_known:
                 series[name] = tm.series
         except EvaluationError as e:  # one trajectory that cannot be compared does not stop the others
@@ -139,10 +141,8 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
             continue
         m["file"] = str(p.relative_to(run))
         m["sensor"] = "fused" if name == "fused" else ("sonar" if name in sonar_ids else "camera")
-        if scale_known:
-            m["dissertation"] = dissertation_errors(read_tum(p), truth_traj).as_dict()
-            if scen and m["sensor"] == "sonar":
-                m["dissertation"]["table22_pct"] = TABLE22[scen]
+        if scale_known and scen and m["sensor"] == "sonar":
+            m["dissertation"]["table22_pct"] = TABLE22[scen]
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
                "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}

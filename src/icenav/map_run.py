@@ -18,7 +18,7 @@ from .core.errors import DatasetError
 from .core.types import Trajectory
 from .io.dataset import Dataset, frame_name
 from .io.files import StreamedFile, read_image, write_yaml
-from .pipeline import _altitude_series, _pick_sensor, read_frame
+from .pipeline import _altitude_series, pick_camera, read_frame
 
 FRAME_COLUMNS = ["index", "t", "valid", "reason", "texture_pct", "ice_class", "relief_sigma", "relief_ice", "non_blue_pct", "features",
                  "features_det", "local_max_det", "blue_threshold_det", "fused_det", "fused_evidence", "x", "y"]
@@ -115,7 +115,7 @@ class MapRecorder:
         self.__dict__.update(st)
         if self.scorer is not None:
             ds = Dataset(self.ds_path, check_images=False)
-            self.projector = self._projector(ds, _pick_sensor(ds, "camera", self.sensor_id, "camera"))
+            self.projector = self._projector(ds, pick_camera(ds, self.sensor_id))
 
     def flush(self) -> None:
         self.table.flush()
@@ -182,7 +182,7 @@ class MapRecorder:
             self.mapped[d] += self.mergers[d].finish()
             self.mapped[d] = [a for a in self.mapped[d] if len(a.frames) >= self.cfg.min_frames]
         ds = Dataset(self.ds_path, check_images=False)
-        s = _pick_sensor(ds, "camera", self.sensor_id, "camera")
+        s = pick_camera(ds, self.sensor_id)
         return write_products(self.out, ds, s, self.cfg, self.mapped, self.coco_images, self.coco_anns, self.per_frame,
                               traj, self.traj_name, self.scorer, self.warnings, self.counts, self.labels)
 
@@ -196,7 +196,7 @@ def run_mapping(dataset: str | Path, out: str | Path, trajectory: str = "auto", 
     cfg = cfg or MappingConfig()
     # frames are checked one by one as they are read: a bad one is a skipped row, not a failed run
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset, check_images=False)
-    s = _pick_sensor(ds, "camera", camera, "camera")
+    s = pick_camera(ds, camera)
     out = Path(out)
     traj, traj_name = resolve_trajectory(out, ds, trajectory)
     alt_at = _altitude_series(ds, altitude, required=False)

@@ -179,6 +179,22 @@ def _pick_sensor(ds: Dataset, kind: str, sensor_id: str | None, what: str):
     return found[0]
 
 
+def up_looking(sensor) -> bool:
+    """The camera's optical axis (its z) points up, body -z, within 30 deg."""
+    return float(-sensor.T_body_sensor[2, 2]) > np.cos(np.radians(30))
+
+
+def pick_camera(ds: Dataset, sensor_id: str | None = None):
+    """The camera ``sensor_id``, else the dataset's first up-looking camera, else its first camera: the
+    one ``icenav run``, ``icenav odometry camera`` and ``icenav map`` take when none is named (the
+    plane model is best posed looking up at the ice)."""
+    if sensor_id is None:
+        up = [s for s in ds.sensors.values() if s.type == "camera" and up_looking(s)]
+        if up:
+            return up[0]
+    return _pick_sensor(ds, "camera", sensor_id, "camera")
+
+
 class _FrameSubset:
     """Frames ``indices`` of a stream, numbered 0.. (a :class:`SensorStream` ``source``): reading frame
     ``j`` reads the stream's frame ``indices[j]``, and an error names that frame's file."""
@@ -502,7 +518,7 @@ def run_camera_odometry(dataset: str | Path, out: str | Path, camera: str | None
     ``CameraOdometryConfig.params()`` gives them), so this and ``icenav run`` estimate alike;
     ``altitude_from``: where the altitude comes from (``_altitude_series``; the essential matrix needs none)."""
     ds = dataset if isinstance(dataset, Dataset) else Dataset(dataset)
-    s = _pick_sensor(ds, "camera", camera, "camera")
+    s = pick_camera(ds, camera)
     est = camera_estimator(s, method, params)
     alt_at = _altitude_series(ds, altitude, source=altitude_from, progress=progress) if method != "essential" else Series([0.0], [np.nan], "none")
     out = Path(out)

@@ -41,7 +41,7 @@ from .io.tables import read_csv
 from .io.tum import format_tum, write_tum
 from .map_run import MapRecorder
 from .pipeline import (FUSION_NODE_COLUMNS, _altitude_series, _nav_series, _pick_sensor, camera_estimator, fusion_node_row,
-                       odometry_trajectory, pair_rate, read_frame, sonar_estimator, sonar_odometry_frames,
+                       odometry_trajectory, pair_rate, pick_camera, read_frame, sonar_estimator, sonar_odometry_frames,
                        unreadable_pair, write_altitude)
 
 CHECKPOINT = "checkpoint.pkl"
@@ -62,22 +62,13 @@ def reason_kind(reason: str) -> str:
     return re.sub(r"\s*\([^)]*\d[^)]*\)", "", reason).strip() or reason
 
 
-def up_looking(sensor) -> bool:
-    """The camera's optical axis (its z) points up, body -z, within 30 deg."""
-    return float(-sensor.T_body_sensor[2, 2]) > np.cos(np.radians(30))
-
-
 def run_sensors(ds: Dataset, cfg: RunConfig) -> tuple[str | None, str | None]:
     """The sonar and the camera a run uses: the configured ones, else the first sonar and the first
     up-looking camera (else the first camera)."""
     sonars = [s for s in ds.sensors.values() if s.type == "fls"]
     cams = [s for s in ds.sensors.values() if s.type == "camera"]
     sonar = _pick_sensor(ds, "fls", cfg.sonar.sensor, "forward-looking sonar").id if (sonars or cfg.sonar.sensor) else None
-    if cfg.camera.sensor is not None:
-        camera = _pick_sensor(ds, "camera", cfg.camera.sensor, "camera").id
-    else:
-        up = [c for c in cams if up_looking(c)]
-        camera = (up or cams)[0].id if cams else None
+    camera = pick_camera(ds, cfg.camera.sensor).id if (cams or cfg.camera.sensor) else None
     if sonar is None and camera is None:
         raise DatasetError(ds.path / "dataset.yaml", "no sonar and no camera to navigate with")
     return sonar, camera

@@ -16,6 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..core.errors import EvaluationError
 from ..core.geometry import matrix_to_euler_zyx, se3_inverse, wrap_angle
 from ..core.types import Motion, Trajectory
 
@@ -45,11 +46,14 @@ class DissertationErrors:
     rotation_deg: float
     max_accumulated: dict[str, AxisError]
     frame_to_frame: dict[str, AxisError]
+    #: the estimate's poses before the truth's first stamp or after its last: not judged
+    outside_truth: int = 0
 
     def as_dict(self) -> dict:
         f = lambda d: {k: {"value": v.metres_or_deg, "percent": v.percent} for k, v in d.items()}  # noqa: E731
         return {"distance_m": self.distance, "rotation_deg": self.rotation_deg,
-                "max_accumulated": f(self.max_accumulated), "frame_to_frame": f(self.frame_to_frame)}
+                "max_accumulated": f(self.max_accumulated), "frame_to_frame": f(self.frame_to_frame),
+                "poses_outside_truth": self.outside_truth}
 
 
 def _xy_yaw(traj: Trajectory) -> np.ndarray:
@@ -74,7 +78,18 @@ def truth_from_first(truth: Trajectory, stamps: np.ndarray) -> np.ndarray:
 
 
 def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> DissertationErrors:
-    """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated)."""
+    """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated), from
+    the estimate's first pose the truth covers: poses before the truth's first stamp or after its
+    last are left out and counted (``outside_truth``), not judged against a truth held at its ends (a
+    truth sampled at other stamps, e.g. another sensor's, read a 360 deg spin's camera 0.15 % off
+    where it was 0.05)."""
+    inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
+    if inside.sum() < 2:
+        raise EvaluationError(f"the truth ({truth.stamps[0]:.3f}-{truth.stamps[-1]:.3f} s) covers {int(inside.sum())} of the "
+                         f"estimate's {len(estimate)} poses ({estimate.stamps[0]:.3f}-{estimate.stamps[-1]:.3f} s)")
+    outside = int(len(estimate) - inside.sum())
+    if outside:
+        estimate = Trajectory(estimate.stamps[inside], estimate.poses[inside])
     gt_rel = truth_from_first(truth, estimate.stamps)
     est = _xy_yaw(estimate)
     dist = float(np.linalg.norm(np.diff(gt_rel[:, :2], axis=0), axis=1).sum())
@@ -97,7 +112,7 @@ def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> Dissertation
     f2f = {"x": AxisError(float(e[:, 0].mean()), pct(e[:, 0].mean(), mean_step[0])),
            "y": AxisError(float(e[:, 1].mean()), pct(e[:, 1].mean(), mean_step[1])),
            "yaw": AxisError(float(np.degrees(e[:, 2].mean())), pct(e[:, 2].mean(), mean_step[2]))}
-    return DissertationErrors(dist, float(np.degrees(rot)), max_acc, f2f)
+    return DissertationErrors(dist, float(np.degrees(rot)), max_acc, f2f, outside)
 
 
 def with_true_step_length(motions: list[Motion], truth: Trajectory) -> list[Motion]:
