@@ -386,6 +386,14 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
     assert set(m["trajectories"]) >= {"fused", "fls"}
     md = (ran / "metrics.md").read_text()
     assert md.startswith("# ")
+    # the simulated truth has a pose at every sensor's stamps: every pose of every trajectory is judged
+    assert all(t["dissertation"]["poses_outside_truth"] == 0 for t in m["trajectories"].values() if "dissertation" in t)
+    assert "Not judged" not in md
+    from icenav.evaluate_run import metrics_markdown
+
+    m["trajectories"]["fls"]["dissertation"]["poses_outside_truth"] = 3  # as against a truth of other stamps
+    assert "Not judged, outside the truth's time span: fls 3 poses." in metrics_markdown(m, ran)
+    m["trajectories"]["fls"]["dissertation"]["poses_outside_truth"] = 0
     # each odometry table's covariances against the truth, on the axes it measures
     son = m["odometry"]["fls"]["consistency"]
     assert set(son) == {"x", "y", "yaw"} and son["yaw"]["pairs"] > 0 and son["yaw"]["rms_z"] > 0

@@ -306,6 +306,11 @@ def metrics_markdown(m: dict, run: Path) -> str:
         L.append(f"| {name} | {d['distance_m']:.1f} | {d['rotation_deg']:.1f} | {_n(ma['x']['percent'])} | "
                  f"{_n(ma['y']['percent'])} | {_n(ma['yaw']['percent'])} | {ff['x']['value']:.4f} | {ff['y']['value']:.4f} | "
                  f"{ff['yaw']['value']:.4f} | {ref_s} |")
+    outside = {name: t["dissertation"]["poses_outside_truth"] for name, t in m["trajectories"].items()
+               if (t.get("dissertation") or {}).get("poses_outside_truth")}
+    if outside:
+        L += ["", "Not judged, outside the truth's time span: "
+              + ", ".join(f"{name} {n} poses" for name, n in outside.items()) + "."]
     if m["odometry"]:
         L += ["", "## Odometry", "", "| table | kind | pairs | valid % | median inliers | rejected (why) |", "|---|---|---|---|---|---|"]
         for name, o in m["odometry"].items():
