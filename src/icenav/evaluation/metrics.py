@@ -85,8 +85,8 @@ def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> Dissertation
     where it was 0.05)."""
     inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
     if inside.sum() < 2:
-        raise EvaluationError(f"the truth ({truth.stamps[0]:.3f}-{truth.stamps[-1]:.3f} s) covers {int(inside.sum())} of the "
-                         f"estimate's {len(estimate)} poses ({estimate.stamps[0]:.3f}-{estimate.stamps[-1]:.3f} s)")
+        raise EvaluationError(f"the truth ({truth.stamps[0]:.3f}-{truth.stamps[-1]:.3f} s) covers {int(inside.sum())} of "
+                              f"the estimate's {len(estimate)} poses ({estimate.stamps[0]:.3f}-{estimate.stamps[-1]:.3f} s)")
     outside = int(len(estimate) - inside.sum())
     if outside:
         estimate = Trajectory(estimate.stamps[inside], estimate.poses[inside])
