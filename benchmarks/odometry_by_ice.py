@@ -11,7 +11,6 @@ per-pair ratios are over valid pairs only.
 """
 
 import argparse
-import csv
 import os
 import sys
 from collections import defaultdict
@@ -28,15 +27,17 @@ from fusion_data import DATA, prepare  # noqa: E402
 from icenav.config import FusionConfig  # noqa: E402
 from icenav.core.geometry import matrix_to_euler_zyx, se3_inverse  # noqa: E402
 from icenav.core.types import SONAR_AXES  # noqa: E402
+from icenav.evaluation.by_ice import labels_table  # noqa: E402
 from icenav.fusion import fuse  # noqa: E402
 from icenav.io.dataset import Dataset  # noqa: E402
 from icenav.io.odometry import read_camera_odometry, read_sonar_odometry  # noqa: E402
-from icenav.pipeline import _nav_series, integrate  # noqa: E402
+from icenav.pipeline import _nav_series, integrate, pick_camera  # noqa: E402
 
 
 def labels(ds: Dataset):
-    rows = list(csv.DictReader(open(ds.path / "truth" / "labels.csv")))
-    return np.array([float(r["t"]) for r in rows]), [r["ice_type"] for r in rows]
+    """The labels of the camera a run takes (the up-looking one: the ice above the vehicle)."""
+    t, ice, _ = labels_table(*ds.truth_labels(), camera=pick_camera(ds).id)
+    return t, ice
 
 
 def sections(t, ice, min_s=5.0):

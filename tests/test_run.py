@@ -403,6 +403,17 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
     fused = m["fused_consistency"]  # the fused nodes' marginal sigmas against their drift
     assert set(fused) == {"x", "y", "yaw"} and fused["yaw"]["pairs"] > 20 and fused["x"]["rms_z"] > 0
     assert "| fused nodes | yaw |" in md
+    # what each trajectory gained over each ice type, by the up camera's labels (the ice above the vehicle)
+    b = m["by_ice"]
+    assert b["labels_of"] == "cam_up" and set(b["trajectories"]) >= {"fused", "fls"}
+    from icenav.evaluation.metrics import _xy_yaw, truth_from_first
+
+    fls = read_tum(ran / m["trajectories"]["fls"]["file"])
+    final = np.degrees(_xy_yaw(fls)[-1, 2] - truth_from_first(read_tum(dive / "truth" / "poses.tum"), fls.stamps)[-1, 2])
+    shares = b["trajectories"]["fls"].values()
+    assert sum(v["yaw_deg"] for v in shares) == pytest.approx(final, abs=1e-9)
+    assert sum(v["seconds"] for v in shares) == pytest.approx(fls.stamps[-1] - fls.stamps[0])
+    assert "## Where the errors came from, by ice type" in md and "| fls | " in md.split("by ice type")[1]
     nodes = ran / "fusion" / "nodes.csv"
     text = nodes.read_text()
     try:  # a node table with a word where a number should be: one line naming the file

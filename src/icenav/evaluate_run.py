@@ -125,7 +125,7 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         raise DatasetError(run / "trajectories", "no .tum trajectories to evaluate")
     scen = reference_scenario(ds.name)
     sonar_ids = {s.id for s in ds.sensors.values() if s.type == "fls"}
-    trajectories = {}
+    trajectories, metric = {}, {}
     for p in tums:
         scale_known = not p.name.endswith(".unscaled.tum")
         name = p.name[: -len(".unscaled.tum")] if not scale_known else p.stem
@@ -133,7 +133,8 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
             tm = evo_trajectory_metrics(truth_tum, p, name, scale_known)
             m = tm.as_dict()
             if scale_known:
-                m["dissertation"] = dissertation_errors(read_tum(p), truth_traj).as_dict()
+                metric[name] = read_tum(p)
+                m["dissertation"] = dissertation_errors(metric[name], truth_traj).as_dict()
             if series is not None and scale_known:
                 series[name] = tm.series
         except EvaluationError as e:  # one trajectory that cannot be compared does not stop the others
@@ -146,6 +147,9 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
                "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}
+    by_ice = errors_by_ice_of(ds, {k: v for k, v in metric.items() if k in trajectories}, truth_traj)
+    if by_ice:
+        metrics["by_ice"] = by_ice
     loops = loops_evaluation(run, truth_traj)
     if loops:
         metrics["loops"] = loops
@@ -158,6 +162,58 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
     atomic_write_text(run / "metrics.json", json.dumps(metrics, indent=1))
     atomic_write_text(run / "metrics.md", metrics_markdown(metrics, run))
     return metrics
+
+
+def errors_by_ice_of(ds: Dataset, trajectories: dict, truth) -> dict | None:
+    """metrics.json's ``by_ice``: what each metric trajectory gained over each ice type
+    (``evaluation.by_ice``), by the labels of the camera a run takes (the up-looking one: the ice above
+    the vehicle); None without labelled frames."""
+    from .evaluation.by_ice import errors_by_ice, labels_table
+    from .pipeline import pick_camera
+
+    lab = ds.truth_labels()
+    if lab is None or not lab[1] or not trajectories:
+        return None
+    try:
+        cam = pick_camera(ds).id
+    except DatasetError:
+        cam = None
+    try:
+        t, ice, cam = labels_table(*lab, camera=cam)
+    except EvaluationError:
+        return None
+    out = {"labels_of": cam, "trajectories": {}}
+    for name, traj in trajectories.items():
+        try:
+            shares = errors_by_ice(traj, truth, t, ice)
+        except EvaluationError as e:
+            out["trajectories"][name] = {"error": str(e)}
+            continue
+        out["trajectories"][name] = {k: v.as_dict() for k, v in shares.items()}
+    return out
+
+
+def by_ice_markdown(b: dict | None) -> list[str]:
+    """metrics.md's section on where each trajectory gained its heading and distance errors."""
+    if not b:
+        return []
+    tr = {k: v for k, v in b["trajectories"].items() if "error" not in v}
+    if not tr:
+        return []
+    kinds = list(dict.fromkeys(k for v in tr.values() for k in v))
+    first = next(iter(tr.values()))
+    L = ["", "## Where the errors came from, by ice type", "",
+         f"Heading error (deg) and path-length error (% of the true length) each trajectory gained while under each "
+         f"ice type (the labels of `{b['labels_of']}`: the ice above the vehicle); a trajectory's heading errors add up "
+         "to its final heading error. Time, distance and turn are the truth's over the first trajectory's intervals.", "",
+         "| | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds),
+         "| time s / m / deg turned | " + " | ".join(
+             f"{first[k]['seconds']:.0f} / {first[k]['distance_m']:.1f} / {first[k]['turn_deg']:.1f}" if k in first else "-"
+             for k in kinds) + " |"]
+    for name, v in tr.items():
+        cells = [f"{v[k]['yaw_deg']:+.3f} deg / {_n(v[k]['distance_error_pct'], 2)} %" if k in v else "-" for k in kinds]
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    return L
 
 
 def frames_paired_text(summary: dict) -> str | None:
@@ -317,6 +373,7 @@ def metrics_markdown(m: dict, run: Path) -> str:
             why = "; ".join(f"{k} ({v})" for k, v in list(o["rejected"].items())[:4]) or "-"
             L.append(f"| {name} | {o['kind']} | {o['pairs']} | {o['valid_pct']:.1f} | {_n(o['median_inliers'], 0)} | {why} |")
         L += consistency_markdown(m["odometry"], m.get("fused_consistency"))
+    L += by_ice_markdown(m.get("by_ice"))
     L += loops_markdown(m.get("loops") or {})
     md = run / "mapping" / "scores.md"
     if "mapping" in m and md.is_file():
