@@ -241,17 +241,18 @@ def test_log_so3_inverts_exp_so3():
 
 
 def test_plane_model_normal_equations_match_central_differences():
-    """The plane fit's normal equations (compiled transfer rows, tilt prior, level prior through the
-    inverse right Jacobian of SO(3)) against J^T J and J^T r of the central-difference Jacobian of
-    its residual, at a generic state."""
+    """The plane fit's normal equations (compiled transfer rows, each point's 2 x 2 whitening, tilt prior,
+    level prior through the inverse right Jacobian of SO(3)) against J^T J and J^T r of the
+    central-difference Jacobian of its residual, at a generic state."""
     from icenav.camera.plane import _Model, exp_so3, log_so3, right_jacobian_inv
 
     rng = np.random.default_rng(7)
     X0 = np.column_stack([rng.normal(0, 0.4, (40, 2)), np.ones(40)])
     n = np.array([0.05, -0.1, -1.0]) / np.linalg.norm([0.05, -0.1, -1.0])
     T_bc = se3(exp_so3(np.array([0.3, -1.2, 0.4])), [0.4, 0.05, -0.1])  # the body prior: sway and heave
+    whiten = np.column_stack([rng.uniform(0.2, 2, 40), rng.uniform(-0.1, 0.1, 40), rng.uniform(0.2, 2, 40)])
     model = _Model(X0, rng.normal(0, 0.4, (40, 2)), n, 2.5, np.radians(5), 1e-3,
-                   np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1), (T_bc, np.eye(3)[1:], 0.01))
+                   np.array([[1.0, 0, 0], [0, 1.0, 0]]), np.radians(0.1), (T_bc, np.eye(3)[1:], 0.01), whiten)
     R, t, tilt = exp_so3(np.array([0.02, -0.03, 0.3])), np.array([0.1, -0.05, 0.02]), np.array([0.01, -0.02])
     A, g = model.normal_equations(R, t, tilt)
     # the body translation the prior holds is the body motion's (as CameraOdometry._to_body makes it)
@@ -268,7 +269,10 @@ def test_plane_model_normal_equations_match_central_differences():
     r = model.residual(R, t, tilt)
     np.testing.assert_allclose(A, J.T @ J, rtol=1e-6, atol=1e-7 * np.abs(A).max())
     np.testing.assert_allclose(g, J.T @ r, rtol=1e-6, atol=1e-7 * np.abs(g).max())
-    np.testing.assert_allclose(model.transfer(R, t, tilt), r[:80], atol=0)
+    np.testing.assert_allclose(model.transfer(R, t, tilt, whitened=True), r[:80], atol=0)
+    plain = model.transfer(R, t, tilt).reshape(-1, 2)  # each point's residual through its own 2 x 2
+    W = np.stack([whiten[:, [0, 1]], whiten[:, [1, 2]]], axis=1)
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", W, plain).ravel(), r[:80], rtol=1e-12)
     # the inverse right Jacobian: log(exp(phi) exp(d)) ~ phi + Jr^-1 d, also near zero
     for phi in (np.array([0.3, -1.2, 0.7]), np.array([1e-8, 0, 2e-8])):
         d = np.array([1e-6, -2e-6, 1.5e-6])
@@ -785,6 +789,59 @@ def test_a_pair_that_only_turned_is_fitted_as_a_turn(up, mot, model):
         assert np.allclose(m.T[:3, 3], 0.0)
     else:
         assert np.linalg.norm(m.T[:2, 3] - mot[:2]) < 0.003
+
+
+def test_the_aperture_problem_is_weighed_out_of_the_plane_fit():
+    """A stripe's window informs only across it: ``aperture.whitening`` gives it little weight along the
+    stripe and an isotropic blob's window weight both ways.  In the plane fit, tracks slid along their
+    stripes by the same 3 px (LK leaves them where their start put them) pull the unweighted fit's
+    rotation off; whitened, the fit recovers the true motion."""
+    from icenav.camera import aperture
+    from icenav.camera.plane import fit_plane_motion
+
+    yy, xx = np.mgrid[0:200, 0:200].astype(np.float32)
+    img = 128 + 60 * np.sin(yy / 3.0)  # horizontal stripes
+    img[100:, 100:] = 128 + 60 * np.sin(yy[100:, 100:] / 3.0) * np.sin(xx[100:, 100:] / 3.0)  # texture both ways
+    T = aperture.structure_tensor(img.astype(np.uint8), 21)
+    w = aperture.whitening(T, np.array([[50.0, 50.0], [150.0, 150.0]]), floor=0.05)
+    stripe, blob = w
+    assert stripe[0] < 0.3 * stripe[2] and abs(stripe[1]) < 0.05 * stripe[2]  # weight across (y), little along (x)
+    assert 0.5 < blob[0] / blob[2] < 2.0
+    assert np.mean((w[:, 0] ** 2 + w[:, 1] ** 2 + w[:, 2] ** 2 + w[:, 1] ** 2) / 2) == pytest.approx(1.0)  # mean information 1
+
+    rng = np.random.default_rng(3)
+    n, d, f = np.array([0.0, 0.0, 1.0]), 2.5, 500.0
+    x0 = rng.uniform(-0.4, 0.4, (200, 2))
+    X0 = np.column_stack([x0, np.ones(200)]) * d
+    R = euler_zyx_to_matrix(np.radians(1.0), 0.0, 0.0)
+    t = np.array([0.05, 0.02, 0.0])
+    X1 = X0 @ R.T + t
+    x1 = X1[:, :2] / X1[:, 2:3] + rng.normal(0, 0.2 / f, (200, 2))
+    striped = x0[:, 1] > 0  # half the tracks lie on stripes along x
+    x1[striped, 0] += 3.0 / f  # ... and slid along them
+    white = np.tile([1.0, 0.0, 1.0], (200, 1))
+    white[striped] = [0.05, 0.0, 1.0]
+    yaw_err, surge_err = {}, {}
+    for name, wt in (("plain", None), ("whitened", white)):
+        fit = fit_plane_motion(x0, x1, n, d, [(np.eye(3), np.zeros(3))], np.radians(5), 1 / f, whiten=wt)
+        yaw_err[name] = abs(np.degrees(np.arctan2(fit.R[1, 0], fit.R[0, 0])) - 1.0)
+        surge_err[name] = abs(fit.t[0] - t[0])
+        # the slid tracks are off, plainly; whitened, only along their stripes, where they say they cannot tell
+        assert (fit.rms > 0.5 / f) if wt is None else (fit.rms < 0.3 / f)
+    assert yaw_err["plain"] > 0.05 and yaw_err["whitened"] < 0.25 * yaw_err["plain"], yaw_err  # 0.085 / 0.017 deg
+    assert surge_err["plain"] > 0.01 and surge_err["whitened"] < 0.002, surge_err  # 20 / 0.8 mm
+
+
+def test_track_whitening_is_off_by_default_and_auto_is_for_a_forward_camera():
+    from icenav.config import CameraOdometryConfig
+
+    K = camera_spec(CameraConfig(id="c", tilt_deg=90)).intrinsics
+    on = {elev: CameraOdometry(K, se3(rotation_body_camera(np.radians(elev)), [0.4, 0, 0]), "homography",
+                               track_whitening=None)._whiten for elev in (0.0, 30.0, 60.0, 90.0)}
+    assert on == {0.0: True, 30.0: True, 60.0: False, 90.0: False}
+    forced = CameraOdometry(K, se3(rotation_body_camera(np.pi / 2), [0.4, 0, 0]), "homography", track_whitening=True)
+    off = CameraOdometry(K, se3(rotation_body_camera(0.0), [0.4, 0, 0]), "homography")
+    assert forced._whiten and not off._whiten and CameraOdometryConfig().params()["track_whitening"] is False
 
 
 def test_rotation_model_auto_is_on_for_cameras_looking_less_than_45_deg_up():

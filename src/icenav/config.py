@@ -498,12 +498,19 @@ class CameraOdometryConfig(_Model):
                                 "fit (0: none).  None (auto): 0.02 for a camera looking less than 45 deg up (forward "
                                 "s-curve camera alone: yaw 12.9 -> 6.7 % of rotation, metric x / y 44 / 34 -> 13 / 11 %), "
                                 "none for an up camera")
+    track_whitening: bool | None = Field(
+        False, description="weigh each track's two directions in the plane fit by the texture around it (the "
+                           "aperture problem: a stripe informs only across it).  Forward camera alone, 30 m platelet "
+                           "surge x / y % 7.40 / 22.2 -> 6.20 / 18.8, but 360 deg yaw-only platelet 0.248 -> 0.318 and "
+                           "first-year 8.59 -> 12.7 % of rotation; fused s-curve unchanged (CameraOdometryParams).  "
+                           "None: on for a camera looking less than 45 deg up")
 
     def params(self) -> dict:
         """The ``CameraOdometryParams`` this config sets."""
         return {"keyframe_max": self.keyframe_max, "image_scale": self.image_scale, "refine": self.refine,
                 "faint": self.faint, "faint_model": self.faint_model, "rotation_model": self.rotation_model,
-                "parallax_refit": self.parallax_refit, "sway_heave_rate": self.sway_heave_rate}
+                "parallax_refit": self.parallax_refit, "sway_heave_rate": self.sway_heave_rate,
+                "track_whitening": self.track_whitening}
 
 
 def _streaming_fusion() -> "FusionConfig":

@@ -49,7 +49,7 @@ from ..core.errors import ConfigError
 from ..core.geometry import matrix_to_euler_zyx, se3, se3_inverse
 from ..core.lens import CameraIntrinsics
 from ..core.types import ALL_AXES, Motion
-from . import faint
+from . import aperture, faint
 from .dense import dense_image, grid_tracks, refine_homography, residual_tracks, scaled_homography
 from .epipolar import refine_epipolar, sampson_errors
 from .faint import SequenceFlat
@@ -146,6 +146,27 @@ class CameraOdometryParams:
     #: pixels of the full frame (win and min_distance are scaled with the frame)
     image_scale: float = 1.0
     covariance_scale: float = 3.0  # sigma inflation over the fit's own (neighbouring tracks are not independent)
+    #: weigh each track's two directions in the plane fit by the texture around it (``camera/aperture.py``:
+    #: the structure tensor of the frame blurred by ``track_tensor_blur`` px over the LK window: little
+    #: information along an edge or a stripe), either direction's variance floored at ``track_floor``
+    #: times the median track's; the plane's rms gate then judges the whitened residuals.  None: on for a
+    #: camera looking less than ``ROTATION_MODEL_ELEVATION_DEG`` up.  Off by default: measured on the
+    #: forward camera (2026-12-25, camera alone, off -> on; seed 0 the reference draws) it helps where the
+    #: vehicle moves over stripes and costs first-year ice and seed 0's turns on the spot.  30 m surges, x / y
+    #: % / heading deg: platelet 7.40 / 22.2 / 22.4 -> 6.20 / 18.8 / 19.6 (seed 1 11.2 / 16.6 / 13.4 -> 1.98 /
+    #: 13.9 / 11.4), frazil 10.2 / 0.55 / 1.10 -> 8.93 / 0.23 / 0.76, multi-year 4.92 / 1.10 / 2.45 -> 5.36 /
+    #: 0.94 / 2.16 (seed 1 5.75 / 0.96 / 1.41 -> 5.28 / 0.86 / 1.20), first-year 34.2 / 1.96 / 2.63 -> 24.5 /
+    #: 5.15 / 6.98 (valid 82 -> 87 %).  360 deg yaw-only, % of rotation: first-year / multi-year / platelet /
+    #: frazil 8.59 / 0.174 / 0.248 / 0.128 -> 12.7 / 0.203 / 0.318 / 0.115 (seed 1 multi-year / platelet
+    #: 0.728 / 1.288 -> 0.716 / 1.250).  s-curve 377 m alone x / y / yaw 12.8 / 11.5 / 6.67 -> 13.1 / 10.1 /
+    #: 5.60 %, fused with the up s-curve's sonar 0.123 / 0.109 / 0.089 -> 0.130 / 0.108 / 0.087.  Its yaw
+    #: error per pair falls (rms: platelet surge 145 -> 109 mdeg, frazil 90 -> 46, platelet spin 74 -> 63), its
+    #: mean does not: the forward heading's bias is the relief's, not the aperture's.  Tensor blur 0 / 2 / 4 /
+    #: 8 px (platelet surge, floor 0.25, plain rms gate): x 6.74 / 5.41 / 4.55 / 4.87 %: at the LK window's
+    #: own scale the pixel noise makes every window isotropic
+    track_whitening: bool | None = False
+    track_tensor_blur: float = 4.0
+    track_floor: float = 0.05
     keyframe_max: int = 10  # frames a keyframe is tracked at most (0: every pair frame to frame, as chapter 5)
     keyframe_min_ratio: float = 0.5  # new keyframe when fewer than this share of its tracks are left ...
     keyframe_max_px: float = 120.0  # ... or when they have moved this far (median, px)
@@ -373,6 +394,9 @@ def _rotation_model_on(setting, R_body_camera: np.ndarray) -> bool:
 class CameraOdometry:
     """``estimate(img0, img1, t0, t1, altitude)`` -> Motion of the body (in the body at t0)."""
 
+    _whiten = False  # class defaults: an estimator checkpointed before these existed still loads
+    _tensor: tuple | None = None
+
     methods = ("essential", "homography", "auto")
 
     def __init__(self, intrinsics: CameraIntrinsics, T_body_camera: np.ndarray, method: str = "auto",
@@ -388,10 +412,13 @@ class CameraOdometry:
         self.mask = static_mask
         self._turns = _rotation_model_on(self.p.rotation_model, self.T_bc[:3, :3])
         self._sway_heave = _sway_heave_rate(self.p.sway_heave_rate, self.T_bc[:3, :3])
+        self._whiten = (_looks_forward(self.T_bc[:3, :3]) if self.p.track_whitening is None
+                        else bool(self.p.track_whitening))
         sc = self.p.image_scale
         self._win = max(5, int(round(self.p.win * sc)) | 1)  # in the resized frame
         self._min_distance = max(2, int(round(self.p.min_distance * sc)))
         self._cache: dict = {}
+        self._tensor: tuple | None = None  # (image, its structure tensor): ``_whitening``
         self._kf: _Keyframe | None = None
         self._step: tuple | None = None  # (t, index) of the newest frame and the tracks of the pair into it (``_image_step``)
         self._undistort: dict = {}  # per scale: the ECC frames' undistortion maps and mask, made when first needed
@@ -401,9 +428,15 @@ class CameraOdometry:
 
     def parameters(self) -> dict:
         """Every parameter this estimator runs with, the automatic ones as this camera resolved them
-        (``rotation_model`` on / off, ``sway_heave_rate`` in m/s)."""
-        return {"method": self.method, **asdict(self.p), "rotation_model": "on" if self._turns else "off",
-                "sway_heave_rate": self._sway_heave}
+        (``rotation_model`` on / off, ``sway_heave_rate`` in m/s).  The track whitening's are left out
+        when it is off: such a table is what tables made before it existed are (``pipeline.odometry_out_of_date``
+        compares them)."""
+        out = {"method": self.method, **asdict(self.p), "rotation_model": "on" if self._turns else "off",
+               "sway_heave_rate": self._sway_heave, "track_whitening": self._whiten}
+        if not self._whiten:
+            for k in ("track_whitening", "track_tensor_blur", "track_floor"):
+                out.pop(k)
+        return out
 
     # --- front end ------------------------------------------------------------------------------
     def prepare(self, img: np.ndarray, clahe=None) -> np.ndarray:
@@ -650,7 +683,7 @@ class CameraOdometry:
         if len(a0) < p.min_tracks:
             return rejected(t0, t1, f"too few tracks ({len(a0)} of {len(f0)})", len(a0))
         n0, n1 = f0_n[which], self.normalised(a1)
-        m = self._fit(a0, a1, n0, n1, t0, t1, altitude)
+        m = self._fit(a0, a1, n0, n1, t0, t1, altitude, whiten=self._whitening(h0.gray, a0))
         if d0 is not None:
             m = self._refined(m, d0, d1, n0, n1, t0, t1, altitude)
         if m.valid and self.p.keyframe_max > 0:
@@ -686,7 +719,7 @@ class CameraOdometry:
         if len(a0) < p.min_tracks:
             return None
         n0, n1 = kf.pts_n[alive[which]], self.normalised(a1)
-        m_k = self._fit(a0, a1, n0, n1, kf.t, t1, altitude, start=kf.fit_last)
+        m_k = self._fit(a0, a1, n0, n1, kf.t, t1, altitude, start=kf.fit_last, whiten=self._whitening(kf.gray, a0))
         if d1 is not None and kf.dense is not None:
             m_k = self._refined(m_k, kf.dense, d1, n0, n1, kf.t, t1, altitude, start=kf.fit_last)
         if not m_k.valid or not m_k.scale_known:
@@ -895,21 +928,37 @@ class CameraOdometry:
             J[:, j] = (xy_yaw(mj.T) - base) / h
         return m.T, J, f0
 
-    def _fit(self, a0, a1, n0, n1, t0, t1, altitude, start=None) -> Motion:
+    def _fit(self, a0, a1, n0, n1, t0, t1, altitude, start=None, whiten=None) -> Motion:
         """The motion model(s) fitted to tracked pixel pairs a0 -> a1 (n0 -> n1: the same undistorted,
         normalised); ``start``: the plane fit's camera (R, t) to start from (the keyframe's previous
-        frame), instead of every branch."""
+        frame), instead of every branch; ``whiten``: each track's whitening (``_whitening``) or None."""
         parallax = float(np.median(np.linalg.norm(a1 - a0, axis=1)))
-        return self._fit_normalised(n0, n1, parallax, t0, t1, altitude, start)
+        return self._fit_normalised(n0, n1, parallax, t0, t1, altitude, start, whiten=whiten)
 
-    def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None, turn: bool | None = None) -> Motion:
+    def _whitening(self, gray, a0) -> np.ndarray | None:
+        """Each track's 2 x 2 whitening from the texture around its start ``a0`` (full-frame px) in
+        ``gray`` (the working image it was tracked from), or None (``track_whitening`` off).  The
+        structure tensor of the last image asked for is kept: a keyframe's serves all its frames."""
+        if not self._whiten:
+            return None
+        c = time.perf_counter()
+        if self._tensor is None or self._tensor[0] is not gray:
+            blur = self.p.track_tensor_blur * self.p.image_scale
+            self._tensor = (gray, aperture.structure_tensor(cv2.GaussianBlur(gray, (0, 0), blur) if blur > 0 else gray,
+                                                            self._win))
+        w = aperture.whitening(self._tensor[1], self._work(np.asarray(a0, float)), self.p.track_floor)
+        self.seconds["whitening"] += time.perf_counter() - c
+        return w
+
+    def _fit_normalised(self, n0, n1, parallax, t0, t1, altitude, start=None, turn: bool | None = None,
+                        whiten=None) -> Motion:
         """``_fit`` on undistorted normalised points; ``parallax``: the tracks' median length, px.
         ``auto`` skips the essential matrix when the plane's GRIC is already below the least the
         epipolar model's can be (its penalties alone, every residual zero): the plane would be
         chosen whatever the essential fit gave."""
         want_h = self.method in ("homography", "auto")
         c = time.perf_counter()
-        mh = self._homography(n0, n1, t0, t1, altitude, start, turn) if want_h else None
+        mh = self._homography(n0, n1, t0, t1, altitude, start, turn, whiten) if want_h else None
         c2 = time.perf_counter()
         self.seconds["homography"] += c2 - c
         if self.method == "homography":
@@ -1005,7 +1054,7 @@ class CameraOdometry:
         d = altitude + p_bc[2]  # body z is down: a camera above the body origin is nearer the ice
         return n_c, d
 
-    def _homography(self, n0, n1, t0, t1, altitude, start=None, turn: bool | None = None) -> Motion:
+    def _homography(self, n0, n1, t0, t1, altitude, start=None, turn: bool | None = None, whiten=None) -> Motion:
         """The plane model's fit; or the turn on the spot's (``rotation_model``) where GRIC prefers it,
         or where ``turn`` says so (True: the turn, False: the plane; a refit of a pair whose tracks
         already chose)."""
@@ -1019,6 +1068,7 @@ class CameraOdometry:
             return rejected(t0, t1, "the ice plane is not in front of the camera", int(on_plane.sum()), "homography")
         if not on_plane.all():
             n0, n1 = n0[on_plane], n1[on_plane]
+            whiten = None if whiten is None else whiten[on_plane]
         f = self.K.fx
         H, inl = cv2.findHomography(n0, n1, cv2.USAC_FAST, p.ransac_px / f)  # its inliers only: the fit is our own
         if H is None:
@@ -1039,7 +1089,8 @@ class CameraOdometry:
         body = (self.T_bc, _SWAY_HEAVE_AXES, self._sway_heave * dt) if self._sway_heave > 0 else None
         fit = fit_plane_motion(n0[inl], n1[inl], n_c, d, starts, np.radians(p.plane_tilt_deg), 1.0 / f, level,
                                np.radians(p.level_rate_deg) * dt if level is not None else None,
-                               pure_rotation=start is None, body_prior=body)
+                               pure_rotation=start is None, body_prior=body,
+                               whiten=None if whiten is None else whiten[inl])
         rms_px = fit.rms * f
         if not np.isfinite(rms_px) or rms_px > p.plane_rms_px:
             return rejected(t0, t1, f"the ice plane does not explain the tracks ({rms_px:.2f} px rms)", int(inl.sum()), "homography")

@@ -130,7 +130,7 @@ def nearest_rotation(M: np.ndarray) -> np.ndarray:
 class PlaneFit:
     R: np.ndarray  # camera points map X1 = R X0 + t
     t: np.ndarray  # metres
-    rms: float  # transfer residual, normalised image units
+    rms: float  # transfer residual (whitened when the fit was), normalised image units
     cov: np.ndarray  # 6x6 of (rotation vector, translation) perturbations, right-multiplied on R
     iterations: int
     normal: np.ndarray  # the fitted plane normal (camera 0)
@@ -157,14 +157,28 @@ def _transfer(X0, x1, H):
 
 
 @njit(cache=True, nogil=True)
-def _normal_equations(X0, x1, R, t, m, dm, d):
-    """J^T J (8 x 8) and J^T r (8,) of the transfer residuals at (R, t, normal m), J their derivative
-    with respect to (rotation vector right-multiplied on R, t, the normal's two tilts, whose
+def _whitened_transfer(X0, x1, Wp, H):
+    """``_transfer`` with each point's two residuals multiplied by its symmetric 2 x 2 whitening matrix
+    (rows of ``Wp``: w00, w01, w11)."""
+    r = _transfer(X0, x1, H)
+    for i in range(X0.shape[0]):
+        a, b = r[2 * i], r[2 * i + 1]
+        r[2 * i] = Wp[i, 0] * a + Wp[i, 1] * b
+        r[2 * i + 1] = Wp[i, 1] * a + Wp[i, 2] * b
+    return r
+
+
+@njit(cache=True, nogil=True)
+def _normal_equations(X0, x1, Wp, R, t, m, dm, d):
+    """J^T J (8 x 8) and J^T r (8,) of the whitened transfer residuals at (R, t, normal m), J their
+    derivative with respect to (rotation vector right-multiplied on R, t, the normal's two tilts, whose
     derivative of m is ``dm``, 3 x 2), analytic: du/dp = [I | -u] / z, dp/dtheta = -R [X0]x,
-    dp/dt = X0 . m / d, dp/dtilt = t (X0 . dm) / d."""
+    dp/dt = X0 . m / d, dp/dtilt = t (X0 . dm) / d; each point's two rows and residuals multiplied by
+    its whitening matrix (``Wp``)."""
     A = np.zeros((8, 8))
     g = np.zeros(8)
-    J = np.empty(8)
+    J = np.empty((2, 8))
+    rr = np.empty(2)
     H = R + np.outer(t, m) / d
     for i in range(X0.shape[0]):
         X = X0[i]
@@ -179,20 +193,25 @@ def _normal_equations(X0, x1, R, t, m, dm, d):
             a0 = (R[k, 0] - u * R[2, 0]) * iz
             a1 = (R[k, 1] - u * R[2, 1]) * iz
             a2 = (R[k, 2] - u * R[2, 2]) * iz
-            J[0] = X[1] * a2 - X[2] * a1
-            J[1] = X[2] * a0 - X[0] * a2
-            J[2] = X[0] * a1 - X[1] * a0
-            J[3] = s * iz if k == 0 else 0.0
-            J[4] = s * iz if k == 1 else 0.0
-            J[5] = -u * s * iz
+            J[k, 0] = X[1] * a2 - X[2] * a1
+            J[k, 1] = X[2] * a0 - X[0] * a2
+            J[k, 2] = X[0] * a1 - X[1] * a0
+            J[k, 3] = s * iz if k == 0 else 0.0
+            J[k, 4] = s * iz if k == 1 else 0.0
+            J[k, 5] = -u * s * iz
             at = (t[k] - u * t[2]) * iz
-            J[6] = at * q0
-            J[7] = at * q1
-            r = u - x1[i, k]
+            J[k, 6] = at * q0
+            J[k, 7] = at * q1
+            rr[k] = u - x1[i, k]
+        w00, w01, w11 = Wp[i, 0], Wp[i, 1], Wp[i, 2]
+        for k in range(2):
+            c0, c1 = (w00, w01) if k == 0 else (w01, w11)
+            r = c0 * rr[0] + c1 * rr[1]
             for a in range(8):
-                g[a] += J[a] * r
+                ja = c0 * J[0, a] + c1 * J[1, a]
+                g[a] += ja * r
                 for b in range(a, 8):
-                    A[a, b] += J[a] * J[b]
+                    A[a, b] += ja * (c0 * J[0, b] + c1 * J[1, b])
     for a in range(8):
         for b in range(a):
             A[a, b] = A[b, a]
@@ -212,11 +231,11 @@ def _unit_normal(n, e1, e2, tilt):
 
 
 @njit(cache=True, nogil=True)
-def _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
-    """Transfer residuals (2N), the tilt prior (2), the level prior (rows of ``L``) and the body
+def _residual(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
+    """Whitened transfer residuals (2N), the tilt prior (2), the level prior (rows of ``L``) and the body
     translation prior (rows of ``S``)."""
     m, _ = _unit_normal(n, e1, e2, tilt)
-    rt = _transfer(X0, x1, R + np.outer(t, m) / d)
+    rt = _whitened_transfer(X0, x1, Wp, R + np.outer(t, m) / d)
     k = 2 * X0.shape[0]
     r = np.empty(k + 2 + L.shape[0] + S.shape[0])
     r[:k] = rt
@@ -237,11 +256,11 @@ def _body_translation(Rbc, pbc, R, t):
 
 
 @njit(cache=True, nogil=True)
-def _equations(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
+def _equations(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
     """J^T J and J^T r of all residuals (transfer and priors) at (R, t, tilt); J is the derivative with
     respect to (rotation vector right-multiplied on R, t, tilt)."""
     m, dm = _unit_normal(n, e1, e2, tilt)
-    A, g = _normal_equations(X0, x1, R, t, m, dm, d)
+    A, g = _normal_equations(X0, x1, Wp, R, t, m, dm, d)
     for k in range(2):
         A[6 + k, 6 + k] += w * w
         g[6 + k] += w * w * tilt[k]
@@ -264,16 +283,16 @@ def _equations(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt):
 
 
 @njit(cache=True, nogil=True)
-def _refine(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, iterations):
+def _refine(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, iterations):
     """Levenberg-Marquardt from (R, t) and no tilt; returns (R, t, tilt, cost, J^T J, iterations)."""
     tilt = np.zeros(2)
-    r = _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
+    r = _residual(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
     cost = np.sum(r * r)
     lam = 1e-6
     A = np.zeros((8, 8))
     it = 0
     for it in range(1, iterations + 1):
-        A, g = _equations(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
+        A, g = _equations(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, tilt)
         damp = np.diag(np.diag(A) + 1e-12)
         while True:
             try:
@@ -281,7 +300,7 @@ def _refine(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R, t, iterations):
             except Exception:  # singular or not finite
                 return R, t, tilt, cost, A, it
             R2, t2, tilt2 = R @ exp_so3(step[:3]), t + step[3:6], tilt + step[6:]
-            r2 = _residual(X0, x1, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R2, t2, tilt2)
+            r2 = _residual(X0, x1, Wp, n, e1, e2, d, w, L, wl, S, ws, Rbc, pbc, R2, t2, tilt2)
             c2 = np.sum(r2 * r2)
             if c2 <= cost:
                 break
@@ -300,8 +319,11 @@ class _Model:
     """Transfer residuals of (R, t, tilt) plus the tilt prior and the optional level and body-translation
     priors, all in normalised image units."""
 
-    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None, body=None):
+    def __init__(self, X0, x1, n, d, tilt_sigma, prior_unit, level_axes=None, level_sigma=None, body=None, whiten=None):
         self.X0, self.x1, self.n, self.d = np.ascontiguousarray(X0, float), np.ascontiguousarray(x1, float), n, d
+        # each point's symmetric 2 x 2 whitening of its residual (w00, w01, w11); identity by default
+        self.Wp = (np.tile(np.array([1.0, 0.0, 1.0]), (len(X0), 1)) if whiten is None
+                   else np.ascontiguousarray(whiten, float).reshape(len(X0), 3))
         self.e1, self.e2 = _basis(n)
         self.w = prior_unit / tilt_sigma
         # optional prior on the rotation about the vehicle's roll and pitch axes (camera frame)
@@ -318,7 +340,7 @@ class _Model:
 
     @property
     def args(self):
-        return (self.X0, self.x1, self.n, self.e1, self.e2, float(self.d), float(self.w), self.level_axes, float(self.wl),
+        return (self.X0, self.x1, self.Wp, self.n, self.e1, self.e2, float(self.d), float(self.w), self.level_axes, float(self.wl),
                 self.S, float(self.ws), self.Rbc, self.pbc)
 
     def normal(self, tilt):
@@ -327,9 +349,10 @@ class _Model:
     def normal_equations(self, R, t, tilt):
         return _equations(*self.args, np.ascontiguousarray(R, float), np.asarray(t, float), np.asarray(tilt, float))
 
-    def transfer(self, R, t, tilt):
-        """The transfer residuals (2N,) alone."""
-        return _transfer(self.X0, self.x1, R + np.outer(t, self.normal(tilt)) / self.d)
+    def transfer(self, R, t, tilt, whitened: bool = False):
+        """The transfer residuals (2N,) alone (``whitened``: each point's by its whitening matrix)."""
+        H = R + np.outer(t, self.normal(tilt)) / self.d
+        return _whitened_transfer(self.X0, self.x1, self.Wp, H) if whitened else _transfer(self.X0, self.x1, H)
 
     def residual(self, R, t, tilt):
         return _residual(*self.args, np.ascontiguousarray(R, float), np.asarray(t, float), np.asarray(tilt, float))
@@ -341,7 +364,8 @@ class _Model:
 def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, starts: list[tuple[np.ndarray, np.ndarray]],
                      tilt_sigma: float = np.radians(5.0), pixel: float = 1e-3, level_axes: np.ndarray | None = None,
                      level_sigma: float | None = None, pure_rotation: bool = True,
-                     body_prior: tuple[np.ndarray, np.ndarray, float] | None = None) -> PlaneFit:
+                     body_prior: tuple[np.ndarray, np.ndarray, float] | None = None,
+                     whiten: np.ndarray | None = None) -> PlaneFit:
     """Fit (R, t) to normalised points ``x0 -> x1`` (N x 2) over the plane ``n . X = d`` of camera 0,
     whose normal may tilt by about ``tilt_sigma`` (rad); ``pixel``: one pixel in normalised units
     (1 / focal length), the scale of the priors.  ``starts``: initial (R, t) guesses; the pure
@@ -349,10 +373,14 @@ def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, st
     prior holding the rotation about those axes (the vehicle's roll and pitch) near zero, which
     separates a small pitch from a small surge (they move the image alike).  ``body_prior``
     (T_body_camera, k x 3 body axes, sigma in m): a prior holding the body's translation along those axes
-    (sway, heave) near zero, which separates a yaw from a sway on grazing ice (a forward camera)."""
+    (sway, heave) near zero, which separates a yaw from a sway on grazing ice (a forward camera).
+    ``whiten`` (N x 3: w00, w01, w11): each point's symmetric 2 x 2 whitening of its transfer residual
+    (``track_whitening``; its information about 1 on average, so the priors keep their weight); ``rms``
+    and the covariance then follow from the whitened residuals (a track slid along its stripe is off
+    where it says it cannot tell)."""
     X0 = np.column_stack([x0, np.ones(len(x0))])
     n = np.asarray(n, float) / np.linalg.norm(n)
-    model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma, body_prior)
+    model = _Model(X0, x1, n, d, tilt_sigma, pixel, level_axes, level_sigma, body_prior, whiten)
     best = None
     tried = list(starts) + ([(starts[0][0] if starts else np.eye(3), np.zeros(3))] if pure_rotation or not starts else [])
     for R0, t0 in tried:
@@ -361,11 +389,11 @@ def fit_plane_motion(x0: np.ndarray, x1: np.ndarray, n: np.ndarray, d: float, st
             best = out
     R, t, tilt, cost, A, it = best
     m = len(x0)
-    r = model.transfer(R, t, tilt)
+    rw = model.transfer(R, t, tilt, whitened=whiten is not None)
     dof = max(1, 2 * m - 8)
-    s2 = (r @ r) / dof
+    s2 = (rw @ rw) / dof
     try:
         cov = s2 * np.linalg.inv(A)[:6, :6]
     except np.linalg.LinAlgError:
         cov = np.full((6, 6), np.inf)
-    return PlaneFit(R, t, float(np.sqrt((r @ r) / max(1, m))), cov, it, model.normal(tilt))
+    return PlaneFit(R, t, float(np.sqrt((rw @ rw) / max(1, m))), cov, it, model.normal(tilt))
