@@ -147,7 +147,7 @@ def evaluate_run(run: str | Path, truth: str | Path | None = None, series: dict 
         trajectories[name] = m
     metrics = {"run": str(run), "truth": str(ds.path), "dataset": ds.name, "reference_scenario": scen,
                "trajectories": trajectories, "odometry": _odometry_summary(run, truth_traj)}
-    by_ice = errors_by_ice_of(ds, {k: v for k, v in metric.items() if k in trajectories}, truth_traj)
+    by_ice = errors_by_ice_of(ds, metric, truth_traj)
     if by_ice:
         metrics["by_ice"] = by_ice
     loops = loops_evaluation(run, truth_traj)

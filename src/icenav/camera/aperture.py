@@ -34,22 +34,35 @@ def structure_tensor(gray: np.ndarray, win: int) -> np.ndarray:
     return out
 
 
-def whitening(tensor: np.ndarray, pts: np.ndarray, floor: float) -> np.ndarray:
-    """(N, 3) rows (w00, w01, w11) of each point's whitening matrix, from ``tensor``
-    (``structure_tensor``) at ``pts`` (N x 2, px of that image, rounded to the pixel)."""
+def _eigen(tensor: np.ndarray, pts: np.ndarray, floor: float):
+    """Each point's tensor (``structure_tensor`` at ``pts``, N x 2 px, rounded to the pixel) as its two
+    directions' information, floored (the ``whitening`` docstring) and scaled to 1 on average, and the
+    first direction's angle."""
     h, w = tensor.shape[:2]
     ij = np.rint(np.asarray(pts, float)).astype(int)
     x, y = np.clip(ij[:, 0], 0, w - 1), np.clip(ij[:, 1], 0, h - 1)
     a, b, c = (tensor[y, x, k].astype(float) for k in range(3))
     half_tr, half_diff = 0.5 * (a + c), 0.5 * (a - c)
     rad = np.sqrt(half_diff ** 2 + b ** 2)
-    g1 = np.maximum(half_tr + rad, 1e-12)  # eigenvalues, g1 >= g2
-    g2 = np.maximum(half_tr - rad, 1e-12)
-    theta = 0.5 * np.arctan2(2.0 * b, a - c)  # g1's eigenvector angle
-    v1, v2 = 1.0 / g1, 1.0 / g2
-    lam = floor * float(np.median(0.5 * (v1 + v2))) if len(a) else 0.0
+    v1 = 1.0 / np.maximum(half_tr + rad, 1e-12)  # variances along the eigenvectors, v1 <= v2
+    v2 = 1.0 / np.maximum(half_tr - rad, 1e-12)
+    lam = floor * float(np.median(0.5 * (v1 + v2)))
     i1, i2 = 1.0 / (v1 + lam), 1.0 / (v2 + lam)
-    i1, i2 = (i1, i2) if not len(a) else (i1 / np.mean(0.5 * (i1 + i2)), i2 / np.mean(0.5 * (i1 + i2)))
-    s1, s2 = np.sqrt(i1), np.sqrt(i2)
+    mean = float(np.mean(0.5 * (i1 + i2)))
+    return i1 / mean, i2 / mean, 0.5 * np.arctan2(2.0 * b, a - c)
+
+
+def _symmetric(d1: np.ndarray, d2: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """(N, 3) rows (m00, m01, m11) of ``V diag(d1, d2) V^T``, V the rotation by ``theta``."""
     cs, sn = np.cos(theta), np.sin(theta)
-    return np.column_stack([s1 * cs * cs + s2 * sn * sn, (s1 - s2) * sn * cs, s1 * sn * sn + s2 * cs * cs])
+    return np.column_stack([d1 * cs * cs + d2 * sn * sn, (d1 - d2) * sn * cs, d1 * sn * sn + d2 * cs * cs])
+
+
+def whitening(tensor: np.ndarray, pts: np.ndarray, floor: float) -> np.ndarray:
+    """(N, 3) rows (w00, w01, w11) of each point's whitening matrix, from ``tensor``
+    (``structure_tensor``) at ``pts`` (N x 2, px of that image, rounded to the pixel)."""
+    if len(pts) == 0:
+        return np.empty((0, 3))
+    i1, i2, theta = _eigen(tensor, pts, floor)
+    return _symmetric(np.sqrt(i1), np.sqrt(i2), theta)
+

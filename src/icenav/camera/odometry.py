@@ -163,7 +163,8 @@ class CameraOdometryParams:
     #: error per pair falls (rms: platelet surge 145 -> 109 mdeg, frazil 90 -> 46, platelet spin 74 -> 63), its
     #: mean does not: the forward heading's bias is the relief's, not the aperture's.  Tensor blur 0 / 2 / 4 /
     #: 8 px (platelet surge, floor 0.25, plain rms gate): x 6.74 / 5.41 / 4.55 / 4.87 %: at the LK window's
-    #: own scale the pixel noise makes every window isotropic
+    #: own scale the pixel noise makes every window isotropic.  The up camera on the s-curve: alone 9.49 /
+    #: 3.11 / 8.43 -> 48.7 / 17.3 / 12.2 %, fused 0.106 / 0.104 / 0.099 -> 0.107 / 0.106 / 0.098
     track_whitening: bool | None = False
     track_tensor_blur: float = 4.0
     track_floor: float = 0.05

@@ -45,7 +45,7 @@ class IceShare:
 def labels_table(header: list[str], rows: list[list[str]], camera: str | None = None) -> tuple[np.ndarray, list[str], str]:
     """(stamps, ice types, camera) of ``truth/labels.csv`` (as ``io.tables.read_csv`` gives it) for one
     camera: ``camera``, else the first one listed.  The labels are per camera frame; an up-looking
-    camera's name the ice above the vehicle."""
+    camera's labels name the ice above the vehicle."""
     try:
         ci, ti, ii = header.index("camera"), header.index("t"), header.index("ice_type")
     except ValueError as e:
