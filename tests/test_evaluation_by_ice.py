@@ -63,3 +63,15 @@ def test_only_the_truths_span_is_judged_and_bad_labels_say_so():
     assert labels_table(header, rows, camera="absent")[2] == "cam_fwd"  # else the first camera listed
     with pytest.raises(EvaluationError, match="ice_type"):
         labels_table(["camera", "t"], rows)
+
+
+def test_the_terminal_line_names_each_ice_types_heading_error():
+    from icenav.evaluate_run import by_ice_line, by_ice_markdown
+
+    shares = {"platelet": {"yaw_deg": 0.1, "distance_error_pct": 0.0, "seconds": 10.0, "distance_m": 10.0, "turn_deg": 10.0},
+              "multi-year": {"yaw_deg": -0.25, "distance_error_pct": 2.0, "seconds": 10.0, "distance_m": 10.0, "turn_deg": 0.0}}
+    assert by_ice_line("fused", shares) == "fused        heading error gained by ice type (deg): platelet +0.10, multi-year -0.25"
+    md = "\n".join(by_ice_markdown({"labels_of": "cam_up", "trajectories": {"fused": shares, "fls": {"error": "x"}}}))
+    assert "| | platelet | multi-year |" in md and "| fused | +0.100 deg / 0.00 % | -0.250 deg / 2.00 % |" in md
+    assert "fls" not in md.split("|---|")[-1]  # a trajectory that could not be judged has no row
+    assert by_ice_markdown(None) == [] and by_ice_markdown({"labels_of": "c", "trajectories": {"fls": {"error": "x"}}}) == []

@@ -697,9 +697,10 @@ def evaluate_cmd(
     truth: Optional[Path] = typer.Option(None, "--truth", "-t", help="dataset with truth/ (default: the one the run used)"),
 ) -> None:
     """Errors against the truth: metrics.json and metrics.md (APE/RPE through evo, drift, the
-    dissertation's Tables 22-23 figures, odometry rejections, mapping scores)."""
+    dissertation's Tables 22-23 figures, the heading each trajectory gained per ice type, odometry
+    rejections, mapping scores)."""
     from .core.errors import IcenavError
-    from .evaluate_run import evaluate_run, loops_line, trajectory_line
+    from .evaluate_run import by_ice_line, evaluate_run, loops_line, trajectory_line
 
     try:
         m = evaluate_run(run, truth)
@@ -707,6 +708,9 @@ def evaluate_cmd(
         _fail(str(e))
     for name, t in m["trajectories"].items():
         typer.echo(trajectory_line(name, t))
+    for name, shares in ((m.get("by_ice") or {}).get("trajectories") or {}).items():
+        if "error" not in shares and len(shares) > 1:  # one ice type: the line above says it all
+            typer.echo(by_ice_line(name, shares))
     for name, lp in (m.get("loops") or {}).items():
         typer.echo(loops_line(name, lp))
     typer.echo(f"wrote {run / 'metrics.json'} and {run / 'metrics.md'}")

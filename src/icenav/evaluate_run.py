@@ -193,6 +193,12 @@ def errors_by_ice_of(ds: Dataset, trajectories: dict, truth) -> dict | None:
     return out
 
 
+def by_ice_line(name: str, shares: dict) -> str:
+    """One terminal line: the heading error a trajectory gained under each ice type."""
+    parts = ", ".join(f"{k} {v['yaw_deg']:+.2f}" for k, v in shares.items())
+    return f"{name:<12} heading error gained by ice type (deg): {parts}"
+
+
 def by_ice_markdown(b: dict | None) -> list[str]:
     """metrics.md's section on where each trajectory gained its heading and distance errors."""
     if not b:
