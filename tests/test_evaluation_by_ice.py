@@ -74,4 +74,7 @@ def test_the_terminal_line_names_each_ice_types_heading_error():
     md = "\n".join(by_ice_markdown({"labels_of": "cam_up", "trajectories": {"fused": shares, "fls": {"error": "x"}}}))
     assert "| | platelet | multi-year |" in md and "| fused | +0.100 deg / 0.00 % | -0.250 deg / 2.00 % |" in md
     assert "fls" not in md.split("|---|")[-1]  # a trajectory that could not be judged has no row
+    fwd = "\n".join(by_ice_markdown({"labels_of": "cam_fwd", "labels_see": "the ice in that camera's view",
+                                     "trajectories": {"fused": shares}}))
+    assert "the labels of `cam_fwd`: the ice in that camera's view" in fwd  # a forward camera's labels are ahead
     assert by_ice_markdown(None) == [] and by_ice_markdown({"labels_of": "c", "trajectories": {"fls": {"error": "x"}}}) == []

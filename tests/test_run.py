@@ -405,7 +405,8 @@ def test_evaluate_matches_evo_command_line(ran, dive, tmp_path):
     assert "| fused nodes | yaw |" in md
     # what each trajectory gained over each ice type, by the up camera's labels (the ice above the vehicle)
     b = m["by_ice"]
-    assert b["labels_of"] == "cam_up" and set(b["trajectories"]) >= {"fused", "fls"}
+    assert b["labels_of"] == "cam_up" and b["labels_see"] == "the ice above the vehicle"
+    assert set(b["trajectories"]) >= {"fused", "fls"}
     from icenav.evaluation.metrics import _xy_yaw, truth_from_first
 
     fls = read_tum(ran / m["trajectories"]["fls"]["file"])

@@ -169,7 +169,7 @@ def errors_by_ice_of(ds: Dataset, trajectories: dict, truth) -> dict | None:
     (``evaluation.by_ice``), by the labels of the camera a run takes (the up-looking one: the ice above
     the vehicle); None without labelled frames."""
     from .evaluation.by_ice import errors_by_ice, labels_table
-    from .pipeline import pick_camera
+    from .pipeline import pick_camera, up_looking
 
     lab = ds.truth_labels()
     if lab is None or not lab[1] or not trajectories:
@@ -182,7 +182,9 @@ def errors_by_ice_of(ds: Dataset, trajectories: dict, truth) -> dict | None:
         t, ice, cam = labels_table(*lab, camera=cam)
     except EvaluationError:
         return None
-    out = {"labels_of": cam, "trajectories": {}}
+    sensor = ds.sensors.get(cam)
+    seen = "the ice above the vehicle" if sensor is not None and up_looking(sensor) else "the ice in that camera's view"
+    out = {"labels_of": cam, "labels_see": seen, "trajectories": {}}
     for name, traj in trajectories.items():
         try:
             shares = errors_by_ice(traj, truth, t, ice)
@@ -210,7 +212,8 @@ def by_ice_markdown(b: dict | None) -> list[str]:
     first = next(iter(tr.values()))
     L = ["", "## Where the errors came from, by ice type", "",
          f"Heading error (deg) and path-length error (% of the true length) each trajectory gained while under each "
-         f"ice type (the labels of `{b['labels_of']}`: the ice above the vehicle); a trajectory's heading errors add up "
+         f"ice type (the labels of `{b['labels_of']}`: {b.get('labels_see', 'the ice above the vehicle')}); a trajectory's "
+         "heading errors add up "
          "to its final heading error. Time, distance and turn are the truth's over the first trajectory's intervals.", "",
          "| | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds),
          "| time s / m / deg turned | " + " | ".join(
