@@ -204,14 +204,17 @@ def _normal_equations(X0, x1, Wp, R, t, m, dm, d):
             J[k, 7] = at * q1
             rr[k] = u - x1[i, k]
         w00, w01, w11 = Wp[i, 0], Wp[i, 1], Wp[i, 2]
+        for a in range(8):  # the point's two rows and residuals, whitened
+            j0, j1 = J[0, a], J[1, a]
+            J[0, a], J[1, a] = w00 * j0 + w01 * j1, w01 * j0 + w11 * j1
+        r0, r1 = rr[0], rr[1]
+        rr[0], rr[1] = w00 * r0 + w01 * r1, w01 * r0 + w11 * r1
         for k in range(2):
-            c0, c1 = (w00, w01) if k == 0 else (w01, w11)
-            r = c0 * rr[0] + c1 * rr[1]
+            r = rr[k]
             for a in range(8):
-                ja = c0 * J[0, a] + c1 * J[1, a]
-                g[a] += ja * r
+                g[a] += J[k, a] * r
                 for b in range(a, 8):
-                    A[a, b] += ja * (c0 * J[0, b] + c1 * J[1, b])
+                    A[a, b] += J[k, a] * J[k, b]
     for a in range(8):
         for b in range(a):
             A[a, b] = A[b, a]

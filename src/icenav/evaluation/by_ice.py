@@ -25,7 +25,7 @@ import numpy as np
 
 from ..core.errors import EvaluationError
 from ..core.types import Trajectory
-from .metrics import _xy_yaw, truth_from_first
+from .metrics import _xy_yaw, inside_truth, truth_from_first
 
 
 @dataclass(frozen=True)
@@ -64,21 +64,18 @@ def errors_by_ice(estimate: Trajectory, truth: Trajectory, label_t: np.ndarray, 
     """Per ice type (in the order first met), what ``estimate`` gained against ``truth`` there."""
     if len(label_t) == 0:
         raise EvaluationError("no labelled frames")
-    st = np.asarray(estimate.stamps, float)
-    inside = (st >= truth.stamps[0]) & (st <= truth.stamps[-1])
-    if inside.sum() < 2:
-        raise EvaluationError(f"the truth covers {int(inside.sum())} of the estimate's {len(st)} poses")
-    est = Trajectory(st[inside], estimate.poses[inside])
-    st = est.stamps
+    est, _ = inside_truth(estimate, truth)
+    st = np.asarray(est.stamps, float)
     gt = truth_from_first(truth, st)
     ex = _xy_yaw(est)
     d_yaw_err = np.diff(ex[:, 2]) - np.diff(gt[:, 2])
     d_true = np.linalg.norm(np.diff(gt[:, :2], axis=0), axis=1)
     d_est = np.linalg.norm(np.diff(ex[:, :2], axis=0), axis=1)
     mid = 0.5 * (st[:-1] + st[1:])
-    k = np.clip(np.searchsorted(label_t, mid), 1, len(label_t) - 1) if len(label_t) > 1 else np.zeros(len(mid), int)
-    if len(label_t) > 1:  # nearest label
-        k = np.where(np.abs(label_t[k - 1] - mid) <= np.abs(label_t[k] - mid), k - 1, k)
+    k = np.zeros(len(mid), int)
+    if len(label_t) > 1:  # the nearest label
+        j = np.clip(np.searchsorted(label_t, mid), 1, len(label_t) - 1)
+        k = np.where(mid - label_t[j - 1] <= label_t[j] - mid, j - 1, j)
     kinds = np.asarray(label_ice, dtype=object)[k]
     dt, turn = np.diff(st), np.abs(np.diff(gt[:, 2]))
     out: dict[str, IceShare] = {}

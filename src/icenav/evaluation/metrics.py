@@ -77,19 +77,24 @@ def truth_from_first(truth: Trajectory, stamps: np.ndarray) -> np.ndarray:
     return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], gt[:, 2] - gt[0, 2]])
 
 
+def inside_truth(estimate: Trajectory, truth: Trajectory) -> tuple[Trajectory, int]:
+    """The poses of ``estimate`` within the truth's time span, and how many were left out; an
+    ``EvaluationError`` when fewer than two are inside."""
+    inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
+    if inside.sum() < 2:
+        raise EvaluationError(f"the truth ({truth.stamps[0]:.3f}-{truth.stamps[-1]:.3f} s) covers {int(inside.sum())} of "
+                              f"the estimate's {len(estimate)} poses ({estimate.stamps[0]:.3f}-{estimate.stamps[-1]:.3f} s)")
+    outside = int(len(estimate) - inside.sum())
+    return (Trajectory(estimate.stamps[inside], estimate.poses[inside]) if outside else estimate), outside
+
+
 def dissertation_errors(estimate: Trajectory, truth: Trajectory) -> DissertationErrors:
     """Errors of ``estimate`` against ``truth`` on the estimate's timestamps (truth interpolated), from
     the estimate's first pose the truth covers: poses before the truth's first stamp or after its
     last are left out and counted (``outside_truth``), not judged against a truth held at its ends (a
     truth sampled at other stamps, e.g. another sensor's, read a 360 deg spin's camera 0.15 % off
     where it was 0.05)."""
-    inside = (estimate.stamps >= truth.stamps[0]) & (estimate.stamps <= truth.stamps[-1])
-    if inside.sum() < 2:
-        raise EvaluationError(f"the truth ({truth.stamps[0]:.3f}-{truth.stamps[-1]:.3f} s) covers {int(inside.sum())} of "
-                              f"the estimate's {len(estimate)} poses ({estimate.stamps[0]:.3f}-{estimate.stamps[-1]:.3f} s)")
-    outside = int(len(estimate) - inside.sum())
-    if outside:
-        estimate = Trajectory(estimate.stamps[inside], estimate.poses[inside])
+    estimate, outside = inside_truth(estimate, truth)
     gt_rel = truth_from_first(truth, estimate.stamps)
     est = _xy_yaw(estimate)
     dist = float(np.linalg.norm(np.diff(gt_rel[:, :2], axis=0), axis=1).sum())
